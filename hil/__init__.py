@@ -1,0 +1,1 @@
+"""Rig signals and wire protocol: encoder/ADC/DAC models, UDP adapter, rig emulator."""

@@ -1,0 +1,40 @@
+"""The one exception hierarchy of the project.
+
+Every error the packages raise on purpose derives from :class:`TwinError`, so a caller (the CLI,
+the lockstep loop) can tell a reported problem from a bug.
+"""
+
+from __future__ import annotations
+
+
+class TwinError(Exception):
+    """Root of every error raised on purpose by the twin."""
+
+
+class SpecError(TwinError):
+    """A linkage or controller specification is wrong.
+
+    Parameters
+    ----------
+    field : str
+        Dotted name of the offending field, e.g. ``"links.crank.length_m"``.
+    problem : str
+        What is wrong, in the form "expected ..., got ...".
+    source : str, optional
+        The file the field came from.
+    """
+
+    def __init__(self, field: str, problem: str, source: str | None = None) -> None:
+        self.field = field
+        self.problem = problem
+        self.source = source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}field '{field}': {problem}")
+
+
+class SolverError(TwinError):
+    """A numerical solve (static equilibrium, Newton step) did not converge."""
+
+
+class PlantStateError(TwinError):
+    """A plant was asked to step while it is not ready (not reset, or failed)."""

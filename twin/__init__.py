@@ -1,0 +1,1 @@
+"""The shared discrete loop, lockstep twin, divergence monitor, MCAP log, meshcat, CLI."""

@@ -1,0 +1,1 @@
+"""Step-response features, paper reference values, ERLS-vs-Exudyn comparison, reports."""
