@@ -1,8 +1,184 @@
-"""The ``twin`` command line."""
+"""The ``twin`` command line.
 
+Every command takes ``--spec FILE.toml`` (default: the prototype); ``--json`` prints exactly one
+JSON object on stdout and nothing else; progress and human tables go to stderr / stdout
+respectively; ``--out DIR`` receives files.  Errors the twin raises on purpose
+(:class:`~model_builder.errors.TwinError`) end the command with one clear line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
 import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from model_builder.engines import ENGINES, compute_modes, make_plant
+from model_builder.errors import SpecError, TwinError
+from model_builder.modal import CRANK_CASES
+from model_builder.spec import LinkageSpec, load_spec
+
+TICK_S = 2e-3
 
 
-def main(argv=None) -> int:
-    print("twin: no commands yet", file=sys.stderr)
-    return 2
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except TwinError as exc:
+        print(f"twin {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="twin", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_modes(sub)
+    _add_simulate(sub)
+    return parser
+
+
+# --- shared options ---------------------------------------------------------------------------
+
+def _common(p: argparse.ArgumentParser, *, model: bool = True, out: bool = True) -> None:
+    p.add_argument("--spec", type=Path, default=None, help="linkage spec TOML (default: prototype)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    if out:
+        p.add_argument("--out", type=Path, default=None, help="directory for output files")
+    if model:
+        p.add_argument("--model", choices=ENGINES, default="erls", help="engine (default erls)")
+        p.add_argument("--mesh", type=_mesh, default=None,
+                       help="elements on crank,coupler,follower, e.g. 1,2,2")
+
+
+def _mesh(text: str) -> tuple[int, int, int]:
+    try:
+        parts = tuple(int(p) for p in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"expected three element counts >= 1 like 2,3,3, "
+                                         f"got {text!r}")
+    return parts
+
+
+def _load(args: argparse.Namespace) -> LinkageSpec:
+    return load_spec(args.spec)
+
+
+def _progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _emit_json(obj: dict) -> None:
+    json.dump(obj, sys.stdout, allow_nan=True)
+    sys.stdout.write("\n")
+
+
+# --- twin modes -------------------------------------------------------------------------------
+
+def _add_modes(sub) -> None:
+    p = sub.add_parser("modes", help="linearised natural frequencies about a static equilibrium")
+    _common(p, out=False)
+    p.add_argument("--alpha", type=float, default=0.0, help="measured crank angle, deg")
+    p.add_argument("--crank", choices=CRANK_CASES, default="free",
+                   help="free: torque held (controlled case); locked: crank angle held")
+    p.add_argument("--count", type=int, default=6, help="how many frequencies to list")
+    p.set_defaults(func=_cmd_modes)
+
+
+def _cmd_modes(args: argparse.Namespace) -> int:
+    spec = _load(args)
+    result = compute_modes(args.model, spec, math.radians(args.alpha), args.crank, args.mesh)
+    report = result.as_json(args.count)
+    if args.json:
+        _emit_json(report)
+        return 0
+    mesh = args.mesh or (spec.erls_mesh if args.model == "erls" else spec.exudyn_mesh)
+    print(f"{args.model} modes at alpha = {args.alpha:g} deg, crank {args.crank}, "
+          f"mesh {','.join(map(str, mesh))}")
+    print(f"{'mode':>4}  {'f (Hz)':>10}  {'crank':>6} {'coupler':>7} {'follower':>8}")
+    for k, f in enumerate(report["frequencies_hz"]):
+        shares = result.link_shares[k]
+        print(f"{k + 1:>4}  {f:>10.3f}  {shares[0]:>6.1%} {shares[1]:>7.1%} {shares[2]:>8.1%}")
+    for name, f in report["links"].items():
+        print(f"lowest {name}-dominated mode: {f:.3f} Hz")
+    if not math.isnan(result.rigid_rate_1_per_s):
+        print(f"rigid saddle mode: +/-{result.rigid_rate_1_per_s:.3f} 1/s")
+    return 0
+
+
+# --- twin simulate ----------------------------------------------------------------------------
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="open loop from static equilibrium")
+    _common(p)
+    p.add_argument("--alpha0", type=float, default=0.0, help="initial crank angle, deg")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--torque", type=float, default=0.0,
+                   help="extra constant torque on top of the holding torque, N m")
+    g.add_argument("--torque-file", type=Path, default=None,
+                   help="CSV with columns t,torque (s, N m) added to the holding torque")
+    p.add_argument("--duration", type=float, default=0.5, help="simulated time, s")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def _read_torque_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(t, torque) columns of a CSV with a header naming ``t`` and ``torque``."""
+    field = f"--torque-file {path}"
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise SpecError(field, f"cannot read ({exc.strerror})") from None
+    if not rows or not {"t", "torque"} <= set(rows[0]):
+        raise SpecError(field, "expected a header with columns 't' and 'torque'")
+    try:
+        t = np.array([float(r["t"]) for r in rows])
+        tau = np.array([float(r["torque"]) for r in rows])
+    except (TypeError, ValueError):
+        raise SpecError(field, "expected numbers in columns 't' and 'torque'") from None
+    if np.any(np.diff(t) <= 0) or not np.all(np.isfinite(tau)):
+        raise SpecError(field, "expected strictly increasing t and finite torques")
+    return t, tau
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    spec = _load(args)
+    plant = make_plant(args.model, spec, args.mesh)
+    m = plant.reset(math.radians(args.alpha0))
+    hold = plant.holding_torque_nm
+    if args.torque_file is not None:
+        t_tab, tau_tab = _read_torque_file(args.torque_file)
+    else:
+        t_tab, tau_tab = np.zeros(1), np.array([args.torque])
+    n_ticks = max(1, round(args.duration / TICK_S))
+    _progress(f"{args.model}: holding torque {hold:.5f} N m at alpha0 = {args.alpha0:g} deg; "
+              f"{n_ticks} ticks of {TICK_S * 1e3:g} ms")
+    rows = [(m.t_s, m.alpha_rad, *m.curvatures_per_m)]
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        m = plant.advance(hold + float(np.interp(k * TICK_S, t_tab, tau_tab)), TICK_S)
+        rows.append((m.t_s, m.alpha_rad, *m.curvatures_per_m))
+    wall = time.perf_counter() - t0
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / "simulate.csv"
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t_s", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m"])
+            w.writerows(rows)
+        _progress(f"wrote {path}")
+    report = {"t_end": m.t_s, "alpha_end_rad": m.alpha_rad, "wall_time_s": wall,
+              "steps": int(getattr(plant, "n_steps", n_ticks))}
+    if args.json:
+        _emit_json(report)
+    else:
+        print(f"t_end {m.t_s:.4f} s  alpha_end {math.degrees(m.alpha_rad):.4f} deg  "
+              f"wall {wall:.3f} s ({m.t_s / wall:.1f}x real time)  steps {report['steps']}")
+    return 0
