@@ -81,7 +81,7 @@ class ErlsModel:
         Curvature rows B (eq. 11) of those elements at the gauge position.
     points : ndarray, shape (n_points, 4)
         Drawing points: link, x DOF, y DOF (-1 at a fixed pivot), fraction s along the link;
-        grouped by link, ``link_splits`` separating the groups.
+        grouped by link (see ``link_slices``).
     """
 
     spec: LinkageSpec
@@ -93,8 +93,10 @@ class ErlsModel:
     points: np.ndarray
 
     @property
-    def link_splits(self) -> np.ndarray:
-        return np.cumsum([m + 1 for m in self.mesh[:2]])
+    def link_slices(self) -> tuple[slice, slice, slice]:
+        """Rows of ``points`` belonging to crank, coupler, follower."""
+        ends = np.cumsum([0] + [m + 1 for m in self.mesh])
+        return tuple(slice(int(ends[j]), int(ends[j + 1])) for j in range(3))
 
     @property
     def n_dof(self) -> int:
@@ -324,8 +326,7 @@ def _system(a, x, xd, torque):
         u[j] = x[i]
         ud[j] = xd[i]
     # Forces without the second derivatives: the vector t of eq. (23).
-    C = 2.0 * qd * MG1 + a.beta * M
-    f = fg - M @ dS * (qd * qd) - C @ ud
+    f = fg - (M @ dS) * (qd * qd) - (2.0 * qd) * (MG1 @ ud) - a.beta * (M @ ud)
     f[a.dof_a] += torque
     fe = f - a.gamma * (K @ ud) - K @ u
     MS = M @ S
@@ -454,7 +455,7 @@ def measure(model: ErlsModel, x: np.ndarray) -> tuple[float, np.ndarray, tuple[n
     """
     alpha, c, xy = _measure(model.arrays, model.gauge_elements, model.gauge_rows, model.points,
                             np.asarray(x, dtype=float))
-    return float(alpha), c, tuple(np.split(xy, model.link_splits))
+    return float(alpha), c, tuple(xy[sl] for sl in model.link_slices)
 
 
 @njit(cache=True)

@@ -18,9 +18,10 @@ import math
 import numpy as np
 from numba import njit
 
-from model_builder.erls import (ErlsModel, _system, build_erls, energies, measure, pack_state,
-                                static_equilibrium)
+from model_builder.erls import (ErlsModel, _measure, _system, build_erls, energies, measure,
+                                pack_state, static_equilibrium)
 from model_builder.errors import PlantStateError, SolverError
+from model_builder.kinematics import AssemblyError, dx_c_dq
 from model_builder.plant import Measurement
 from model_builder.spec import LinkageSpec
 
@@ -28,6 +29,8 @@ DEFAULT_STEP_S = 2.5e-4
 DEFAULT_RHO_INF = 0.9
 # Contraction rate assumed before one is measured: forces a second iteration on the first step.
 _INITIAL_RATE = 0.5
+# Iterations a step may take with a reused iteration matrix before it is redone with a fresh one.
+_STALE_MAX_ITER = 3
 
 
 def gen_alpha_coefficients(rho_inf: float) -> tuple[float, float, float, float]:
@@ -107,27 +110,55 @@ def _lu_solve(LU, piv, b):
 def _advance(a, x, v, acc, xdd, torque, h, n_sub, coef, tol, max_iter, rate):
     """``n_sub`` generalized-alpha steps of size h under a constant torque.
 
+    The iteration matrix is factorised on the first step of the call and reused by the others
+    (the matrices turn with the linkage by a few mrad per 2 ms tick); a step that fails or needs
+    more than ``_STALE_MAX_ITER`` iterations with it is repeated with a fresh one.  The last step,
+    whose matrix is the stalest, iterates at least twice so that the contraction rate the stop
+    test relies on is measured afresh every call.
     Returns ``(x, v, acc, xdd, n_done, n_iter, rate, ok)``; on failure the state is the last
     converged one and ``n_done`` the steps completed.
     """
+    n = x.size
+    LU = np.empty((n, n))
+    piv = np.empty(n, dtype=np.int64)
     n_iter = 0
     for k in range(n_sub):
-        x1, v1, acc1, xdd1, it, rate, ok = _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef,
-                                                           tol, max_iter, rate)
-        n_iter += it
+        refresh = k == 0
+        while True:
+            x1, v1, acc1, xdd1, it, rate1, ok = _gen_alpha_step(
+                a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, LU, piv, refresh,
+                2 if k == n_sub - 1 else 1)
+            n_iter += it
+            if refresh or (ok and it <= _STALE_MAX_ITER):
+                break
+            refresh = True
         if not ok:
             return x, v, acc, xdd, k, n_iter, rate, False
-        x, v, acc, xdd = x1, v1, acc1, xdd1
+        x, v, acc, xdd, rate = x1, v1, acc1, xdd1, rate1
     return x, v, acc, xdd, n_sub, n_iter, rate, True
 
 
 @njit(cache=True)
-def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate):
+def _tick(a, gauge_elements, gauge_rows, points, x, v, acc, xdd, torque, h, n_sub, coef, tol,
+          max_iter, rate):
+    """:func:`_advance`, then the sensors at the end: one compiled call per control tick."""
+    x, v, acc, xdd, n_done, n_iter, rate, ok = _advance(a, x, v, acc, xdd, torque, h, n_sub,
+                                                        coef, tol, max_iter, rate)
+    alpha, c, xy = _measure(a, gauge_elements, gauge_rows, points, x)
+    return x, v, acc, xdd, n_done, n_iter, rate, ok, alpha, c, xy
+
+
+@njit(cache=True)
+def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, LU, piv,
+                    refresh, min_iter):
     """One generalized-alpha step of eq. (23).
 
-    ``coef = (alpha_m, alpha_f, gamma, beta)``.  The iteration stops when the displacement error
-    left, estimated as rate / (1 - rate) * |correction| with the contraction rate of the previous
-    iteration (or step), is below ``tol``.  Returns ``(x, v, acc, xdd, n_iter, rate, ok)``.
+    ``coef = (alpha_m, alpha_f, gamma, beta)``.  ``LU, piv`` hold the factorised iteration
+    matrix; with ``refresh`` it is rebuilt and factorised in place at the predicted state.  The
+    iteration stops when the displacement error left, estimated as rate / (1 - rate) times the
+    last correction with the contraction rate of the previous iteration (or step), is below
+    ``tol``, after at least ``min_iter`` iterations.  Returns
+    ``(x, v, acc, xdd, n_iter, rate, ok)``.
     """
     alpha_m, alpha_f, gam, bet = coef
     bp = h * h * bet * (1.0 - alpha_f) / (1.0 - alpha_m)
@@ -135,28 +166,29 @@ def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate):
     xdd_new = xdd.copy()
     x_pred = x + h * v + h * h * (0.5 - bet) * acc
     v_pred = v + h * (1.0 - gam) * acc
-    LU = np.empty((x.size, x.size))
-    piv = np.empty(x.size, dtype=np.int64)
     norm_old = -1.0
     for it in range(max_iter):
         acc_new = ((1.0 - alpha_f) * xdd_new + alpha_f * xdd - alpha_m * acc) / (1.0 - alpha_m)
         x_new = x_pred + h * h * bet * acc_new
         v_new = v_pred + h * gam * acc_new
         Mhat, F, M, K, MG1, S, dS, u, ud = _system(a, x_new, v_new, torque)
-        if it == 0:
-            LU = _iteration_matrix(a, Mhat, M, K, MG1, S, dS, ud, v_new[-1], gp, bp)
-            piv = _lu_factor(LU)
+        if it == 0 and refresh:
+            LU[:, :] = _iteration_matrix(a, Mhat, M, K, MG1, S, dS, ud, v_new[-1], gp, bp)
+            piv[:] = _lu_factor(LU)
         delta = _lu_solve(LU, piv, F - Mhat @ xdd_new)
         xdd_new += delta
         norm = bp * np.max(np.abs(delta))
         if norm_old > 0.0:
             rate = norm / norm_old
-        if rate >= 1.0:
-            break
-        if norm == 0.0 or rate / (1.0 - rate) * norm < tol:
+        # A correction a thousand times below tolerance is round-off: its ratio to the previous
+        # one says nothing about convergence.
+        converged = norm < 1e-3 * tol or (rate < 1.0 and rate / (1.0 - rate) * norm < tol)
+        if converged and it + 1 >= min_iter:
             acc_new = ((1.0 - alpha_f) * xdd_new + alpha_f * xdd - alpha_m * acc) / (1.0 - alpha_m)
             return (x_pred + h * h * bet * acc_new, v_pred + h * gam * acc_new, acc_new,
                     xdd_new, it + 1, rate, True)
+        if rate >= 1.0 and not converged:
+            break
         norm_old = norm
     return x, v, acc, xdd, it + 1, 0.5, False
 
@@ -252,18 +284,33 @@ class ErlsPlant:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         n_sub = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
         h = dt_s / n_sub
-        (self._x, self._v, self._acc, self._xdd, n_done, n_iter, self._rate, ok) = _advance(
-            self.model.arrays, self._x, self._v, self._acc, self._xdd, float(torque_nm), h,
-            n_sub, self.coefficients, self.tol, self.max_iter, self._rate)
+        md = self.model
+        (self._x, self._v, self._acc, self._xdd, n_done, n_iter, self._rate, ok, alpha, c,
+         xy) = _tick(md.arrays, md.gauge_elements, md.gauge_rows, md.points, self._x, self._v,
+                     self._acc, self._xdd, float(torque_nm), h, n_sub, self.coefficients,
+                     self.tol, self.max_iter, self._rate)
         self.n_iterations += n_iter
         self.n_steps += n_done
         self.t_s += n_done * h
         if not ok:
             self.status = "failed"
             self.message = (f"Newton did not converge in {self.max_iter} iterations at "
-                            f"t = {self.t_s:.6f} s (step {h:.2e} s)")
+                            f"t = {self.t_s:.6f} s (step {h:.2e} s){self._singularity_note()}")
             raise SolverError(self.message)
-        return self.measure()
+        return Measurement(self.t_s, float(alpha), float(c[0]), float(c[1]), float(c[2]),
+                           tuple(xy[sl] for sl in md.link_slices))
+
+    def _singularity_note(self) -> str:
+        """Why a step may fail: the ERLS definition or the linkage near a singular pose."""
+        q = float(self._x[-1])
+        try:
+            rate = dx_c_dq(self.spec.geometry, q)
+        except AssemblyError:
+            return f"; the linkage cannot assemble at q = {math.degrees(q):.2f} deg"
+        if abs(rate) < 0.1 * self.spec.crank.length_m:
+            return (f"; at q = {math.degrees(q):.2f} deg dx_C/dq = {rate:.3f} m/rad: the ERLS "
+                    f"(horizontal displacement at C zeroed) is close to singular")
+        return ""
 
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""

@@ -1,0 +1,140 @@
+"""ERLS model of the four-bar against physics: rigid limit, energy balance, statics, modes."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from model_builder.erls import build_erls, modes, static_equilibrium
+from model_builder.erls_plant import ErlsPlant
+from model_builder.kinematics import gravity_torque_nm
+from model_builder.spec import load_spec
+from twin.cli import main
+from validation.paper import TABLE2_NUMERICAL_HZ
+from validation.scenarios import RockingTorque
+
+SPEC = load_spec()
+TICK = 2e-3
+
+
+class RigidFourBar:
+    """Independent rigid model: Lagrange's equation J(a) a'' + J'(a) a'^2 / 2 + V'(a) = tau.
+
+    Same mass distribution as Table 1 (uniform bars, lumped masses at B and C, inertias at A
+    and D); positions by circle intersection, velocity ratios by central differences.
+    """
+
+    def __init__(self, spec):
+        self.s = spec
+        self.d = np.array(spec.pivot_d_m)
+
+    def joints(self, a):
+        s = self.s
+        b = s.crank.length_m * np.array([math.cos(a), math.sin(a)])
+        bd = self.d - b
+        dist = np.linalg.norm(bd)
+        l2, l3 = s.coupler.length_m, s.follower.length_m
+        along = (l2**2 - l3**2 + dist**2) / (2 * dist)
+        e = bd / dist
+        left = np.array([-e[1], e[0]])      # branch +1: C on the left of B->D
+        c = b + along * e + s.branch * math.sqrt(l2**2 - along**2) * left
+        return b, c
+
+    def _points(self, a):
+        b, c = self.joints(a)
+        return np.concatenate([b / 2, (b + c) / 2, (self.d + c) / 2, b, c])
+
+    def _angles(self, a):
+        b, c = self.joints(a)
+        return np.array([math.atan2(*(c - b)[::-1]), math.atan2(*(c - self.d)[::-1])])
+
+    def inertia(self, a, h=1e-6):
+        s = self.s
+        v = (self._points(a + h) - self._points(a - h)) / (2 * h)
+        w = (self._angles(a + h) - self._angles(a - h)) / (2 * h)
+        sq = (v.reshape(5, 2) ** 2).sum(axis=1)
+        m1, m2, m3 = (lk.mass_kg for lk in s.links)
+        l1, l2, l3 = (lk.length_m for lk in s.links)
+        return (s.inertia_a_kgm2 + m1 * l1**2 / 3 + m2 * (sq[1] + l2**2 / 12 * w[0] ** 2)
+                + m3 * (sq[2] + l3**2 / 12 * w[1] ** 2) + s.inertia_d_kgm2 * w[1] ** 2
+                + s.mass_b_kg * sq[3] + s.mass_c_kg * sq[4])
+
+    def potential(self, a):
+        y = self._points(a)[1::2]
+        masses = [lk.mass_kg for lk in self.s.links] + [self.s.mass_b_kg, self.s.mass_c_kg]
+        return self.s.gravity_m_per_s2 * float(np.dot(masses, y))
+
+    def holding_torque(self, a, h=1e-4):
+        return (self.potential(a + h) - self.potential(a - h)) / (2 * h)
+
+    def rhs(self, t, z, torque):
+        a, ad = z
+        h = 1e-4
+        dj = (self.inertia(a + h) - self.inertia(a - h)) / (2 * h)
+        return [ad, (torque - 0.5 * dj * ad**2 - self.holding_torque(a)) / self.inertia(a)]
+
+
+def test_rigid_link_limit_matches_lagrange_model():
+    stiff = SPEC.with_stiffness_scaled(1e4)
+    plant = ErlsPlant(stiff)
+    plant.reset(0.0)
+    torque = plant.holding_torque_nm + 0.3
+    t = np.arange(1, 251) * TICK
+    alpha = np.array([plant.advance(torque, TICK).alpha_rad for _ in t])
+    rigid = RigidFourBar(SPEC)
+    ref = solve_ivp(rigid.rhs, (0, t[-1]), [0.0, 0.0], args=(rigid.holding_torque(0.0) + 0.3,),
+                    t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12).y[0]
+    assert abs(ref[-1]) > 0.5                        # a large motion, not a wiggle
+    assert np.max(np.abs(alpha - ref)) < 5e-3 * np.max(np.abs(ref))
+
+
+def test_holding_torque_at_zero_is_the_rigid_kinetostatic_torque():
+    st = static_equilibrium(build_erls(SPEC), 0.0)
+    assert st.alpha_rad == pytest.approx(0.0, abs=1e-12)
+    assert st.torque_nm == pytest.approx(gravity_torque_nm(SPEC, 0.0), rel=1e-2)
+
+
+def test_energy_balance_without_damping():
+    spec = SPEC.without_damping()
+    plant = ErlsPlant(spec)
+    plant.reset(0.0)
+    rate = modes(plant.model, 0.0).rigid_rate_1_per_s
+    torque = RockingTorque(plant.holding_torque_nm, 0.2, 2.0, rate)
+    e0 = sum(plant.energies())
+    alpha_prev, work = 0.0, 0.0
+    gap, change = [], []
+    for k in range(500):
+        tau = torque(k * TICK)
+        m = plant.advance(tau, TICK)
+        work += tau * (m.alpha_rad - alpha_prev)     # exact for a zero-order-hold torque
+        alpha_prev = m.alpha_rad
+        de = sum(plant.energies()) - e0
+        gap.append(work - de)
+        change.append(de)
+    assert max(abs(a) for a in np.degrees([alpha_prev])) < 10    # it rocked, did not run off
+    assert np.max(np.abs(gap)) < 1e-2 * np.max(np.abs(change))
+
+
+def test_modes_converge_from_the_paper_mesh():
+    paper = modes(build_erls(SPEC, (1, 2, 2)), 0.0).frequencies_hz[:2]
+    fine = modes(build_erls(SPEC, (4, 8, 8)), 0.0).frequencies_hz[:2]
+    assert np.all(np.abs(paper / fine - 1) < 2e-2)
+
+
+def test_twin_modes_json_reproduces_table2(capsys):
+    assert main(["modes", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"] == "erls" and out["crank"] == "free" and out["alpha_deg"] == 0
+    assert out["frequencies_hz"] == sorted(out["frequencies_hz"])
+    assert out["links"]["crank"] == pytest.approx(TABLE2_NUMERICAL_HZ["crank"], rel=1.5e-2)
+    assert out["links"]["follower"] == pytest.approx(TABLE2_NUMERICAL_HZ["follower"], rel=1.5e-2)
+
+
+def test_one_element_crank_is_stiff():
+    # Table 2's crank mode from the paper's 1/2/2 mesh: the single cubic crank element
+    # over-estimates it (FE meshes converge from above); it must lie above the converged value.
+    coarse = modes(build_erls(SPEC, (1, 2, 2)), 0.0).link_frequencies()["crank"]
+    fine = modes(build_erls(SPEC, (8, 16, 16)), 0.0).link_frequencies()["crank"]
+    assert fine < coarse < 1.03 * fine
