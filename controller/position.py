@@ -1,0 +1,117 @@
+"""Position control of section 4.3.1 of [Trevisani 2003]: the PID-like regulator and the gravity
+compensator, in encoder sectors (2^14 per revolution) like the paper's gains.
+
+Each part is a pure function or one small stateful class stepped once per sample.
+"""
+
+from __future__ import annotations
+
+from model_builder.kinematics import gravity_torque_nm
+from model_builder.spec import LinkageSpec
+
+from controller.config import DERIVATIVE_DISCRETISATIONS, INTEGRAL_READINGS
+
+
+def clip(x: float, limit: float) -> float:
+    """``x`` limited to [-limit, limit]."""
+    return -limit if x < -limit else limit if x > limit else x
+
+
+def position_error_sectors(reference_sectors: float, measured_sectors: float) -> float:
+    """Position error e = reference - measured crank angle, in encoder sectors."""
+    return reference_sectors - measured_sectors
+
+
+def proportional_nm(kp_nm_per_sector: float, error_sectors: float) -> float:
+    """M_p = Kp e, eq. (27): N m from a position error in sectors."""
+    return kp_nm_per_sector * error_sectors
+
+
+def gravity_compensation_nm(spec: LinkageSpec, measured_alpha_rad: float) -> float:
+    """Gravity compensator (section 4.3.1): the rigid kinetostatic torque (N m) that holds the
+    linkage at the measured crank angle (rad)."""
+    return gravity_torque_nm(spec, measured_alpha_rad)
+
+
+class DerivativeFilter:
+    """Filtered error rate through D(s) = s / (1 + s Tc), eq. (24), limited to |.| <= S1, eq. (26).
+
+    Discretised at the sampling time T by Tustin's rule s -> (2/T)(z - 1)/(z + 1):
+
+        y_k = (2 (e_k - e_{k-1}) - (T - 2 Tc) y_{k-1}) / (T + 2 Tc)
+
+    or by the backward difference s -> (1 - 1/z)/T:
+
+        y_k = (Tc y_{k-1} + e_k - e_{k-1}) / (T + Tc).
+
+    The limit acts on the output only (the filter stays linear; eq. (26) bounds the signal).
+
+    Parameters
+    ----------
+    tc_s, sampling_time_s : float
+        Tc and T (s).
+    s1_sectors_per_s : float
+        The bound S1 on the output (sectors/s).
+    method : {"tustin", "backward_euler"}
+    """
+
+    def __init__(self, tc_s: float, sampling_time_s: float, s1_sectors_per_s: float,
+                 method: str = "tustin") -> None:
+        if method not in DERIVATIVE_DISCRETISATIONS:
+            raise ValueError(f"method must be one of {DERIVATIVE_DISCRETISATIONS}, got {method!r}")
+        T, tc = sampling_time_s, tc_s
+        if method == "tustin":
+            self._b, self._a = 2.0 / (T + 2.0 * tc), (2.0 * tc - T) / (T + 2.0 * tc)
+        else:
+            self._b, self._a = 1.0 / (T + tc), tc / (T + tc)
+        self.limit = s1_sectors_per_s
+        self.method = method
+        self.reset(0.0)
+
+    def reset(self, error_sectors: float) -> None:
+        """At rest with a constant error (zero rate)."""
+        self._e = error_sectors
+        self._y = 0.0
+
+    def step(self, error_sectors: float) -> tuple[float, float]:
+        """One sample: (unlimited, limited) filtered error rate in sectors/s."""
+        self._y = self._b * (error_sectors - self._e) + self._a * self._y
+        self._e = error_sectors
+        return self._y, clip(self._y, self.limit)
+
+
+class SaturatedIntegral:
+    """Integral action of eqs. (28)-(31) with input saturation S2 and output saturation S3.
+
+    Each sample adds e_j limited to +-S2 (eq. 30) to a sum kept within +-S3 (eq. 31).  The torque
+    is M_i = Ki T sum (eq. 29 read literally, ``reading="eq29"``) or M_i = Ki sum
+    (``reading="per_sample"``).
+
+    Parameters
+    ----------
+    ki : float
+        Ki of eq. (29): N m / (sector s) for ``"eq29"``, N m / sector for ``"per_sample"``.
+    sampling_time_s : float
+        T (s).
+    s2_sectors, s3_sectors : float
+        The bounds S2 and S3 (sectors).
+    reading : {"eq29", "per_sample"}
+    """
+
+    def __init__(self, ki: float, sampling_time_s: float, s2_sectors: float, s3_sectors: float,
+                 reading: str = "eq29") -> None:
+        if reading not in INTEGRAL_READINGS:
+            raise ValueError(f"reading must be one of {INTEGRAL_READINGS}, got {reading!r}")
+        self.gain = ki * sampling_time_s if reading == "eq29" else ki
+        self.s2 = s2_sectors
+        self.s3 = s3_sectors
+        self.reading = reading
+        self.reset()
+
+    def reset(self) -> None:
+        self.sum_sectors = 0.0
+
+    def step(self, error_sectors: float) -> float:
+        """Add one error sample; return M_i (N m)."""
+        self.sum_sectors = clip(self.sum_sectors + clip(error_sectors, self.s2), self.s3)
+        return self.gain * self.sum_sectors
