@@ -50,7 +50,7 @@ class RigidFourBar:
         b, c = self.joints(a)
         return np.array([math.atan2(*(c - b)[::-1]), math.atan2(*(c - self.d)[::-1])])
 
-    def inertia(self, a, h=1e-6):
+    def inertia(self, a, h=1e-5):
         s = self.s
         v = (self._points(a + h) - self._points(a - h)) / (2 * h)
         w = (self._angles(a + h) - self._angles(a - h)) / (2 * h)
@@ -66,12 +66,12 @@ class RigidFourBar:
         masses = [lk.mass_kg for lk in self.s.links] + [self.s.mass_b_kg, self.s.mass_c_kg]
         return self.s.gravity_m_per_s2 * float(np.dot(masses, y))
 
-    def holding_torque(self, a, h=1e-4):
+    def holding_torque(self, a, h=1e-3):
         return (self.potential(a + h) - self.potential(a - h)) / (2 * h)
 
     def rhs(self, t, z, torque):
         a, ad = z
-        h = 1e-4
+        h = 1e-3
         dj = (self.inertia(a + h) - self.inertia(a - h)) / (2 * h)
         return [ad, (torque - 0.5 * dj * ad**2 - self.holding_torque(a)) / self.inertia(a)]
 
@@ -85,7 +85,7 @@ def test_rigid_link_limit_matches_lagrange_model():
     alpha = np.array([plant.advance(torque, TICK).alpha_rad for _ in t])
     rigid = RigidFourBar(SPEC)
     ref = solve_ivp(rigid.rhs, (0, t[-1]), [0.0, 0.0], args=(rigid.holding_torque(0.0) + 0.3,),
-                    t_eval=t, method="DOP853", rtol=1e-10, atol=1e-12).y[0]
+                    t_eval=t, method="DOP853", rtol=1e-8, atol=1e-10).y[0]
     assert abs(ref[-1]) > 0.5                        # a large motion, not a wiggle
     assert np.max(np.abs(alpha - ref)) < 5e-3 * np.max(np.abs(ref))
 
