@@ -1,0 +1,282 @@
+"""The rig's sensor and actuator chain, the one place it is modelled (section 5 of [Trevisani 2003]).
+
+What crosses the wire is what the rig's cards see:
+
+- **encoder**: the drive emulates an incremental encoder of 2^14 sectors per revolution
+  (2.197e-2 deg), counted by a 24-bit card whose counter wraps; the controller side unwraps it.
+- **drive low-pass**: the drive's position feedback passes a first-order low-pass at 250 rad/s
+  (section 6).  It sits *before* the quantisation: the drive filters its own high-resolution
+  position and then emits encoder pulses, so the wire carries whole sectors.  It runs
+  continuously in the drive while the loop sees the angle only every T; it is discretised as
+  ramp-invariant (first-order hold: exact when the angle is linear between samples) by default;
+  zero-order hold (the angle held over each sample: a spurious T/2 lag) and Tustin are options.
+- **strain gauges**: curvature -> carrier amplifier -> +-10 V -> 12-bit bipolar ADC counts, with a
+  full-scale curvature per channel.
+- **DAC**: 12-bit bipolar code -> +-10 V -> drive torque, +-10 V <-> +-11 N m.
+
+Pure functions and one frozen configuration; every encode has its decode.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from controller.config import SECTORS_PER_REV, rad_to_sectors, sectors_to_rad
+from controller.tables import TableReader, read_table
+
+LOWPASS_DISCRETISATIONS = ("foh", "zoh", "tustin", "none")
+
+
+@dataclass(frozen=True)
+class SignalConfig:
+    """The rig's signal chain (section 5), from the spec's ``[signals]`` table.
+
+    Attributes
+    ----------
+    counter_bits : int
+        Width of the encoder card's counter (24); it wraps modulo 2^bits.
+    counter_at_start : int
+        Counter value at alpha = 0 (arbitrary on a rig; lets tests put the wrap anywhere).
+    lowpass_rad_per_s : float
+        Cut-off of the drive's first-order low-pass on the position feedback (rad/s).
+    lowpass_discretisation : {"foh", "zoh", "tustin", "none"}
+        How that continuous filter is sampled at the loop's T ("none": no filter).
+    adc_bits : int
+        ADC resolution (12), bipolar two's-complement codes.
+    adc_full_scale_v : float
+        ADC input range +-V.
+    c1_full_scale_per_m, c3_full_scale_per_m : float
+        Curvature (1/m) that the strain amplifier maps to +full scale, per channel.
+    dac_bits : int
+        DAC resolution (12), bipolar codes.
+    dac_full_scale_v : float
+        DAC output range +-V.
+    dac_full_scale_nm : float
+        Drive torque (N m) at +full-scale voltage.
+    source : str
+        Where the table was read from.
+    """
+
+    counter_bits: int
+    counter_at_start: int
+    lowpass_rad_per_s: float
+    lowpass_discretisation: str
+    adc_bits: int
+    adc_full_scale_v: float
+    c1_full_scale_per_m: float
+    c3_full_scale_per_m: float
+    dac_bits: int
+    dac_full_scale_v: float
+    dac_full_scale_nm: float
+    source: str = "<memory>"
+
+    @property
+    def sector_deg(self) -> float:
+        """Encoder resolution (deg)."""
+        return 360.0 / SECTORS_PER_REV
+
+    def curvature_lsb_per_m(self, channel: int) -> float:
+        """ADC resolution in curvature (1/m per count) of channel 1 or 3."""
+        return self.full_scale_per_m(channel) / 2 ** (self.adc_bits - 1)
+
+    def full_scale_per_m(self, channel: int) -> float:
+        if channel == 1:
+            return self.c1_full_scale_per_m
+        if channel == 3:
+            return self.c3_full_scale_per_m
+        raise ValueError(f"the rig has strain gauges on links 1 and 3, got channel {channel}")
+
+    @property
+    def torque_lsb_nm(self) -> float:
+        """DAC resolution in torque (N m per code)."""
+        return self.dac_full_scale_nm / 2 ** (self.dac_bits - 1)
+
+
+SIGNAL_FIELDS = [f.name for f in fields(SignalConfig) if f.name != "source"]
+
+
+def load_signal_config(path: str | Path | None = None, *, fallback: bool = False
+                       ) -> SignalConfig:
+    """Read the ``[signals]`` table of ``path`` (default: the prototype spec).
+
+    Raises
+    ------
+    SpecError
+        Naming the field, e.g. ``signals.adc_bits``.
+    """
+    table, source = read_table("signals", path, fallback=fallback)
+    return signal_config_from_table(table, source)
+
+
+def signal_config_from_table(table: dict, source: str = "<memory>") -> SignalConfig:
+    """Build a checked :class:`SignalConfig` from a parsed ``[signals]`` table."""
+    r = TableReader(table, "signals", source)
+    r.only(SIGNAL_FIELDS)
+    bits = r.integer("counter_bits", minimum=16)
+    start = r.integer("counter_at_start", minimum=0)
+    if start >= 2**bits:
+        raise r.error("counter_at_start", f"expected < 2^{bits}, got {start}")
+    return SignalConfig(
+        counter_bits=bits,
+        counter_at_start=start,
+        lowpass_rad_per_s=r.number("lowpass_rad_per_s", positive=True),
+        lowpass_discretisation=r.choice("lowpass_discretisation", LOWPASS_DISCRETISATIONS),
+        adc_bits=r.integer("adc_bits", minimum=2),
+        adc_full_scale_v=r.number("adc_full_scale_v", positive=True),
+        c1_full_scale_per_m=r.number("c1_full_scale_per_m", positive=True),
+        c3_full_scale_per_m=r.number("c3_full_scale_per_m", positive=True),
+        dac_bits=r.integer("dac_bits", minimum=2),
+        dac_full_scale_v=r.number("dac_full_scale_v", positive=True),
+        dac_full_scale_nm=r.number("dac_full_scale_nm", positive=True),
+        source=source,
+    )
+
+
+# --- encoder -----------------------------------------------------------------------------------
+
+def encoder_sectors(alpha_rad: float) -> int:
+    """Whole encoder sectors of a crank angle (the angle rounded to the nearest sector)."""
+    return round(rad_to_sectors(alpha_rad))
+
+
+def encoder_count(sectors: int, cfg: SignalConfig) -> int:
+    """The wrapping counter's value (0 .. 2^bits - 1) for an unwrapped sector count."""
+    return (sectors + cfg.counter_at_start) % 2**cfg.counter_bits
+
+
+def unwrap_count(count: int, previous_sectors: int, cfg: SignalConfig) -> int:
+    """Unwrapped sectors from a counter value, taking the shortest way from the previous ones.
+
+    Correct while the crank moves less than half the counter's range (2^23 sectors = 512 rev)
+    between two samples.
+    """
+    span = 2**cfg.counter_bits
+    delta = (count - encoder_count(previous_sectors, cfg)) % span
+    if delta >= span // 2:
+        delta -= span
+    return previous_sectors + delta
+
+
+# --- drive low-pass ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LowpassCoefficients:
+    """y_k = a y_{k-1} + b0 x_k + b1 x_{k-1}: a first-order low-pass sampled at T."""
+
+    a: float
+    b0: float
+    b1: float
+
+
+def lowpass_coefficients(cutoff_rad_per_s: float, sampling_time_s: float, method: str
+                         ) -> LowpassCoefficients:
+    """Discretise 1 / (1 + s/w) at T.
+
+    ``"foh"``: ramp-invariant, exact for x linear between samples; ``"zoh"``: step-invariant,
+    exact for x held between samples (so it lags by about T/2 on a smooth x); ``"tustin"``:
+    bilinear; ``"none"``: y = x.  All have unit gain at DC.
+    """
+    if method == "none":
+        return LowpassCoefficients(0.0, 1.0, 0.0)
+    wt = cutoff_rad_per_s * sampling_time_s
+    a = math.exp(-wt)
+    if method == "foh":
+        g = (1.0 - a) / wt
+        return LowpassCoefficients(a, 1.0 - g, g - a)
+    if method == "zoh":
+        return LowpassCoefficients(a, 0.0, 1.0 - a)
+    if method == "tustin":
+        return LowpassCoefficients((2.0 - wt) / (2.0 + wt), wt / (2.0 + wt), wt / (2.0 + wt))
+    raise ValueError(f"method must be one of {LOWPASS_DISCRETISATIONS}, got {method!r}")
+
+
+def lowpass_step(c: LowpassCoefficients, y_prev: float, x_prev: float, x: float) -> float:
+    """One sample of the discretised low-pass."""
+    return c.a * y_prev + c.b0 * x + c.b1 * x_prev
+
+
+# --- ADC and DAC ---------------------------------------------------------------------------------
+
+def _to_code(value: float, full_scale: float, bits: int) -> int:
+    half = 2 ** (bits - 1)
+    code = round(value / full_scale * half)
+    return max(-half, min(half - 1, code))
+
+
+def volts_to_adc(volts: float, cfg: SignalConfig) -> int:
+    """12-bit bipolar ADC code of a voltage (clipped at the rails)."""
+    return _to_code(volts, cfg.adc_full_scale_v, cfg.adc_bits)
+
+
+def adc_to_volts(code: int, cfg: SignalConfig) -> float:
+    return code * cfg.adc_full_scale_v / 2 ** (cfg.adc_bits - 1)
+
+
+def curvature_to_adc(curvature_per_m: float, channel: int, cfg: SignalConfig) -> int:
+    """ADC code of a curvature (1/m) on strain-gauge channel 1 or 3."""
+    return volts_to_adc(curvature_per_m / cfg.full_scale_per_m(channel) * cfg.adc_full_scale_v,
+                        cfg)
+
+
+def adc_to_curvature(code: int, channel: int, cfg: SignalConfig) -> float:
+    """Curvature (1/m) of an ADC code on channel 1 or 3."""
+    return adc_to_volts(code, cfg) / cfg.adc_full_scale_v * cfg.full_scale_per_m(channel)
+
+
+def torque_to_dac(torque_nm: float, cfg: SignalConfig) -> int:
+    """DAC code commanding a torque (N m), +-10 V <-> +-11 N m, clipped at the rails."""
+    return _to_code(torque_nm / cfg.dac_full_scale_nm * cfg.dac_full_scale_v,
+                    cfg.dac_full_scale_v, cfg.dac_bits)
+
+
+def dac_to_volts(code: int, cfg: SignalConfig) -> float:
+    return code * cfg.dac_full_scale_v / 2 ** (cfg.dac_bits - 1)
+
+
+def volts_to_torque(volts: float, cfg: SignalConfig) -> float:
+    """Torque (N m) the drive delivers for an input voltage (constant ratio, section 6)."""
+    return volts / cfg.dac_full_scale_v * cfg.dac_full_scale_nm
+
+
+def dac_to_torque(code: int, cfg: SignalConfig) -> float:
+    """Torque (N m) that a DAC code makes the drive deliver."""
+    return volts_to_torque(dac_to_volts(code, cfg), cfg)
+
+
+# --- frames --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """One sample as the rig's cards read it: raw counter and ADC codes."""
+
+    encoder_count: int
+    adc_c1: int
+    adc_c3: int
+
+
+@dataclass(frozen=True)
+class DecodedSensors:
+    """A :class:`SensorFrame` in controller units: unwrapped sectors, rad, 1/m."""
+
+    sectors: int
+    alpha_rad: float
+    c1_per_m: float
+    c3_per_m: float
+
+
+def encode_sensors(drive_alpha_rad: float, c1_per_m: float, c3_per_m: float,
+                   cfg: SignalConfig) -> SensorFrame:
+    """The frame the cards read for the drive's (filtered) angle and the two curvatures."""
+    return SensorFrame(encoder_count(encoder_sectors(drive_alpha_rad), cfg),
+                       curvature_to_adc(c1_per_m, 1, cfg), curvature_to_adc(c3_per_m, 3, cfg))
+
+
+def decode_sensors(frame: SensorFrame, previous_sectors: int, cfg: SignalConfig
+                   ) -> DecodedSensors:
+    """Controller-side decoding: unwrap the counter, convert the ADC codes."""
+    sectors = unwrap_count(frame.encoder_count, previous_sectors, cfg)
+    return DecodedSensors(sectors, sectors_to_rad(sectors),
+                          adc_to_curvature(frame.adc_c1, 1, cfg),
+                          adc_to_curvature(frame.adc_c3, 3, cfg))
