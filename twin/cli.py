@@ -76,8 +76,19 @@ def _progress(message: str) -> None:
 
 
 def _emit_json(obj: dict) -> None:
-    json.dump(obj, sys.stdout, allow_nan=True)
+    """One strict JSON object on stdout (NaN and infinities become null)."""
+    json.dump(_strict(obj), sys.stdout, allow_nan=False)
     sys.stdout.write("\n")
+
+
+def _strict(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
 
 
 # --- twin modes -------------------------------------------------------------------------------
