@@ -1,0 +1,130 @@
+"""The shared loop's mechanics on a plant it knows only through the Plant protocol."""
+
+import math
+
+import pytest
+
+from controller.config import load_controller_config
+from controller.scheme import PaperController
+from hil.signals import dac_to_torque, load_signal_config, torque_to_dac
+from model_builder.errors import PlantStateError, SolverError
+from model_builder.kinematics import gravity_torque_nm
+from model_builder.plant import Measurement, Plant
+from model_builder.spec import load_spec
+from twin.loop import ControlLoop, StepReference, ticks_for
+
+SPEC = load_spec()
+SIGNALS = load_signal_config()
+T = 2e-3
+
+
+class RigidCrank:
+    """J alpha'' = torque - gravity_torque(alpha), gravity frozen over each interval (test plant).
+
+    Records every (torque, dt) it is given; fails on purpose at ``fail_at`` (a call count).
+    """
+
+    name = "rigid-crank"
+
+    def __init__(self, inertia_kgm2: float = 0.03, fail_at: int = -1) -> None:
+        self.inertia = inertia_kgm2
+        self.fail_at = fail_at
+        self.calls: list[tuple[float, float]] = []
+
+    @property
+    def holding_torque_nm(self) -> float:
+        return gravity_torque_nm(SPEC, 0.0)
+
+    def reset(self, alpha0_rad: float) -> Measurement:
+        self.t, self.alpha, self.omega = 0.0, alpha0_rad, 0.0
+        self.calls.clear()
+        return self._measure()
+
+    def advance(self, torque_nm: float, dt_s: float) -> Measurement:
+        if len(self.calls) == self.fail_at:
+            raise SolverError("test failure")
+        self.calls.append((torque_nm, dt_s))
+        acc = (torque_nm - gravity_torque_nm(SPEC, self.alpha)) / self.inertia
+        self.alpha += self.omega * dt_s + 0.5 * acc * dt_s**2
+        self.omega += acc * dt_s
+        self.t += dt_s
+        return self._measure()
+
+    def _measure(self) -> Measurement:
+        return Measurement(self.t, self.alpha, 0.01, 0.0, -0.005)
+
+
+def make_loop(plant, **kw) -> ControlLoop:
+    ctl = PaperController(load_controller_config(), SPEC)
+    ref = StepReference(0.0, math.radians(45.0), 0.1)
+    return ControlLoop(plant, ctl, SIGNALS, ref, **kw)
+
+
+def test_fake_plant_is_a_plant():
+    assert isinstance(RigidCrank(), Plant)
+
+
+def test_ticks_for_covers_both_ends():
+    assert ticks_for(1.5, T) == 751
+    assert ticks_for(0.1, T) == 51
+
+
+def test_step_reference_switches_at_its_instant():
+    ref = StepReference(0.0, 1.0, 0.1)
+    assert ref(49 * T) == 0.0 and ref(50 * T) == 1.0
+
+
+def test_records_every_tick_and_holds_the_delivered_torque():
+    plant = RigidCrank()
+    loop = make_loop(plant)
+    loop.reset(0.0)
+    records = loop.run(80)
+    assert [r.k for r in records] == list(range(80))
+    assert [r.t_s for r in records] == pytest.approx([k * T for k in range(80)])
+    assert [r.reference_rad for r in records[49:51]] == [0.0, math.radians(45.0)]
+    for r, (torque, dt) in zip(records, plant.calls):
+        assert dt == T
+        assert r.torque_nm == torque == dac_to_torque(r.dac_code, SIGNALS)
+        assert r.dac_code == torque_to_dac(r.terms.total_nm, SIGNALS)
+        assert r.plant.t_s == pytest.approx(r.t_s)
+    assert records[0].terms.total_nm == pytest.approx(gravity_torque_nm(SPEC, 0.0))
+    assert records[50].terms.error_sectors == 2048.0
+
+
+def test_twins_get_the_same_torque_and_are_recorded():
+    plant, twin = RigidCrank(), RigidCrank(inertia_kgm2=0.05)
+    loop = make_loop(plant, twins=[twin])
+    loop.reset(0.0)
+    records = loop.run(100)
+    assert plant.calls == twin.calls
+    late = records[-1]
+    assert late.twins[0].alpha_rad < late.plant.alpha_rad      # the heavier twin lags
+    assert "twin0_alpha_rad" in late.as_row()
+
+
+def test_sink_sees_each_record_before_the_plant_advances():
+    plant = RigidCrank(fail_at=60)
+    seen = []
+    loop = make_loop(plant, sink=lambda r: seen.append((r.k, len(plant.calls))))
+    loop.reset(0.0)
+    with pytest.raises(SolverError):
+        loop.run(100)
+    assert seen == [(k, k) for k in range(61)]          # tick 60 logged, then its plant failed
+    assert loop.status == "failed" and "tick 60" in loop.message
+    with pytest.raises(PlantStateError, match="failed"):
+        loop.tick()
+
+
+def test_tick_before_reset_is_refused():
+    with pytest.raises(PlantStateError, match="reset"):
+        make_loop(RigidCrank()).tick()
+
+
+def test_closed_loop_on_a_rigid_crank_reaches_the_reference():
+    """Gravity exactly compensated, so P + D + I alone settle the crank on 45 deg."""
+    loop = make_loop(RigidCrank())
+    loop.reset(0.0)
+    records = loop.run(ticks_for(1.5, T))
+    assert abs(records[-1].sensed.sectors - 2048) <= 20        # 0.44 deg
+    row = records[-1].as_row()
+    assert row["alpha_rad"] == pytest.approx(math.radians(45.0), abs=math.radians(0.5))
