@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_modes(sub)
     _add_simulate(sub)
+    _add_step(sub)
     return parser
 
 
@@ -192,4 +193,64 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     else:
         print(f"t_end {m.t_s:.4f} s  alpha_end {math.degrees(m.alpha_rad):.4f} deg  "
               f"wall {wall:.3f} s ({m.t_s / wall:.1f}x real time)  steps {report['steps']}")
+    return 0
+
+
+# --- twin step --------------------------------------------------------------------------------
+
+def _add_step(sub) -> None:
+    p = sub.add_parser("step", help="the paper's closed-loop step experiment (Table 4, Figs. 5-8)")
+    _common(p)
+    p.add_argument("--no-vibration-control", action="store_true",
+                   help="Kc1 = Kc3 = 0 (the paper's comparison case)")
+    p.add_argument("--controller", type=Path, default=None,
+                   help="TOML with a [controller] table (default: the spec's, else the "
+                        "prototype's)")
+    p.set_defaults(func=_cmd_step)
+
+
+def _cmd_step(args: argparse.Namespace) -> int:
+    from controller.config import load_controller_config
+    from hil.signals import load_signal_config
+    from validation.paper import TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL
+    from validation.step import run_step, write_csv
+    from validation.step_figures import step_figures
+
+    spec = _load(args)
+    gains = load_controller_config(args.controller or args.spec, fallback=args.controller is None)
+    signals = load_signal_config(args.spec, fallback=True)
+    vib = not args.no_vibration_control
+    _progress(f"{args.model}: +45 deg step at 0.1 s, {'with' if vib else 'without'} vibration "
+              f"control (gains from {gains.source})")
+    run = run_step(spec, gains, signals, engine=args.model, mesh=args.mesh,
+                   vibration_control=vib)
+    if args.out is not None:
+        _progress(f"{args.model}: the {'without' if vib else 'with'} case for the overlays")
+        other = run_step(spec, gains, signals, engine=args.model, mesh=args.mesh,
+                         vibration_control=not vib)
+        args.out.mkdir(parents=True, exist_ok=True)
+        for r in (run, other):
+            name = "with" if r.vibration_control else "without"
+            _progress(f"wrote {write_csv(r, args.out / f'step_{name}_vibration_control.csv')}")
+        for path in step_figures([run, other] if vib else [other, run], args.out):
+            _progress(f"wrote {path}")
+    if args.json:
+        _emit_json(run.summary())
+        return 0
+    f, num, exp = run.features, TABLE4_NUMERICAL, TABLE4_EXPERIMENTAL
+    rows = [("overshoot (deg)", f.overshoot_deg, num.overshoot_deg, exp.overshoot_deg),
+            ("overshoot (%)", f.overshoot_pct, num.overshoot_pct, exp.overshoot_pct),
+            ("settling +-5 % (s)", f.settling_time_s, num.settling_time_s, exp.settling_time_s),
+            ("rise 10-90 % (s)", f.rise_time_s, num.rise_time_s, exp.rise_time_s),
+            ("response 50 % (s)", f.response_time_s, num.response_time_s, exp.response_time_s),
+            ("peak torque (N m)", f.peak_torque_nm, math.nan, math.nan),
+            ("C1 decay to 10 % (s)", f.c1_decay_s, math.nan, math.nan),
+            ("C3 decay to 10 % (s)", f.c3_decay_s, math.nan, math.nan)]
+    print(f"step response, {run.engine}, {'with' if vib else 'without'} vibration control "
+          f"(times from the step at 0.1 s)")
+    print(f"{'feature':<22}{'this run':>10}{'Table 4 num':>13}{'Table 4 exp':>13}")
+    for name, value, paper_num, paper_exp in rows:
+        print(f"{name:<22}{value:>10.4g}" + "".join(
+            f"{v:>13.4g}" if math.isfinite(v) else f"{'-':>13}" for v in (paper_num, paper_exp)))
+    print(f"wall time {run.wall_time_s:.3f} s for 1.5 s simulated")
     return 0
