@@ -17,6 +17,7 @@ from controller.tables import TableReader, read_table
 SECTORS_PER_REV = 2**14
 INTEGRAL_READINGS = ("eq29", "per_sample")
 DERIVATIVE_DISCRETISATIONS = ("tustin", "backward_euler")
+DERIVATIVE_LIMITS = ("output", "state")
 
 
 def rad_to_sectors(angle_rad: float) -> float:
@@ -66,6 +67,9 @@ class ControllerConfig:
         ``"eq29"`` (M_i = Ki T sum e, the literal eq. (29)) or ``"per_sample"`` (M_i = Ki sum e).
     derivative_discretisation : str
         ``"tustin"`` or ``"backward_euler"``, for D(s) of eq. (24).
+    derivative_limit : str
+        Where S1 acts: ``"output"`` (the filter stays linear, its output is clipped) or
+        ``"state"`` (the clipped value is also the filter's memory).
     source : str
         Where the table was read from.
     """
@@ -86,6 +90,7 @@ class ControllerConfig:
     torque_limit_nm: float
     integral_reading: str
     derivative_discretisation: str
+    derivative_limit: str
     source: str = "<memory>"
 
     def without_vibration_control(self) -> ControllerConfig:
@@ -139,5 +144,6 @@ def controller_config_from_table(table: dict, source: str = "<memory>") -> Contr
         integral_reading=r.choice("integral_reading", INTEGRAL_READINGS),
         derivative_discretisation=r.choice("derivative_discretisation",
                                            DERIVATIVE_DISCRETISATIONS),
+        derivative_limit=r.choice("derivative_limit", DERIVATIVE_LIMITS),
         source=source,
     )

@@ -9,7 +9,7 @@ from __future__ import annotations
 from model_builder.kinematics import gravity_torque_nm
 from model_builder.spec import LinkageSpec
 
-from controller.config import DERIVATIVE_DISCRETISATIONS, INTEGRAL_READINGS
+from controller.config import DERIVATIVE_DISCRETISATIONS, DERIVATIVE_LIMITS, INTEGRAL_READINGS
 
 
 def clip(x: float, limit: float) -> float:
@@ -44,7 +44,9 @@ class DerivativeFilter:
 
         y_k = (Tc y_{k-1} + e_k - e_{k-1}) / (T + Tc).
 
-    The limit acts on the output only (the filter stays linear; eq. (26) bounds the signal).
+    With ``limit="output"`` the bound acts on the output only and the filter stays linear
+    (eq. (26) bounds the signal); with ``limit="state"`` the clipped value is also what the next
+    sample remembers as y_{k-1}.
 
     Parameters
     ----------
@@ -53,19 +55,23 @@ class DerivativeFilter:
     s1_sectors_per_s : float
         The bound S1 on the output (sectors/s).
     method : {"tustin", "backward_euler"}
+    limit : {"output", "state"}
     """
 
     def __init__(self, tc_s: float, sampling_time_s: float, s1_sectors_per_s: float,
-                 method: str = "tustin") -> None:
+                 method: str = "tustin", limit: str = "output") -> None:
         if method not in DERIVATIVE_DISCRETISATIONS:
             raise ValueError(f"method must be one of {DERIVATIVE_DISCRETISATIONS}, got {method!r}")
+        if limit not in DERIVATIVE_LIMITS:
+            raise ValueError(f"limit must be one of {DERIVATIVE_LIMITS}, got {limit!r}")
         T, tc = sampling_time_s, tc_s
         if method == "tustin":
             self._b, self._a = 2.0 / (T + 2.0 * tc), (2.0 * tc - T) / (T + 2.0 * tc)
         else:
             self._b, self._a = 1.0 / (T + tc), tc / (T + tc)
-        self.limit = s1_sectors_per_s
+        self.bound = s1_sectors_per_s
         self.method = method
+        self.limit = limit
         self.reset(0.0)
 
     def reset(self, error_sectors: float) -> None:
@@ -75,9 +81,11 @@ class DerivativeFilter:
 
     def step(self, error_sectors: float) -> tuple[float, float]:
         """One sample: (unlimited, limited) filtered error rate in sectors/s."""
-        self._y = self._b * (error_sectors - self._e) + self._a * self._y
+        y = self._b * (error_sectors - self._e) + self._a * self._y
+        limited = clip(y, self.bound)
+        self._y = limited if self.limit == "state" else y
         self._e = error_sectors
-        return self._y, clip(self._y, self.limit)
+        return y, limited
 
 
 class SaturatedIntegral:

@@ -73,7 +73,7 @@ class PaperController:
         self.spec = spec
         c = config
         self.derivative = DerivativeFilter(c.tc_s, c.sampling_time_s, c.s1_sectors_per_s,
-                                           c.derivative_discretisation)
+                                           c.derivative_discretisation, c.derivative_limit)
         self.integral = SaturatedIntegral(c.ki_nm_per_sector_s, c.sampling_time_s, c.s2_sectors,
                                           c.s3_sectors, c.integral_reading)
         self.detrend_c1 = MovingAverageDetrender(c.n_detrend_samples)

@@ -84,6 +84,16 @@ def test_derivative_saturation_limits_output_not_state():
     assert d.step(-2048.0)[1] == -S1
 
 
+def test_derivative_saturation_of_the_state():
+    """limit="state": the clipped 12e3 is remembered, so the next sample is a * 12e3."""
+    d = DerivativeFilter(TC, T, S1, "tustin", "state")
+    a = (2 * TC - T) / (T + 2 * TC)
+    out = [d.step(2048.0) for _ in range(3)]
+    assert out[0][1] == S1
+    assert out[1] == pytest.approx((a * S1, a * S1))
+    assert out[2] == pytest.approx((a * a * S1, a * a * S1))
+
+
 def test_integral_input_and_output_saturation():
     i = SaturatedIntegral(1.5e-2, T, 5, 150, "eq29")
     sums = []

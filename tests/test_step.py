@@ -172,3 +172,15 @@ def test_exudyn_step_matches_erls(with_vc):
     assert x.settling_time_s == pytest.approx(e.settling_time_s, rel=0.10)
     assert x.rise_time_s == pytest.approx(e.rise_time_s, rel=0.10)
     assert x.response_time_s == pytest.approx(e.response_time_s, rel=0.10)
+
+
+def test_ramp_invariant_lowpass_matches_the_finely_sampled_drive_filter(with_vc):
+    """The drive filters continuously; the loop sees alpha every T.  Run the filter on the plant
+    read 8x per tick as the reference: the ramp-invariant discretisation at T reproduces its
+    overshoot to 0.02 deg, the step-invariant one is off by > 5x that."""
+    from validation.step_variants import run_variants
+    results = {r.variant.name: r.with_vc for r in run_variants(
+        SPEC, GAINS, SIGNALS, ["lowpass sampled at T/8", "lowpass zoh"])}
+    fine = results["lowpass sampled at T/8"].overshoot_deg
+    assert abs(with_vc.features.overshoot_deg - fine) < 0.02
+    assert abs(results["lowpass zoh"].overshoot_deg - fine) > 0.1

@@ -16,6 +16,7 @@ import numpy as np
 
 from controller.config import ControllerConfig
 from controller.scheme import PaperController
+from hil.sensors import Sensors
 from hil.signals import SignalConfig
 from model_builder.engines import make_plant
 from model_builder.plant import Plant
@@ -65,7 +66,8 @@ def step_reference() -> StepReference:
 
 def run_step(spec: LinkageSpec, controller_config: ControllerConfig, signals: SignalConfig, *,
              engine: str = "erls", mesh: tuple[int, int, int] | None = None,
-             vibration_control: bool = True, plant: Plant | None = None) -> StepRun:
+             vibration_control: bool = True, plant: Plant | None = None,
+             sensors: Sensors | None = None) -> StepRun:
     """Run the step experiment on a fresh plant of ``engine`` (or on ``plant``).
 
     Parameters
@@ -78,11 +80,13 @@ def run_step(spec: LinkageSpec, controller_config: ControllerConfig, signals: Si
         The sensor and actuator chain.
     engine, mesh
         Which plant :func:`~model_builder.engines.make_plant` builds, when ``plant`` is None.
+    sensors : Sensors, optional
+        The frames' source; default: the simulated signal chain on the plant.
     """
     cfg = controller_config if vibration_control else controller_config.without_vibration_control()
     plant = plant if plant is not None else make_plant(engine, spec, mesh)
     reference = step_reference()
-    loop = ControlLoop(plant, PaperController(cfg, spec), signals, reference)
+    loop = ControlLoop(plant, PaperController(cfg, spec), signals, reference, sensors=sensors)
     loop.reset(reference.initial_rad)
     n_ticks = ticks_for(STEP_DURATION_S, cfg.sampling_time_s)
     t0 = time.perf_counter()
