@@ -63,3 +63,14 @@ def test_modes_json_at_45_degrees_locked(capsys):
     report = run_json(capsys, ["modes", "--alpha", "45", "--crank", "locked", "--json"])
     assert report["alpha_deg"] == pytest.approx(45.0) and report["crank"] == "locked"
     assert report["rigid_rate_1_per_s"] is None      # strict JSON: no NaN
+
+
+def test_main_job_response_frequencies_agree_with_the_modes(capsys, tmp_path):
+    # Small rocking about the rest position: the elastic frequencies seen in the response are the
+    # linearised modes (up to the integrator's period error, 0.11 % at 0.25 ms steps).
+    summary = run_json(capsys, ["run", "--json", "--out", str(tmp_path)])
+    links = summary["modes"]["free"]["links"]
+    for link, f in summary["open_loop"]["response_frequencies_hz"].items():
+        assert f == pytest.approx(links[link], rel=5e-3)
+    assert max(abs(a) for a in summary["open_loop"]["alpha_range_deg"]) < 5
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "step" / "fig5_alpha.png").exists()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import sys
 import time
@@ -22,6 +21,7 @@ from model_builder.engines import ENGINES, compute_modes, make_plant
 from model_builder.errors import SpecError, TwinError
 from model_builder.modal import CRANK_CASES
 from model_builder.spec import LinkageSpec, load_spec
+from validation.jsonio import dumps
 
 TICK_S = 2e-3
 
@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="twin", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
     _add_modes(sub)
     _add_simulate(sub)
     _add_step(sub)
@@ -78,18 +79,28 @@ def _progress(message: str) -> None:
 
 def _emit_json(obj: dict) -> None:
     """One strict JSON object on stdout (NaN and infinities become null)."""
-    json.dump(_strict(obj), sys.stdout, allow_nan=False)
-    sys.stdout.write("\n")
+    sys.stdout.write(dumps(obj) + "\n")
 
 
-def _strict(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_strict(v) for v in value]
-    return value
+# --- twin run ---------------------------------------------------------------------------------
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="the main job: modes, open loop, the paper's step experiment")
+    _common(p, model=False)
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from validation.main_job import format_summary, run_main_job
+
+    out = args.out or Path("runs/latest")
+    summary = run_main_job(_load(args), out, _progress)
+    _progress(f"wrote {out}/summary.json, {out}/open_loop.csv, {out}/step/")
+    if args.json:
+        _emit_json(summary)
+    else:
+        print(format_summary(summary))
+    return 0
 
 
 # --- twin modes -------------------------------------------------------------------------------
