@@ -1,0 +1,223 @@
+"""The Exudyn engine: linearised modes (:func:`exudyn_modes`) and :class:`ExudynPlant`.
+
+Both start from the static equilibrium of :mod:`model_builder.exudyn_system` with the crank
+held at the measured angle alpha, exactly as the ERLS engine does, so that the two engines are
+compared on the same footing (:mod:`validation.compare`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import exudyn as exu
+import numpy as np
+
+from model_builder.errors import PlantStateError, SolverError
+from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, linearize,
+                                         node_coordinates, quiet, read_sensors, release_crank,
+                                         simulation_settings, solve_static)
+from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
+from model_builder.plant import Measurement
+from model_builder.spec import LinkageSpec
+
+DEFAULT_STEP_S = 1.25e-4
+DEFAULT_RHO_INF = 0.9
+DEFAULT_NEWTON_TOLERANCE = 1e-6
+
+# Three-point Gauss rule on [0, 1]: exact for the squared strains of a cubic element.
+_GAUSS_XI = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+_GAUSS_W = 0.5 * np.array([5.0, 8.0, 5.0]) / 9.0
+
+
+def exudyn_modes(spec: LinkageSpec, alpha_rad: float, crank: str = "free",
+                 mesh: tuple[int, int, int] | None = None) -> ModalResult:
+    """Linearised modes of the Exudyn model about its static equilibrium at ``alpha_rad``.
+
+    ``crank="free"``: the motor torque stays at its holding value (one rigid saddle mode,
+    reported as a rate); ``"locked"``: the rotation of hub A is held.  Mode shapes are sorted
+    into links by the strain energy of each link (:func:`link_strain_shares`).
+    """
+    if crank not in CRANK_CASES:
+        raise ValueError(f"crank must be one of {CRANK_CASES}, got {crank!r}")
+    lk = build_exudyn(spec, mesh, alpha_rad)
+    torque = solve_static(lk)
+    if crank == "free":
+        release_crank(lk, torque)
+    mass, _, stiffness, basis = linearize(lk.mbs)
+    freqs, shapes, rate = solve_modes(mass, stiffness)
+    shares = link_strain_shares(lk, basis @ shapes)
+    return ModalResult("exudyn", float(alpha_rad), crank, freqs, shares, rate)
+
+
+def link_strain_shares(lk: ExudynLinkage, shapes: np.ndarray) -> np.ndarray:
+    """Share of each link in the linear strain energy of each mode (columns of ``shapes``).
+
+    For a straight reference link with unit tangent t the linearised strains of an ANCF cable
+    are the axial strain t . r' and the curvature t x r''; the energy of each element is
+    1/2 int (EA eps^2 + EJ kappa^2) dx on cubic Hermite interpolation of the nodal
+    ``[r, r']``.  Rigid motions of a link carry no energy.
+
+    Returns
+    -------
+    ndarray, shape (n_modes, 3)
+    """
+    xi = _GAUSS_XI
+    # d/dx and d2/dx2 of the Hermite functions of [r0, r0', r1, r1'] (le = 1; scaled below).
+    d1 = np.stack([6 * xi ** 2 - 6 * xi, 1 - 4 * xi + 3 * xi ** 2,
+                   6 * xi - 6 * xi ** 2, 3 * xi ** 2 - 2 * xi], axis=1)
+    d2 = np.stack([12 * xi - 6, 6 * xi - 4, 6 - 12 * xi, 6 * xi - 2], axis=1)
+    energy = np.zeros((shapes.shape[1], 3))
+    for m in range(shapes.shape[1]):
+        for j, coords in enumerate(node_coordinates(lk, shapes[:, m])):
+            link = lk.spec.links[j]
+            le = lk.element_length_m[j]
+            t = lk.tangents[j]
+            for e in range(coords.shape[0] - 1):
+                nodal = np.array([coords[e, :2], coords[e, 2:], coords[e + 1, :2],
+                                  coords[e + 1, 2:]])
+                scale = np.array([1.0 / le, 1.0, 1.0 / le, 1.0])
+                dr = (d1 * scale) @ nodal
+                ddr = (d2 * scale / le) @ nodal
+                eps = dr @ t
+                kappa = t[0] * ddr[:, 1] - t[1] * ddr[:, 0]
+                energy[m, j] += 0.5 * le * _GAUSS_W @ (link.axial_stiffness_n * eps ** 2
+                                                       + link.flexural_stiffness_nm2 * kappa ** 2)
+    return energy / energy.sum(axis=1, keepdims=True)
+
+
+class ExudynPlant:
+    """The Exudyn model of a :class:`LinkageSpec` as a :class:`~model_builder.plant.Plant`.
+
+    One generalized-alpha solver (``MainSolverImplicitSecondOrder``) is initialised at each
+    reset and then advanced tick by tick (``SolveSteps`` up to the end of each interval), so a
+    run is one continuous integration whatever the tick length.
+
+    Parameters
+    ----------
+    spec : LinkageSpec
+    mesh : tuple of int, optional
+        ANCF elements per link; default ``spec.exudyn_mesh``.
+    max_step_s : float
+        Integration step (s); an interval that is not a multiple of it ends with a shorter step.
+    rho_inf : float
+        Spectral radius of the generalized-alpha method at infinite frequency.
+    newton_tolerance : float
+        Relative tolerance of Exudyn's (modified) Newton iteration.
+
+    Attributes
+    ----------
+    status : str
+        ``"unset"`` before the first reset, ``"running"``, or ``"failed"`` (see ``message``).
+    n_steps : int
+        Integration steps since the last reset.
+    linkage : ExudynLinkage or None
+        The Exudyn system of the current run.
+    """
+
+    name = "exudyn"
+
+    def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
+                 max_step_s: float = DEFAULT_STEP_S, rho_inf: float = DEFAULT_RHO_INF,
+                 newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE) -> None:
+        if not max_step_s > 0.0:
+            raise ValueError(f"max_step_s must be positive, got {max_step_s}")
+        if not 0.0 <= rho_inf <= 1.0:
+            raise ValueError(f"rho_inf must be in [0, 1], got {rho_inf}")
+        self.spec = spec
+        self.mesh = tuple(mesh) if mesh is not None else spec.exudyn_mesh
+        self.max_step_s = float(max_step_s)
+        self.rho_inf = float(rho_inf)
+        self.newton_tolerance = float(newton_tolerance)
+        self.status = "unset"
+        self.message = ""
+        self.t_s = 0.0
+        self.n_steps = 0
+        self.linkage: ExudynLinkage | None = None
+        self._holding = math.nan
+        self._solver: exu.MainSolverImplicitSecondOrder | None = None
+        self._settings = self._dynamic_settings()
+
+    @property
+    def holding_torque_nm(self) -> float:
+        """Motor torque (N m) holding the equilibrium of the last reset."""
+        return self._holding
+
+    def _dynamic_settings(self) -> exu.SimulationSettings:
+        settings = simulation_settings()
+        ti = settings.timeIntegration
+        ti.startTime = 0.0
+        ti.endTime = self.max_step_s
+        ti.numberOfSteps = 1
+        # A failed Newton step is retried with a smaller step; the step size itself is constant.
+        # (With adaptiveStep off, consecutive SolveSteps calls do not continue the integration
+        # correctly in Exudyn 1.13.6.)
+        ti.adaptiveStep = True
+        ti.generalizedAlpha.spectralRadius = self.rho_inf
+        ti.generalizedAlpha.computeInitialAccelerations = True
+        ti.newton.useModifiedNewton = True
+        ti.newton.relativeTolerance = self.newton_tolerance
+        return settings
+
+    def reset(self, alpha0_rad: float) -> Measurement:
+        """Static equilibrium at measured crank angle ``alpha0_rad``, at rest, t = 0.
+
+        A fresh Exudyn system is built in the rigid pose at ``alpha0_rad``, brought to static
+        equilibrium with the crank locked, released under the holding torque, and a new solver
+        is initialised from there.
+
+        Raises
+        ------
+        SolverError
+            If the static equilibrium does not converge.
+        """
+        self.status, self.message = "unset", ""
+        lk = build_exudyn(self.spec, self.mesh, alpha0_rad)
+        self._holding = solve_static(lk)
+        release_crank(lk, self._holding)
+        solver = exu.MainSolverImplicitSecondOrder()
+        with quiet():
+            solver.InitializeSolver(lk.mbs, self._settings)
+        self.linkage, self._solver = lk, solver
+        self.t_s = 0.0
+        self.n_steps = 0
+        self.status = "running"
+        return self.measure()
+
+    def advance(self, torque_nm: float, dt_s: float) -> Measurement:
+        """Hold ``torque_nm`` for ``dt_s`` (zero-order hold) and return the measurement.
+
+        Raises
+        ------
+        PlantStateError
+            If the plant was not reset or has failed.
+        SolverError
+            If Exudyn's Newton iteration fails even on reduced steps (the plant is then
+            ``failed``).
+        """
+        if self.status != "running":
+            raise PlantStateError(f"Exudyn plant is {self.status}: "
+                                  f"{self.message or 'reset first'}")
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, got {dt_s}")
+        if not math.isfinite(torque_nm):
+            raise ValueError(f"torque_nm must be finite, got {torque_nm}")
+        lk, solver = self.linkage, self._solver
+        lk.mbs.SetLoadParameter(lk.torque_load, "loadVector", [0.0, 0.0, float(torque_nm)])
+        solver.it.endTime = self.t_s + dt_s
+        with quiet():
+            ok = solver.SolveSteps(lk.mbs, self._settings)
+        self.n_steps += int(solver.it.currentStepIndex) - 1
+        if not ok:
+            self.status = "failed"
+            self.message = (f"Exudyn's Newton iteration failed in the interval ending at "
+                            f"t = {self.t_s + dt_s:.6f} s")
+            raise SolverError(self.message)
+        self.t_s = float(lk.mbs.systemData.GetTime())
+        return self.measure()
+
+    def measure(self) -> Measurement:
+        """The sensors' view of the current state."""
+        if self.linkage is None:
+            raise PlantStateError("Exudyn plant is unset: reset first")
+        alpha, c, points = read_sensors(self.linkage)
+        return Measurement(self.t_s, alpha, float(c[0]), float(c[1]), float(c[2]), points)
