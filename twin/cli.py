@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_modes(sub)
     _add_simulate(sub)
     _add_step(sub)
+    _add_validate(sub)
     return parser
 
 
@@ -264,4 +265,29 @@ def _cmd_step(args: argparse.Namespace) -> int:
         print(f"{name:<22}{value:>10.4g}" + "".join(
             f"{v:>13.4g}" if math.isfinite(v) else f"{'-':>13}" for v in (paper_num, paper_exp)))
     print(f"wall time {run.wall_time_s:.3f} s for 1.5 s simulated")
+    return 0
+
+
+# --- twin validate ----------------------------------------------------------------------------
+
+def _add_validate(sub) -> None:
+    p = sub.add_parser("validate", help="ERLS vs Exudyn: modes, Table 2, open loop, convergence")
+    _common(p, model=False)
+    p.add_argument("--quick", action="store_true",
+                   help="coarse meshes and steps (seconds; for the test suite)")
+    p.set_defaults(func=_cmd_validate)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from validation.compare import validate
+    from validation.report import text_tables, write_report
+
+    v = validate(_load(args), quick=args.quick, progress=_progress)
+    if args.out is not None:
+        for path in write_report(v, args.out):
+            _progress(f"wrote {path}")
+    if args.json:
+        _emit_json(v.summary_json())
+    else:
+        print(text_tables(v))
     return 0
