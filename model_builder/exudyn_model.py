@@ -12,8 +12,8 @@ import math
 import exudyn as exu
 import numpy as np
 
-from model_builder.errors import PlantStateError, SolverError
-from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, linearize,
+from model_builder.errors import PlantStateError, SolverError, SpecError
+from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, check_mesh, linearize,
                                          node_coordinates, quiet, read_sensors, release_crank,
                                          simulation_settings, solve_static)
 from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
@@ -38,7 +38,7 @@ def exudyn_modes(spec: LinkageSpec, alpha_rad: float, crank: str = "free",
     into links by the strain energy of each link (:func:`link_strain_shares`).
     """
     if crank not in CRANK_CASES:
-        raise ValueError(f"crank must be one of {CRANK_CASES}, got {crank!r}")
+        raise SpecError("crank", f"expected one of {CRANK_CASES}, got {crank!r}")
     lk = build_exudyn(spec, mesh, alpha_rad)
     torque = solve_static(lk)
     if crank == "free":
@@ -120,11 +120,11 @@ class ExudynPlant:
                  max_step_s: float = DEFAULT_STEP_S, rho_inf: float = DEFAULT_RHO_INF,
                  newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE) -> None:
         if not max_step_s > 0.0:
-            raise ValueError(f"max_step_s must be positive, got {max_step_s}")
+            raise SpecError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
         if not 0.0 <= rho_inf <= 1.0:
-            raise ValueError(f"rho_inf must be in [0, 1], got {rho_inf}")
+            raise SpecError("rho_inf", f"expected a spectral radius in [0, 1], got {rho_inf!r}")
         self.spec = spec
-        self.mesh = tuple(mesh) if mesh is not None else spec.exudyn_mesh
+        self.mesh = check_mesh(mesh if mesh is not None else spec.exudyn_mesh)
         self.max_step_s = float(max_step_s)
         self.rho_inf = float(rho_inf)
         self.newton_tolerance = float(newton_tolerance)
@@ -190,6 +190,8 @@ class ExudynPlant:
         ------
         PlantStateError
             If the plant was not reset or has failed.
+        SpecError
+            If ``dt_s`` is not positive or ``torque_nm`` not finite.
         SolverError
             If Exudyn's Newton iteration fails even on reduced steps (the plant is then
             ``failed``).
@@ -198,9 +200,9 @@ class ExudynPlant:
             raise PlantStateError(f"Exudyn plant is {self.status}: "
                                   f"{self.message or 'reset first'}")
         if not dt_s > 0.0:
-            raise ValueError(f"dt_s must be positive, got {dt_s}")
+            raise SpecError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
         if not math.isfinite(torque_nm):
-            raise ValueError(f"torque_nm must be finite, got {torque_nm}")
+            raise SpecError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
         lk, solver = self.linkage, self._solver
         lk.mbs.SetLoadParameter(lk.torque_load, "loadVector", [0.0, 0.0, float(torque_nm)])
         solver.it.endTime = self.t_s + dt_s

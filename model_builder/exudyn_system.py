@@ -43,7 +43,7 @@ import exudyn.itemInterface as eii
 import numpy as np
 import scipy.linalg
 
-from model_builder.errors import SolverError
+from model_builder.errors import SolverError, SpecError
 from model_builder.kinematics import pose
 from model_builder.spec import LinkageSpec, LinkSpec
 
@@ -137,12 +137,12 @@ def build_exudyn(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
 
     Raises
     ------
+    SpecError
+        If ``mesh`` is not three element counts >= 1.
     AssemblyError
         If the rigid linkage cannot close at ``alpha_rad``.
     """
-    mesh = tuple(int(n) for n in (mesh if mesh is not None else spec.exudyn_mesh))
-    if len(mesh) != 3 or min(mesh) < 1:
-        raise ValueError(f"mesh: expected three element counts >= 1, got {mesh!r}")
+    mesh = check_mesh(mesh if mesh is not None else spec.exudyn_mesh)
     p = pose(spec.geometry, alpha_rad)
     sc = exu.SystemContainer()
     mbs = sc.AddSystem()
@@ -175,6 +175,17 @@ def build_exudyn(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
     return ExudynLinkage(spec, mesh, float(alpha_rad), sc, mbs, tuple(link_nodes),
                          tuple(link_elements), tuple(lengths), tuple(tangents), hub_a, lock,
                          torque_load, gauges)
+
+
+def check_mesh(mesh) -> tuple[int, int, int]:
+    """``mesh`` as three element counts >= 1 (crank, coupler, follower), else SpecError."""
+    try:
+        counts = tuple(int(n) for n in mesh)
+    except (TypeError, ValueError):
+        counts = ()
+    if len(counts) != 3 or min(counts) < 1 or tuple(mesh) != counts:
+        raise SpecError("mesh", f"expected three element counts >= 1, got {mesh!r}")
+    return counts
 
 
 def add_link(mbs: exu.MainSystem, link: LinkSpec, start: np.ndarray, end: np.ndarray,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from model_builder.erls_plant import ErlsPlant
-from model_builder.errors import PlantStateError
+from model_builder.errors import PlantStateError, SpecError
 from model_builder.exudyn_model import DEFAULT_STEP_S, ExudynPlant, exudyn_modes
 from model_builder.exudyn_system import (add_hub, add_link, build_exudyn, linearize, quiet,
                                          read_sensors, simulation_settings, solve_static)
@@ -184,8 +184,11 @@ def test_plant_protocol_counters_and_state_errors():
     assert plant.n_steps == round(2e-3 / DEFAULT_STEP_S)
     m = plant.advance(plant.holding_torque_nm, 0.3e-3)     # not a multiple of the step
     assert m.t_s == pytest.approx(2.3e-3)
-    with pytest.raises(ValueError, match="dt_s"):
+    with pytest.raises(SpecError, match="dt_s"):
         plant.advance(0.0, 0.0)
+    for mesh in ((0, 3, 3), (2, 3), (2.5, 3, 3)):
+        with pytest.raises(SpecError, match="mesh"):
+            ExudynPlant(SPEC, mesh)
     plant.reset(0.0)
     assert plant.t_s == 0.0 and plant.n_steps == 0
 

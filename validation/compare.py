@@ -28,6 +28,7 @@ import scipy.linalg
 
 from model_builder import erls
 from model_builder.erls_plant import ErlsPlant
+from model_builder.errors import TwinError
 from model_builder.exudyn_model import DEFAULT_STEP_S as EXUDYN_STEP_S
 from model_builder.exudyn_model import ExudynPlant, exudyn_modes
 from model_builder.exudyn_system import build_exudyn, linearize, release_crank, solve_static
@@ -40,6 +41,10 @@ from validation.paper import TABLE2_EXPERIMENTAL_HZ, TABLE2_NUMERICAL_HZ
 PAPER_MESH = (1, 2, 2)
 N_MODES = 3
 SIGNALS = ("alpha", "C1", "C2", "C3")
+
+
+class ComparisonError(TwinError):
+    """Two results cannot be compared (e.g. traces sampled at different instants)."""
 
 
 @dataclass(frozen=True)
@@ -223,7 +228,8 @@ def open_loop(plant: Plant, case: OpenLoopCase, label: str = "") -> Trace:
 def nrmse(test: Trace, reference: Trace) -> dict[str, float]:
     """RMS of ``test - reference`` over the range of ``reference``, per signal (alpha, C1..C3)."""
     if test.t_s.shape != reference.t_s.shape or not np.allclose(test.t_s, reference.t_s):
-        raise ValueError("traces must be sampled at the same instants")
+        raise ComparisonError(f"traces {test.label!r} and {reference.label!r} are not sampled "
+                              f"at the same instants")
     diff = test.signals - reference.signals
     span = np.ptp(reference.signals, axis=0)
     return {name: float(np.sqrt(np.mean(diff[:, j] ** 2)) / span[j])
