@@ -60,6 +60,7 @@ class ErlsArrays(NamedTuple):
     dof_zero: int              # horizontal displacement at C (forced to zero)
     beta: float                # Rayleigh mass coefficient (1/s)
     gamma: float               # Rayleigh stiffness coefficient (s)
+    half_bandwidth: int        # of the u_in block of every assembled matrix
 
 
 @dataclass(frozen=True)
@@ -122,30 +123,37 @@ def build_erls(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None) -> E
         dof_s.append(s)
         return len(dof_link) - 1
 
-    joint_b = (new_dof(0, TX, 1.0), new_dof(0, TY, 1.0))
-    joint_c = (new_dof(1, TX, 1.0), new_dof(1, TY, 1.0))
-    ends = {0: ((-1, -1), joint_b), 1: (joint_b, joint_c), 2: ((-1, -1), joint_c)}
+    # Number the DOFs along the chain A -> B -> C -> D (the follower from C back to D), so that
+    # every element couples a contiguous window of DOFs: the iteration matrix of the integrator
+    # is then banded apart from the q row and column.
+    chain = ([(0, k) for k in range(mesh[0] + 1)] + [(1, k) for k in range(mesh[1] + 1)]
+             + [(2, k) for k in range(mesh[2], -1, -1)])
+    joint_at = {(0, 0): "A", (0, mesh[0]): "B", (1, 0): "B", (1, mesh[1]): "C",
+                (2, mesh[2]): "C", (2, 0): "D"}
+    joint_trans = {"A": (-1, -1), "D": (-1, -1)}
+    node_dofs = {}
+    for link, k in chain:
+        s = k / mesh[link]
+        joint = joint_at.get((link, k))
+        if joint is None:
+            trans = (new_dof(link, TX, s), new_dof(link, TY, s))
+            node_dofs[link, k] = (*trans, new_dof(link, ROT, s))
+            continue
+        rot = new_dof(link, ROT, s)
+        if joint not in joint_trans:
+            joint_trans[joint] = (new_dof(link, TX, s), new_dof(link, TY, s))
+        node_dofs[link, k] = (*joint_trans[joint], rot)
+    joint_b, joint_c = joint_trans["B"], joint_trans["C"]
     elem_dofs, elem_link, elem_len = [], [], []
-    rot_first: list[int] = []
     points = []
     for link, n_el in enumerate(mesh):
-        first, last = ends[link]
-        nodes = []
-        for k in range(n_el + 1):
-            s = k / n_el
-            if k == 0:
-                trans = first
-            elif k == n_el:
-                trans = last
-            else:
-                trans = (new_dof(link, TX, s), new_dof(link, TY, s))
-            nodes.append((*trans, new_dof(link, ROT, s)))
-        rot_first.append(nodes[0][2])
+        nodes = [node_dofs[link, k] for k in range(n_el + 1)]
         points.extend((link, nd[0], nd[1], k / n_el) for k, nd in enumerate(nodes))
         for k in range(n_el):
             elem_dofs.append(nodes[k] + nodes[k + 1])
             elem_link.append(link)
             elem_len.append(spec.links[link].length_m / n_el)
+    rot_first = [node_dofs[link, 0][2] for link in range(3)]
     n = len(dof_link)
 
     lump = np.zeros(n)
@@ -177,7 +185,8 @@ def build_erls(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None) -> E
         dof_kind=np.array(dof_kind, np.int64), dof_s=np.array(dof_s),
         geom=np.array(spec.geometry.params), gravity=float(spec.gravity_m_per_s2),
         dof_a=rot_first[0], dof_zero=joint_c[0],
-        beta=float(spec.rayleigh_mass_1_per_s), gamma=float(spec.rayleigh_stiffness_s))
+        beta=float(spec.rayleigh_mass_1_per_s), gamma=float(spec.rayleigh_stiffness_s),
+        half_bandwidth=_half_bandwidth(elem_dofs, joint_c[0]))
     offsets = np.cumsum((0,) + mesh)
     gauge_elements = -np.ones((3, 2), dtype=np.int64)
     gauge_rows = np.zeros((3, 2, 6))
@@ -187,6 +196,14 @@ def build_erls(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None) -> E
             gauge_rows[j, k] = beam.curvature_row(xi, elem_len[offsets[j] + e])
     return ErlsModel(spec, mesh, arrays, np.array(elem_len), gauge_elements, gauge_rows,
                      np.array(points, dtype=float))
+
+
+def _half_bandwidth(elem_dofs: list[tuple[int, ...]], dof_zero: int) -> int:
+    """Largest |i - j| between DOFs of one element, counted among the independent DOFs."""
+    def pos(d: int) -> int:
+        return d if d < dof_zero else d - 1
+    return max(abs(pos(i) - pos(j)) for dofs in elem_dofs for i in dofs for j in dofs
+               if i >= 0 and j >= 0 and dof_zero not in (i, j))
 
 
 def _gauge(n_el: int, fraction: float) -> list[tuple[int, float]]:
@@ -312,8 +329,8 @@ def _assemble_dq(a, q):
 def _system(a, x, xd, torque):
     """Mass matrix and right-hand side of eq. (23), plus the matrices the Jacobian reuses.
 
-    ``x = [u_in, q]``, ``xd`` its rate.  Returns ``(Mhat, F, M, K, MG1, S, dS, u, ud)``
-    where ``u``/``ud`` are the full elastic vectors (zeroed DOF = 0).
+    ``x = [u_in, q]``, ``xd`` its rate.  Returns ``(Mhat, F, M, K, MG1, S, MdS, MGud)`` with the
+    full-size products M dS/dq and M_G1 udot (the centripetal and Coriolis directions).
     """
     n = x.size
     z = a.dof_zero
@@ -325,13 +342,36 @@ def _system(a, x, xd, torque):
         j = i if i < z else i + 1
         u[j] = x[i]
         ud[j] = xd[i]
-    # Forces without the second derivatives: the vector t of eq. (23).
-    f = fg - (M @ dS) * (qd * qd) - (2.0 * qd) * (MG1 @ ud) - a.beta * (M @ ud)
+    # Every matrix-vector product in one pass over the rows.
+    MdS = np.empty(n)
+    MGud = np.empty(n)
+    MS = np.empty(n)
+    f = np.empty(n)
+    fe = np.empty(n)
+    for i in range(n):
+        mds = mgud = mud = ms = kud = ku = 0.0
+        for j in range(n):
+            m = M[i, j]
+            k = K[i, j]
+            mds += m * dS[j]
+            mud += m * ud[j]
+            ms += m * S[j]
+            mgud += MG1[i, j] * ud[j]
+            kud += k * ud[j]
+            ku += k * u[j]
+        MdS[i], MGud[i], MS[i] = mds, mgud, ms
+        # The forces without the second derivatives: the vector t of eq. (23).
+        f[i] = fg[i] - mds * qd * qd - 2.0 * qd * mgud - a.beta * mud
+        fe[i] = f[i] - a.gamma * kud - ku
     f[a.dof_a] += torque
-    fe = f - a.gamma * (K @ ud) - K @ u
-    MS = M @ S
+    fe[a.dof_a] += torque
     Mhat = np.empty((n, n))
     F = np.empty(n)
+    sms = 0.0
+    sf = 0.0
+    for i in range(n):
+        sms += S[i] * MS[i]
+        sf += S[i] * f[i]
     for i in range(n - 1):
         ii = i if i < z else i + 1
         for j in range(n - 1):
@@ -340,9 +380,9 @@ def _system(a, x, xd, torque):
         Mhat[i, n - 1] = MS[ii]
         Mhat[n - 1, i] = MS[ii]
         F[i] = fe[ii]
-    Mhat[n - 1, n - 1] = S @ MS
-    F[n - 1] = S @ f
-    return Mhat, F, M, K, MG1, S, dS, u, ud
+    Mhat[n - 1, n - 1] = sms
+    F[n - 1] = sf
+    return Mhat, F, M, K, MG1, S, MdS, MGud
 
 
 # ---------------------------------------------------------------------------------------------

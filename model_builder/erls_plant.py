@@ -29,8 +29,6 @@ DEFAULT_STEP_S = 2.5e-4
 DEFAULT_RHO_INF = 0.9
 # Contraction rate assumed before one is measured: forces a second iteration on the first step.
 _INITIAL_RATE = 0.5
-# Iterations a step may take with a reused iteration matrix before it is redone with a fresh one.
-_STALE_MAX_ITER = 3
 
 
 def gen_alpha_coefficients(rho_inf: float) -> tuple[float, float, float, float]:
@@ -44,29 +42,38 @@ def gen_alpha_coefficients(rho_inf: float) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True)
-def _iteration_matrix(a, Mhat, M, K, MG1, S, dS, ud, qd, gp, bp):
-    """J = Mhat + gp * dR/dx' + bp * dR/dx (q-dependence of the matrices left out)."""
+def _iteration_matrix(a, Mhat, M, K, MG1, S, MdS, MGud, qd, gp, bp):
+    """J = Mhat + gp * dR/dx' + bp * dR/dx (q-dependence of the matrices left out).
+
+    dR/dx' holds the damping and Coriolis matrix on the elastic velocities and, in the qdot
+    column, the derivative of the centripetal and Coriolis forces, 2 qdot M dS/dq + 2 M_G1 udot.
+    """
     n = Mhat.shape[0]
     z = a.dof_zero
-    Cu = 2.0 * qd * MG1 + a.beta * M
-    Cq = 2.0 * qd * (M @ dS) + 2.0 * (MG1 @ ud)
     J = Mhat.copy()
-    SC = S @ Cu
-    SCq = S @ Cq
+    scq = 0.0
+    for i in range(n):
+        scq += S[i] * 2.0 * (qd * MdS[i] + MGud[i])
+    for j in range(n - 1):
+        jj = j if j < z else j + 1
+        sc = 0.0
+        for i in range(n):
+            sc += S[i] * (2.0 * qd * MG1[i, jj] + a.beta * M[i, jj])
+        J[n - 1, j] += gp * sc
     for i in range(n - 1):
         ii = i if i < z else i + 1
         for j in range(n - 1):
             jj = j if j < z else j + 1
-            J[i, j] += gp * (Cu[ii, jj] + a.gamma * K[ii, jj]) + bp * K[ii, jj]
-        J[i, n - 1] += gp * Cq[ii]
-        J[n - 1, i] += gp * SC[ii]
-    J[n - 1, n - 1] += gp * SCq
+            cu = 2.0 * qd * MG1[ii, jj] + a.beta * M[ii, jj] + a.gamma * K[ii, jj]
+            J[i, j] += gp * cu + bp * K[ii, jj]
+        J[i, n - 1] += gp * 2.0 * (qd * MdS[ii] + MGud[ii])
+    J[n - 1, n - 1] += gp * scq
     return J
 
 
 @njit(cache=True)
 def _lu_factor(A):
-    """LU factorisation with partial pivoting, in place; returns the pivot rows."""
+    """Dense LU factorisation with partial pivoting, in place; returns the pivot rows."""
     n = A.shape[0]
     piv = np.empty(n, dtype=np.int64)
     for k in range(n):
@@ -107,31 +114,89 @@ def _lu_solve(LU, piv, b):
 
 
 @njit(cache=True)
+def _band_factor(A, m, bw):
+    """LU without pivoting of the leading m x m block of A, band |i - j| <= bw, in place.
+
+    Returns False if a pivot falls below 1e-12 of the block's largest diagonal entry (the caller
+    then falls back to :func:`_lu_factor`).
+    """
+    scale = 0.0
+    for k in range(m):
+        scale = max(scale, abs(A[k, k]))
+    for k in range(m):
+        if abs(A[k, k]) <= 1e-12 * scale:
+            return False
+        inv_pivot = 1.0 / A[k, k]
+        last = min(k + bw + 1, m)
+        for i in range(k + 1, last):
+            A[i, k] *= inv_pivot
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(k + 1, last):
+                    A[i, j] -= f * A[k, j]
+    return True
+
+
+@njit(cache=True)
+def _band_solve(LU, m, bw, b):
+    """Solve with the leading block factorised by :func:`_band_factor`."""
+    x = b.copy()
+    for i in range(m):
+        for j in range(max(0, i - bw), i):
+            x[i] -= LU[i, j] * x[j]
+    for i in range(m - 1, -1, -1):
+        for j in range(i + 1, min(i + bw + 1, m)):
+            x[i] -= LU[i, j] * x[j]
+        x[i] /= LU[i, i]
+    return x
+
+
+@njit(cache=True)
+def _factor(J, bw):
+    """Factorise the iteration matrix J = [[A, b], [c^T, d]] (A banded, the q border dense).
+
+    Returns ``(LU, piv, z, schur, banded)``: with ``banded``, LU holds the band factors of A,
+    z = A^-1 b and schur = d - c.z; otherwise LU, piv are a dense pivoted factorisation of J.
+    """
+    n = J.shape[0]
+    m = n - 1
+    LU = J.copy()
+    if _band_factor(LU, m, bw):
+        z = _band_solve(LU, m, bw, J[:m, m].copy())
+        schur = J[m, m] - J[m, :m] @ z
+        if abs(schur) > 1e-12 * abs(J[m, m]):
+            return LU, np.empty(0, dtype=np.int64), z, schur, True
+    LU = J.copy()
+    return LU, _lu_factor(LU), np.empty(0), 0.0, False
+
+
+@njit(cache=True)
+def _solve(J, LU, piv, z, schur, banded, bw, r):
+    """Solve J x = r with the output of :func:`_factor` (J is the unfactorised matrix)."""
+    if not banded:
+        return _lu_solve(LU, piv, r)
+    m = r.size - 1
+    y = _band_solve(LU, m, bw, r[:m].copy())
+    xq = (r[m] - J[m, :m] @ y) / schur
+    x = np.empty(m + 1)
+    x[:m] = y - z * xq
+    x[m] = xq
+    return x
+
+
+@njit(cache=True)
 def _advance(a, x, v, acc, xdd, torque, h, n_sub, coef, tol, max_iter, rate):
     """``n_sub`` generalized-alpha steps of size h under a constant torque.
 
-    The iteration matrix is factorised on the first step of the call and reused by the others
-    (the matrices turn with the linkage by a few mrad per 2 ms tick); a step that fails or needs
-    more than ``_STALE_MAX_ITER`` iterations with it is repeated with a fresh one.  The last step,
-    whose matrix is the stalest, iterates at least twice so that the contraction rate the stop
-    test relies on is measured afresh every call.
-    Returns ``(x, v, acc, xdd, n_done, n_iter, rate, ok)``; on failure the state is the last
-    converged one and ``n_done`` the steps completed.
+    The last step iterates at least twice so that the contraction rate the stop test relies on
+    is measured afresh every call.  Returns ``(x, v, acc, xdd, n_done, n_iter, rate, ok)``; on
+    failure the state is the last converged one and ``n_done`` the steps completed.
     """
-    n = x.size
-    LU = np.empty((n, n))
-    piv = np.empty(n, dtype=np.int64)
     n_iter = 0
     for k in range(n_sub):
-        refresh = k == 0
-        while True:
-            x1, v1, acc1, xdd1, it, rate1, ok = _gen_alpha_step(
-                a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, LU, piv, refresh,
-                2 if k == n_sub - 1 else 1)
-            n_iter += it
-            if refresh or (ok and it <= _STALE_MAX_ITER):
-                break
-            refresh = True
+        x1, v1, acc1, xdd1, it, rate1, ok = _gen_alpha_step(
+            a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, 2 if k == n_sub - 1 else 1)
+        n_iter += it
         if not ok:
             return x, v, acc, xdd, k, n_iter, rate, False
         x, v, acc, xdd, rate = x1, v1, acc1, xdd1, rate1
@@ -149,20 +214,19 @@ def _tick(a, gauge_elements, gauge_rows, points, x, v, acc, xdd, torque, h, n_su
 
 
 @njit(cache=True)
-def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, LU, piv,
-                    refresh, min_iter):
+def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, min_iter):
     """One generalized-alpha step of eq. (23).
 
-    ``coef = (alpha_m, alpha_f, gamma, beta)``.  ``LU, piv`` hold the factorised iteration
-    matrix; with ``refresh`` it is rebuilt and factorised in place at the predicted state.  The
-    iteration stops when the displacement error left, estimated as rate / (1 - rate) times the
-    last correction with the contraction rate of the previous iteration (or step), is below
-    ``tol``, after at least ``min_iter`` iterations.  Returns
+    ``coef = (alpha_m, alpha_f, gamma, beta)``.  The iteration matrix is assembled and factorised
+    at the predicted state.  The iteration stops when the displacement error left, estimated as
+    rate / (1 - rate) times the last correction with the contraction rate of the previous
+    iteration (or step), is below ``tol``, after at least ``min_iter`` iterations.  Returns
     ``(x, v, acc, xdd, n_iter, rate, ok)``.
     """
     alpha_m, alpha_f, gam, bet = coef
     bp = h * h * bet * (1.0 - alpha_f) / (1.0 - alpha_m)
     gp = h * gam * (1.0 - alpha_f) / (1.0 - alpha_m)
+    bw = a.half_bandwidth
     xdd_new = xdd.copy()
     x_pred = x + h * v + h * h * (0.5 - bet) * acc
     v_pred = v + h * (1.0 - gam) * acc
@@ -171,11 +235,15 @@ def _gen_alpha_step(a, x, v, acc, xdd, torque, h, coef, tol, max_iter, rate, LU,
         acc_new = ((1.0 - alpha_f) * xdd_new + alpha_f * xdd - alpha_m * acc) / (1.0 - alpha_m)
         x_new = x_pred + h * h * bet * acc_new
         v_new = v_pred + h * gam * acc_new
-        Mhat, F, M, K, MG1, S, dS, u, ud = _system(a, x_new, v_new, torque)
-        if it == 0 and refresh:
-            LU[:, :] = _iteration_matrix(a, Mhat, M, K, MG1, S, dS, ud, v_new[-1], gp, bp)
-            piv[:] = _lu_factor(LU)
-        delta = _lu_solve(LU, piv, F - Mhat @ xdd_new)
+        Mhat, F, M, K, MG1, S, MdS, MGud = _system(a, x_new, v_new, torque)
+        if it == 0:
+            J = _iteration_matrix(a, Mhat, M, K, MG1, S, MdS, MGud, v_new[-1], gp, bp)
+            LU, piv, z, schur, banded = _factor(J, bw)
+        r = F.copy()
+        for i in range(r.size):
+            for j in range(r.size):
+                r[i] -= Mhat[i, j] * xdd_new[j]
+        delta = _solve(J, LU, piv, z, schur, banded, bw, r)
         xdd_new += delta
         norm = bp * np.max(np.abs(delta))
         if norm_old > 0.0:

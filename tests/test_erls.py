@@ -138,3 +138,21 @@ def test_one_element_crank_is_stiff():
     coarse = modes(build_erls(SPEC, (1, 2, 2)), 0.0).link_frequencies()["crank"]
     fine = modes(build_erls(SPEC, (8, 16, 16)), 0.0).link_frequencies()["crank"]
     assert fine < coarse < 1.03 * fine
+
+
+def test_trajectory_does_not_depend_on_how_it_is_cut_into_ticks():
+    # Same ODE, same step size: advancing 2 ms per call or one 0.25 ms step per call must give
+    # the same answer to the Newton tolerance.  A fine mesh (stiff axial modes up to ~100 kHz)
+    # is where a reused, stale iteration matrix once let a spurious oscillation grow in C1.
+    def run(tick):
+        plant = ErlsPlant(SPEC, (12, 16, 16), max_step_s=2.5e-4)
+        plant.reset(0.0)
+        hold, per = plant.holding_torque_nm, round(TICK / tick)
+        out = []
+        for k in range(round(0.6 / tick)):
+            m = plant.advance(hold + (0.3 if k * tick >= 0.1 - 1e-12 else 0.0), tick)
+            if (k + 1) % per == 0:
+                out.append(m.c1_per_m)
+        return np.array(out)
+    coarse, fine = run(TICK), run(2.5e-4)
+    assert np.max(np.abs(coarse - fine)) < 1e-5 * np.ptp(fine)
