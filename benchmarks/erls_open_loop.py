@@ -1,11 +1,12 @@
 """ERLS open-loop benchmark: 1.5 s of rocking under the holding torque + 0.2 N m at 2 Hz.
 
-1. Converged accuracy: the response is computed with integration steps of 1, 0.5, 0.25 and
-   0.125 ms; the first three elastic frequencies are measured from the curvature signals (the
-   gauge on the link that dominates each mode); the converged step is the largest one whose
-   frequencies differ from those at half the step by less than 0.5 %.
-2. Speed at that step: wall time of the 1.5 s run (best of 3, one thread), its ratio to the
-   simulated time, and the same work on the Exudyn reference plant in the same run.
+1. Converged accuracy, for each engine: the response is computed with integration steps of 1,
+   0.5, 0.25 and 0.125 ms; the first three elastic frequencies are measured from the curvature
+   signals (the gauge on the link that dominates each mode); the converged step is the largest
+   one whose frequencies differ from those at half the step by less than 0.5 %.
+2. Speed: wall time of the 1.5 s run (best of 3, one thread) and its ratio to the simulated
+   time, for each engine at its converged step and at its plant default step; the ERLS-to-Exudyn
+   ratio of wall times on the same work, measured in this run.
 
 Run: ``.venv/bin/python benchmarks/erls_open_loop.py [--json]``
 """
@@ -28,6 +29,7 @@ import numpy as np  # noqa: E402
 from model_builder.engines import make_plant  # noqa: E402
 from model_builder.erls import build_erls, modes  # noqa: E402
 from model_builder.erls_plant import ErlsPlant  # noqa: E402
+from model_builder.exudyn_model import ExudynPlant  # noqa: E402
 from model_builder.spec import load_spec  # noqa: E402
 from validation.scenarios import RockingTorque  # noqa: E402
 from validation.spectra import peak_frequency  # noqa: E402
@@ -57,6 +59,22 @@ def measured_frequencies(samples: np.ndarray, targets: list[tuple[float, int]]) 
                                     (f - BAND_HZ, f + BAND_HZ)) for f, link in targets])
 
 
+def converged_step(make, torque, targets, label) -> tuple[float | None, dict]:
+    """Largest step meeting the 0.5 % criterion, and the frequencies measured at every step."""
+    freqs = {}
+    for h in STEPS_S:
+        freqs[h] = measured_frequencies(rocking_run(make(h), torque)[1], targets)
+        print(f"{label} step {h * 1e3:.3f} ms: response frequencies "
+              f"{', '.join(f'{f:.3f}' for f in freqs[h])} Hz", file=sys.stderr)
+    ok = [h for h, h2 in zip(STEPS_S, STEPS_S[1:])
+          if np.max(np.abs(freqs[h] / freqs[h2] - 1)) < FREQ_TOL]
+    return (ok[0] if ok else None), freqs
+
+
+def best_wall(make, torque) -> float:
+    return min(rocking_run(make(), torque)[0] for _ in range(3))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -68,53 +86,48 @@ def main() -> int:
     hold = ErlsPlant(spec)
     hold.reset(0.0)
     torque = RockingTorque(hold.holding_torque_nm, 0.2, 2.0, linear.rigid_rate_1_per_s)
-
-    freqs = {}
-    for h in STEPS_S:
-        freqs[h] = measured_frequencies(rocking_run(ErlsPlant(spec, max_step_s=h), torque)[1],
-                                        targets)
-        print(f"step {h * 1e3:.3f} ms: response frequencies "
-              f"{', '.join(f'{f:.3f}' for f in freqs[h])} Hz", file=sys.stderr)
-    converged = [h for h, h2 in zip(STEPS_S, STEPS_S[1:])
-                 if np.max(np.abs(freqs[h] / freqs[h2] - 1)) < FREQ_TOL]
-    if not converged:
-        print("no step size met the 0.5 % frequency criterion", file=sys.stderr)
-        return 1
-    step = converged[0]
-
-    def best_of_3(make):
-        runs = [rocking_run(make(), torque) for _ in range(3)]
-        return min(r[0] for r in runs), runs[-1][1]
-
-    erls_wall, erls_out = best_of_3(lambda: ErlsPlant(spec, max_step_s=step))
-    exu_wall, exu_out = best_of_3(lambda: make_plant("exudyn", spec))
-    result = {
-        "converged_step_s": step,
-        "response_frequencies_hz": {f"{h:.6g}": list(map(float, f)) for h, f in freqs.items()},
-        "simulated_s": DURATION_S,
-        "erls_wall_s": erls_wall,
-        "erls_real_time_ratio": DURATION_S / erls_wall,
-        "erls_mesh": list(spec.erls_mesh),
-        "exudyn_wall_s": exu_wall,
-        "exudyn_real_time_ratio": DURATION_S / exu_wall,
-        "exudyn_mesh": list(spec.exudyn_mesh),
-        "erls_speedup_vs_exudyn": exu_wall / erls_wall,
-        "alpha_range_deg": [math.degrees(erls_out[:, 1].min()),
-                            math.degrees(erls_out[:, 1].max())],
+    makers = {
+        "erls": lambda h=None: (ErlsPlant(spec) if h is None else ErlsPlant(spec, max_step_s=h)),
+        "exudyn": lambda h=None: (make_plant("exudyn", spec) if h is None
+                                  else ExudynPlant(spec, max_step_s=h)),
     }
+    rows = []
+    result = {"simulated_s": DURATION_S, "engines": {}}
+    for name, make in makers.items():
+        step, freqs = converged_step(make, torque, targets, name)
+        default_step = make().max_step_s
+        entry = {"mesh": list(spec.erls_mesh if name == "erls" else spec.exudyn_mesh),
+                 "converged_step_s": step, "default_step_s": default_step,
+                 "response_frequencies_hz": {f"{h:.6g}": list(map(float, f))
+                                             for h, f in freqs.items()}}
+        for label, h in (("converged", step), ("default", default_step)):
+            if h is None:
+                continue
+            wall = best_wall(lambda: make(h), torque)
+            entry[f"{label}_wall_s"] = wall
+            entry[f"{label}_real_time_ratio"] = DURATION_S / wall
+            rows.append((name, label, h, wall))
+        result["engines"][name] = entry
+    e, x = result["engines"]["erls"], result["engines"]["exudyn"]
+    for label in ("converged", "default"):
+        if f"{label}_wall_s" in e and f"{label}_wall_s" in x:
+            result[f"erls_speedup_{label}"] = x[f"{label}_wall_s"] / e[f"{label}_wall_s"]
     if args.json:
         json.dump(result, sys.stdout)
         print()
         return 0
-    print(f"converged step {step * 1e3:g} ms (first three response frequencies change < 0.5 % "
-          f"at half the step)")
-    print(f"{'engine':<8} {'mesh':<8} {'wall (s)':>9} {'simulated (s)':>14} {'x real time':>12}")
-    for name, wall in (("erls", erls_wall), ("exudyn", exu_wall)):
-        mesh = ",".join(map(str, result[f"{name}_mesh"]))
-        print(f"{name:<8} {mesh:<8} {wall:>9.3f} {DURATION_S:>14.2f} {DURATION_S / wall:>12.1f}")
-    print(f"ERLS is {result['erls_speedup_vs_exudyn']:.1f}x faster than Exudyn on the same work; "
-          f"crank rocked between {result['alpha_range_deg'][0]:.2f} and "
-          f"{result['alpha_range_deg'][1]:.2f} deg")
+    print(f"1.5 s open loop, holding torque + 0.2 N m at 2 Hz; converged = largest step whose first "
+          f"three response frequencies change < 0.5 % at half the step")
+    print(f"{'engine':<8} {'mesh':<9} {'setting':<10} {'step (ms)':>9} {'wall (s)':>9} "
+          f"{'x real time':>12}")
+    for name, label, h, wall in rows:
+        mesh = ",".join(map(str, result["engines"][name]["mesh"]))
+        print(f"{name:<8} {mesh:<9} {label:<10} {h * 1e3:>9.3f} {wall:>9.3f} "
+              f"{DURATION_S / wall:>12.1f}")
+    for label in ("converged", "default"):
+        if f"erls_speedup_{label}" in result:
+            print(f"ERLS / Exudyn speed at the {label} steps: "
+                  f"{result[f'erls_speedup_{label}']:.1f}x")
     return 0
 
 
