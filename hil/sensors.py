@@ -59,8 +59,12 @@ class SimulatedSensors:
 
     def read(self, measurement: Measurement) -> SensorFrame:
         """Advance the drive's filter to this sample and return what the cards read."""
-        self._alpha_out = lowpass_step(self.coefficients, self._alpha_out, self._alpha_in,
-                                       measurement.alpha_rad)
-        self._alpha_in = measurement.alpha_rad
+        self._filter(measurement.alpha_rad)
         return encode_sensors(self._alpha_out, measurement.c1_per_m, measurement.c3_per_m,
                               self.cfg)
+
+    def _filter(self, alpha_rad: float) -> None:
+        """One sampling interval of the drive's low-pass, its input ramping to ``alpha_rad``."""
+        self._alpha_out = lowpass_step(self.coefficients, self._alpha_out, self._alpha_in,
+                                       alpha_rad)
+        self._alpha_in = alpha_rad

@@ -13,8 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from controller.config import ControllerConfig
-from hil.signals import (SensorFrame, SignalConfig, encode_sensors, lowpass_coefficients,
-                         lowpass_step)
+from hil.sensors import SimulatedSensors
+from hil.signals import SensorFrame, SignalConfig
 from model_builder.engines import make_plant
 from model_builder.errors import TwinError
 from model_builder.plant import Measurement, Plant
@@ -145,34 +145,19 @@ class SubsampledPlant:
         return m
 
 
-class SubsampledSensors:
+class SubsampledSensors(SimulatedSensors):
     """The drive's low-pass run on every part of a :class:`SubsampledPlant` interval."""
 
     def __init__(self, cfg: SignalConfig, sampling_time_s: float, plant: SubsampledPlant
                  ) -> None:
-        self.cfg = cfg
+        super().__init__(cfg, sampling_time_s / plant.n_sub)
         self.plant = plant
-        self.coefficients = lowpass_coefficients(cfg.lowpass_rad_per_s,
-                                                 sampling_time_s / plant.n_sub,
-                                                 cfg.lowpass_discretisation)
-        self._alpha_in = self._alpha_out = math.nan
-
-    @property
-    def drive_alpha_rad(self) -> float:
-        return self._alpha_out
-
-    def reset(self, measurement: Measurement) -> SensorFrame:
-        self._alpha_in = self._alpha_out = measurement.alpha_rad
-        return encode_sensors(self._alpha_out, measurement.c1_per_m, measurement.c3_per_m,
-                              self.cfg)
 
     def read(self, measurement: Measurement) -> SensorFrame:
-        for a in self.plant.alphas:
-            self._alpha_out = lowpass_step(self.coefficients, self._alpha_out, self._alpha_in, a)
-            self._alpha_in = a
+        for alpha in self.plant.alphas[:-1]:
+            self._filter(alpha)
         self.plant.alphas = []
-        return encode_sensors(self._alpha_out, measurement.c1_per_m, measurement.c3_per_m,
-                              self.cfg)
+        return super().read(measurement)
 
 
 def variants_markdown(results: list[VariantResult]) -> str:
