@@ -113,7 +113,7 @@ def test_energy_balance_without_damping():
         de = sum(plant.energies()) - e0
         gap.append(work - de)
         change.append(de)
-    assert max(abs(a) for a in np.degrees([alpha_prev])) < 10    # it rocked, did not run off
+    assert abs(math.degrees(alpha_prev)) < 10                    # it rocked, did not run off
     assert np.max(np.abs(gap)) < 1e-2 * np.max(np.abs(change))
 
 
