@@ -32,13 +32,12 @@ from model_builder.erls_plant import ErlsPlant  # noqa: E402
 from model_builder.exudyn_model import ExudynPlant  # noqa: E402
 from model_builder.spec import load_spec  # noqa: E402
 from validation.scenarios import RockingTorque  # noqa: E402
-from validation.spectra import peak_frequency  # noqa: E402
+from validation.spectra import response_frequencies  # noqa: E402
 
 TICK_S = 2e-3
 DURATION_S = 1.5
 STEPS_S = (1e-3, 5e-4, 2.5e-4, 1.25e-4)
 FREQ_TOL = 5e-3
-BAND_HZ = 6.0
 
 
 def rocking_run(plant, torque: RockingTorque) -> tuple[float, np.ndarray]:
@@ -53,17 +52,12 @@ def rocking_run(plant, torque: RockingTorque) -> tuple[float, np.ndarray]:
     return time.perf_counter() - t0, out
 
 
-def measured_frequencies(samples: np.ndarray, targets: list[tuple[float, int]]) -> np.ndarray:
-    """First elastic frequencies (Hz) from the gauge of each mode's dominant link."""
-    return np.array([peak_frequency(samples[:, 0], samples[:, 2 + link],
-                                    (f - BAND_HZ, f + BAND_HZ)) for f, link in targets])
-
-
-def converged_step(make, torque, targets, label) -> tuple[float | None, dict]:
+def converged_step(make, torque, linear, label) -> tuple[float | None, dict]:
     """Largest step meeting the 0.5 % criterion, and the frequencies measured at every step."""
     freqs = {}
     for h in STEPS_S:
-        freqs[h] = measured_frequencies(rocking_run(make(h), torque)[1], targets)
+        out = rocking_run(make(h), torque)[1]
+        freqs[h] = np.array(list(response_frequencies(out[:, 0], out[:, 2:5], linear).values()))
         print(f"{label} step {h * 1e3:.3f} ms: response frequencies "
               f"{', '.join(f'{f:.3f}' for f in freqs[h])} Hz", file=sys.stderr)
     ok = [h for h, h2 in zip(STEPS_S, STEPS_S[1:])
@@ -81,8 +75,6 @@ def main() -> int:
     args = parser.parse_args()
     spec = load_spec()
     linear = modes(build_erls(spec), 0.0)
-    targets = [(f, int(np.argmax(sh))) for f, sh in
-               zip(linear.frequencies_hz[:3], linear.link_shares[:3])]
     hold = ErlsPlant(spec)
     hold.reset(0.0)
     torque = RockingTorque(hold.holding_torque_nm, 0.2, 2.0, linear.rigid_rate_1_per_s)
@@ -94,7 +86,7 @@ def main() -> int:
     rows = []
     result = {"simulated_s": DURATION_S, "engines": {}}
     for name, make in makers.items():
-        step, freqs = converged_step(make, torque, targets, name)
+        step, freqs = converged_step(make, torque, linear, name)
         default_step = make().max_step_s
         entry = {"mesh": list(spec.erls_mesh if name == "erls" else spec.exudyn_mesh),
                  "converged_step_s": step, "default_step_s": default_step,

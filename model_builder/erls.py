@@ -29,7 +29,8 @@ from numba import njit
 
 from model_builder import beam
 from model_builder.errors import SolverError
-from model_builder.kinematics import _angle_rates, _point_rates, link_angles
+from model_builder.kinematics import (_angle_rates, _point_rates, gravity_potential_j,
+                                      link_angles)
 from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
 from model_builder.spec import LinkageSpec
 
@@ -560,22 +561,8 @@ def energies(model: ErlsModel, x: np.ndarray, xd: np.ndarray) -> tuple[float, fl
     v = S * qd + ud
     kinetic = 0.5 * v @ M @ v
     strain = 0.5 * u @ K @ u
-    gravity = _rigid_potential(model, q) - fg @ u
+    gravity = gravity_potential_j(model.spec, q) - fg @ u
     return float(kinetic), float(gravity), float(strain)
-
-
-def _rigid_potential(model: ErlsModel, q_rad: float) -> float:
-    """Gravity potential (J) of the rigid linkage at angle q, zero at y = 0."""
-    spec = model.spec
-    geom = spec.geometry
-    th, d1, d2 = _angle_rates(float(q_rad), *geom.params)
-    l1, l2, l3, xd, yd, _ = geom.params
-    terms = [(0, 0.5, spec.crank.mass_kg), (1, 0.5, spec.coupler.mass_kg),
-             (2, 0.5, spec.follower.mass_kg), (0, 1.0, spec.mass_b_kg),
-             (1, 1.0, spec.mass_c_kg)]
-    g = spec.gravity_m_per_s2
-    return sum(m * g * _point_rates(k, s, l1, l2, l3, xd, yd, th, d1, d2)[1]
-               for k, s, m in terms)
 
 
 def modes(model: ErlsModel, alpha_rad: float, crank: str = "free") -> ModalResult:

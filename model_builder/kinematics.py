@@ -190,22 +190,38 @@ def dx_c_dq(geom: FourBarGeometry, q_rad: float) -> float:
     return float(point_sensitivity(geom, q_rad, FOLLOWER, 1.0)[1][0])
 
 
+def weight_points(spec: LinkageSpec) -> tuple[tuple[int, float, float], ...]:
+    """Where the weight of the rigid linkage acts: ``(link, fraction s, mass kg)`` per point.
+
+    Uniform links (mass at mid-length) and the lumped masses at B and C; the inertias at A and D
+    carry no weight offset.
+    """
+    return ((CRANK, 0.5, spec.crank.mass_kg), (COUPLER, 0.5, spec.coupler.mass_kg),
+            (FOLLOWER, 0.5, spec.follower.mass_kg), (CRANK, 1.0, spec.mass_b_kg),
+            (COUPLER, 1.0, spec.mass_c_kg))
+
+
+def _weight_rates(spec: LinkageSpec, q_rad: float) -> list[tuple[float, float, float]]:
+    """(mass, height y in m, dy/dq in m/rad) of every weight point at crank angle q."""
+    geom = spec.geometry
+    th, d1, d2 = angle_rates(geom, q_rad)
+    l1, l2, l3, xd, yd, _ = geom.params
+    out = []
+    for link, s, mass in weight_points(spec):
+        r = _point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2)
+        out.append((mass, r[1], r[3]))
+    return out
+
+
+def gravity_potential_j(spec: LinkageSpec, q_rad: float) -> float:
+    """Gravity potential V (J) of the rigid linkage at crank angle q, zero at y = 0."""
+    return spec.gravity_m_per_s2 * sum(m * y for m, y, _ in _weight_rates(spec, q_rad))
+
+
 def gravity_torque_nm(spec: LinkageSpec, alpha_rad: float) -> float:
     """Rigid kinetostatic motor torque (N m, counter-clockwise) that holds the linkage at rest.
 
-    tau_g = dV/dalpha with V the gravity potential of the rigid links (uniform mass along each
-    link), the lumped masses at B and C; the inertias at A and D carry no weight offset.  This is
-    the gravity compensator of section 4.3.1.
+    tau_g = dV/dalpha with V of :func:`gravity_potential_j`.  This is the gravity compensator of
+    section 4.3.1.
     """
-    geom = spec.geometry
-    g = spec.gravity_m_per_s2
-    terms = [(CRANK, 0.5, spec.crank.mass_kg), (COUPLER, 0.5, spec.coupler.mass_kg),
-             (FOLLOWER, 0.5, spec.follower.mass_kg), (CRANK, 1.0, spec.mass_b_kg),
-             (COUPLER, 1.0, spec.mass_c_kg)]
-    th, d1, d2 = angle_rates(geom, alpha_rad)
-    l1, l2, l3, xd, yd, _ = geom.params
-    torque = 0.0
-    for link, s, mass in terms:
-        sy = _point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2)[3]
-        torque += mass * g * sy
-    return torque
+    return spec.gravity_m_per_s2 * sum(m * sy for m, _, sy in _weight_rates(spec, alpha_rad))

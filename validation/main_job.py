@@ -23,7 +23,7 @@ from model_builder.spec import LinkageSpec
 from validation.jsonio import dumps
 from validation.paper import TABLE2_NUMERICAL_HZ, TABLE4_NUMERICAL
 from validation.scenarios import RockingTorque
-from validation.spectra import peak_frequency
+from validation.spectra import response_frequencies
 from validation.step import run_step, write_csv
 from validation.step_figures import step_figures
 
@@ -56,11 +56,7 @@ def run_main_job(spec: LinkageSpec, out: Path, progress: Callable[[str], None]) 
         w = csv.writer(fh)
         w.writerow(["t_s", "torque_nm", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m"])
         w.writerows(rows)
-    measured = {}
-    for f, shares in zip(free.frequencies_hz[:3], free.link_shares[:3]):
-        link = int(np.argmax(shares))
-        measured[("crank", "coupler", "follower")[link]] = peak_frequency(
-            data[:, 0], data[:, 3 + link], (f - 6.0, f + 6.0))
+    measured = response_frequencies(data[:, 0], data[:, 3:6], free)
     summary["open_loop"] = {
         "alpha_range_deg": [math.degrees(data[:, 2].min()), math.degrees(data[:, 2].max())],
         "response_frequencies_hz": measured}
