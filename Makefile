@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/twin run --out runs/latest
+	$(BIN)/twin job --out runs/latest
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

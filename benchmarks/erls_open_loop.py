@@ -20,21 +20,19 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import math  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from model_builder.engines import make_plant  # noqa: E402
-from model_builder.erls import build_erls, modes  # noqa: E402
-from model_builder.erls_plant import ErlsPlant  # noqa: E402
+from model_builder.erls import ErlsPlant, build_erls, modes  # noqa: E402
 from model_builder.exudyn_model import ExudynPlant  # noqa: E402
-from model_builder.spec import load_spec  # noqa: E402
-from validation.scenarios import RockingTorque  # noqa: E402
+from twin.configuration import load_configuration  # noqa: E402
+from twin.experiments import RockingTorque, open_loop, warm_up  # noqa: E402
 from validation.spectra import response_frequencies  # noqa: E402
 
-TICK_S = 2e-3
+CONFIGURATION = load_configuration()
+TICK_S = CONFIGURATION.sampling_time_s
 DURATION_S = 1.5
 STEPS_S = (1e-3, 5e-4, 2.5e-4, 1.25e-4)
 FREQ_TOL = 5e-3
@@ -42,14 +40,10 @@ FREQ_TOL = 5e-3
 
 def rocking_run(plant, torque: RockingTorque) -> tuple[float, np.ndarray]:
     """Run 1.5 s from equilibrium at alpha = 0; returns (wall s, samples [t, alpha, C1..C3])."""
-    plant.reset(0.0)
-    n = round(DURATION_S / TICK_S)
-    out = np.empty((n, 5))
-    t0 = time.perf_counter()
-    for k in range(n):
-        m = plant.advance(torque(k * TICK_S), TICK_S)
-        out[k] = (m.t_s, m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m)
-    return time.perf_counter() - t0, out
+    run = open_loop(plant, torque, DURATION_S, TICK_S)
+    if run.status != "completed":
+        raise SystemExit(f"benchmark run {run.status}: {run.message}")
+    return run.wall_time_s, np.delete(run.rows, 1, axis=1)
 
 
 def converged_step(make, torque, linear, label) -> tuple[float | None, dict]:
@@ -73,18 +67,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
-    spec = load_spec()
+    spec = CONFIGURATION.linkage
+    compile_s = warm_up(CONFIGURATION)
     linear = modes(build_erls(spec), 0.0)
-    hold = ErlsPlant(spec)
-    hold.reset(0.0)
-    torque = RockingTorque(hold.holding_torque_nm, 0.2, 2.0, linear.rigid_rate_1_per_s)
+    torque = RockingTorque(0.2, 2.0, linear.rigid_rate_1_per_s)
     makers = {
         "erls": lambda h=None: (ErlsPlant(spec) if h is None else ErlsPlant(spec, max_step_s=h)),
         "exudyn": lambda h=None: (make_plant("exudyn", spec) if h is None
                                   else ExudynPlant(spec, max_step_s=h)),
     }
     rows = []
-    result = {"simulated_s": DURATION_S, "engines": {}}
+    result = {"simulated_s": DURATION_S, "jit_compile_s": compile_s, "engines": {}}
     for name, make in makers.items():
         step, freqs = converged_step(make, torque, linear, name)
         default_step = make().max_step_s

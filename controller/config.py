@@ -1,33 +1,22 @@
 """Controller parameters: Table 3 of [Trevisani 2003] plus the choices the paper leaves open.
 
-The gains act on the crank angle in encoder sectors (2^14 per revolution), as the paper's do.
+The gains act on the crank angle in encoder sectors, as the paper's do; which encoder (sectors
+per revolution) is the signal chain's business (:mod:`hil.signals`), not the controller's.
 The default values live in the ``[controller]`` table of the prototype spec
-(``model_builder/linkages/trevisani2003.toml``); :func:`load_controller_config` reads that table
-from a spec file or from a file holding only that table.
+(``model_builder/linkages/trevisani2003.toml``).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from controller.tables import TableReader, read_table
+from model_builder.errors import SpecError
+from model_builder.tables import TableReader, read_toml
 
-SECTORS_PER_REV = 2**14
 INTEGRAL_READINGS = ("eq29", "per_sample")
 DERIVATIVE_DISCRETISATIONS = ("tustin", "backward_euler")
 DERIVATIVE_LIMITS = ("output", "state")
-
-
-def rad_to_sectors(angle_rad: float) -> float:
-    """Crank angle (rad) in encoder sectors (2^14 per revolution), not rounded."""
-    return angle_rad * SECTORS_PER_REV / (2.0 * math.pi)
-
-
-def sectors_to_rad(sectors: float) -> float:
-    """Encoder sectors (2^14 per revolution) as an angle in rad."""
-    return sectors * (2.0 * math.pi) / SECTORS_PER_REV
 
 
 @dataclass(frozen=True)
@@ -101,33 +90,26 @@ class ControllerConfig:
 FIELD_NAMES = [f.name for f in fields(ControllerConfig) if f.name != "source"]
 
 
-def load_controller_config(path: str | Path | None = None, *, fallback: bool = False
-                           ) -> ControllerConfig:
-    """Read the ``[controller]`` table of ``path`` (default: the prototype spec).
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        A linkage spec TOML or a TOML holding only a ``[controller]`` table.
-    fallback : bool
-        Use the prototype's table when ``path`` has none.
+def load_controller_config(path: str | Path) -> ControllerConfig:
+    """Read the ``[controller]`` table of ``path`` (a spec, or a file holding only that table).
 
     Raises
     ------
     SpecError
         Naming the field, e.g. ``controller.kp_nm_per_sector``, when a value is missing, of the
-        wrong type or out of range, or when a field is unknown.
+        wrong type or out of range, when a field is unknown, or when there is no such table.
     """
-    table, source = read_table("controller", path, fallback=fallback)
-    return controller_config_from_table(table, source)
+    data, source = read_toml(path)
+    if "controller" not in data:
+        raise SpecError("controller", "is missing (expected a table)", source)
+    return controller_config_from_table(TableReader(data["controller"], "controller", source))
 
 
-def controller_config_from_table(table: dict, source: str = "<memory>") -> ControllerConfig:
-    """Build a checked :class:`ControllerConfig` from a parsed ``[controller]`` table."""
-    r = TableReader(table, "controller", source)
+def controller_config_from_table(r: TableReader) -> ControllerConfig:
+    """Build a checked :class:`ControllerConfig` from the reader of a ``[controller]`` table."""
     r.only(FIELD_NAMES)
     return ControllerConfig(
-        sampling_time_s=r.number("sampling_time_s", positive=True),
+        sampling_time_s=r.number("sampling_time_s", positive=True, maximum=1.0),
         kp_nm_per_sector=r.number("kp_nm_per_sector", minimum=0.0),
         kd_nm_s_per_sector=r.number("kd_nm_s_per_sector", minimum=0.0),
         tc_s=r.number("tc_s", positive=True),
@@ -139,11 +121,11 @@ def controller_config_from_table(table: dict, source: str = "<memory>") -> Contr
         kc3_nm2=r.number("kc3_nm2", minimum=0.0),
         vibration_sign_c1=r.sign("vibration_sign_c1"),
         vibration_sign_c3=r.sign("vibration_sign_c3"),
-        n_detrend_samples=r.integer("n_detrend_samples", minimum=1),
+        n_detrend_samples=r.integer("n_detrend_samples", minimum=1, maximum=100_000),
         torque_limit_nm=r.number("torque_limit_nm", positive=True),
         integral_reading=r.choice("integral_reading", INTEGRAL_READINGS),
         derivative_discretisation=r.choice("derivative_discretisation",
                                            DERIVATIVE_DISCRETISATIONS),
         derivative_limit=r.choice("derivative_limit", DERIVATIVE_LIMITS),
-        source=source,
+        source=r.source,
     )

@@ -1,12 +1,13 @@
 """Position control of section 4.3.1 of [Trevisani 2003]: the PID-like regulator and the gravity
-compensator, in encoder sectors (2^14 per revolution) like the paper's gains.
+compensator, in encoder sectors like the paper's gains.
 
 Each part is a pure function or one small stateful class stepped once per sample.
 """
 
 from __future__ import annotations
 
-from model_builder.kinematics import gravity_torque_nm
+from model_builder.errors import ArgumentError
+from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import LinkageSpec
 
 from controller.config import DERIVATIVE_DISCRETISATIONS, DERIVATIVE_LIMITS, INTEGRAL_READINGS
@@ -61,9 +62,10 @@ class DerivativeFilter:
     def __init__(self, tc_s: float, sampling_time_s: float, s1_sectors_per_s: float,
                  method: str = "tustin", limit: str = "output") -> None:
         if method not in DERIVATIVE_DISCRETISATIONS:
-            raise ValueError(f"method must be one of {DERIVATIVE_DISCRETISATIONS}, got {method!r}")
+            raise ArgumentError("method", f"expected one of {DERIVATIVE_DISCRETISATIONS}, "
+                                f"got {method!r}")
         if limit not in DERIVATIVE_LIMITS:
-            raise ValueError(f"limit must be one of {DERIVATIVE_LIMITS}, got {limit!r}")
+            raise ArgumentError("limit", f"expected one of {DERIVATIVE_LIMITS}, got {limit!r}")
         T, tc = sampling_time_s, tc_s
         if method == "tustin":
             self._b, self._a = 2.0 / (T + 2.0 * tc), (2.0 * tc - T) / (T + 2.0 * tc)
@@ -109,7 +111,8 @@ class SaturatedIntegral:
     def __init__(self, ki: float, sampling_time_s: float, s2_sectors: float, s3_sectors: float,
                  reading: str = "eq29") -> None:
         if reading not in INTEGRAL_READINGS:
-            raise ValueError(f"reading must be one of {INTEGRAL_READINGS}, got {reading!r}")
+            raise ArgumentError("reading", f"expected one of {INTEGRAL_READINGS}, "
+                                f"got {reading!r}")
         self.gain = ki * sampling_time_s if reading == "eq29" else ki
         self.s2 = s2_sectors
         self.s3 = s3_sectors

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from model_builder.spec import LinkageSpec
 
-from controller.config import ControllerConfig, sectors_to_rad
+from controller.config import ControllerConfig
 from controller.position import (DerivativeFilter, SaturatedIntegral, clip,
                                  gravity_compensation_nm, position_error_sectors,
                                  proportional_nm)
@@ -87,16 +87,27 @@ class PaperController:
         self.detrend_c1.reset(c1_per_m)
         self.detrend_c3.reset(c3_per_m)
 
-    def step(self, reference_sectors: float, measured_sectors: float, c1_per_m: float,
-             c3_per_m: float) -> TorqueTerms:
-        """One sample: measured crank angle (sectors) and curvatures (1/m) -> motor torque."""
+    def step(self, reference_sectors: float, measured_sectors: float, measured_alpha_rad: float,
+             c1_per_m: float, c3_per_m: float) -> TorqueTerms:
+        """One sample -> motor torque.
+
+        Parameters
+        ----------
+        reference_sectors, measured_sectors : float
+            Crank-angle reference and measurement in encoder sectors (the regulator's units).
+        measured_alpha_rad : float
+            The same measurement in rad, for the gravity compensator (the signal chain converts
+            it; the controller does not know the encoder's resolution).
+        c1_per_m, c3_per_m : float
+            Measured curvatures (1/m).
+        """
         c = self.config
         e = position_error_sectors(reference_sectors, measured_sectors)
         rate, rate_limited = self.derivative.step(e)
         m_p = proportional_nm(c.kp_nm_per_sector, e)
         m_d = c.kd_nm_s_per_sector * rate_limited                       # eq. (25)
         m_i = self.integral.step(e)
-        m_g = gravity_compensation_nm(self.spec, sectors_to_rad(measured_sectors))
+        m_g = gravity_compensation_nm(self.spec, measured_alpha_rad)
         cbar1 = self.detrend_c1.step(c1_per_m)
         cbar3 = self.detrend_c3.step(c3_per_m)
         m_c1 = vibration_torque_nm(c.kc1_nm2, c.vibration_sign_c1, cbar1)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from model_builder.errors import ArgumentError
+
 
 class MovingAverageDetrender:
     """Cbar_k = C_k - (1/n) sum_{j=k-n}^{k-1} C_j: a sample minus the mean of the n before it.
@@ -25,7 +27,7 @@ class MovingAverageDetrender:
 
     def __init__(self, n_samples: int) -> None:
         if n_samples < 1:
-            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+            raise ArgumentError("n_samples", f"expected an integer >= 1, got {n_samples!r}")
         self.n = int(n_samples)
         self.reset(0.0)
 

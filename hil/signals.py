@@ -3,7 +3,8 @@
 What crosses the wire is what the rig's cards see:
 
 - **encoder**: the drive emulates an incremental encoder of 2^14 sectors per revolution
-  (2.197e-2 deg), counted by a 24-bit card whose counter wraps; the controller side unwraps it.
+  (2.197e-2 deg, ``[signals].encoder_sectors_per_rev``), counted by a 24-bit card whose counter
+  wraps; the controller side unwraps it.  The controller works in these sectors.
 - **drive low-pass**: the drive's position feedback passes a first-order low-pass at 250 rad/s
   (section 6).  It sits *before* the quantisation: the drive filters its own high-resolution
   position and then emits encoder pulses, so the wire carries whole sectors.  It runs
@@ -23,8 +24,8 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from controller.config import SECTORS_PER_REV, rad_to_sectors, sectors_to_rad
-from controller.tables import TableReader, read_table
+from model_builder.errors import ArgumentError, SpecError
+from model_builder.tables import TableReader, read_toml
 
 LOWPASS_DISCRETISATIONS = ("foh", "zoh", "tustin", "none")
 
@@ -35,6 +36,8 @@ class SignalConfig:
 
     Attributes
     ----------
+    encoder_sectors_per_rev : int
+        Resolution of the encoder the drive emulates (2^14 = 16384 sectors per revolution).
     counter_bits : int
         Width of the encoder card's counter (24); it wraps modulo 2^bits.
     counter_at_start : int
@@ -59,6 +62,7 @@ class SignalConfig:
         Where the table was read from.
     """
 
+    encoder_sectors_per_rev: int
     counter_bits: int
     counter_at_start: int
     lowpass_rad_per_s: float
@@ -75,7 +79,7 @@ class SignalConfig:
     @property
     def sector_deg(self) -> float:
         """Encoder resolution (deg)."""
-        return 360.0 / SECTORS_PER_REV
+        return 360.0 / self.encoder_sectors_per_rev
 
     def curvature_lsb_per_m(self, channel: int) -> float:
         """ADC resolution in curvature (1/m per count) of channel 1 or 3."""
@@ -86,7 +90,7 @@ class SignalConfig:
             return self.c1_full_scale_per_m
         if channel == 3:
             return self.c3_full_scale_per_m
-        raise ValueError(f"the rig has strain gauges on links 1 and 3, got channel {channel}")
+        raise ArgumentError("channel", f"expected 1 or 3 (the rig's gauges), got {channel!r}")
 
     @property
     def torque_lsb_nm(self) -> float:
@@ -97,48 +101,60 @@ class SignalConfig:
 SIGNAL_FIELDS = [f.name for f in fields(SignalConfig) if f.name != "source"]
 
 
-def load_signal_config(path: str | Path | None = None, *, fallback: bool = False
-                       ) -> SignalConfig:
-    """Read the ``[signals]`` table of ``path`` (default: the prototype spec).
+def load_signal_config(path: str | Path) -> SignalConfig:
+    """Read the ``[signals]`` table of ``path`` (a spec, or a file holding only that table).
 
     Raises
     ------
     SpecError
-        Naming the field, e.g. ``signals.adc_bits``.
+        Naming the field, e.g. ``signals.adc_bits``, or the missing table.
     """
-    table, source = read_table("signals", path, fallback=fallback)
-    return signal_config_from_table(table, source)
+    data, source = read_toml(path)
+    if "signals" not in data:
+        raise SpecError("signals", "is missing (expected a table)", source)
+    return signal_config_from_table(TableReader(data["signals"], "signals", source))
 
 
-def signal_config_from_table(table: dict, source: str = "<memory>") -> SignalConfig:
-    """Build a checked :class:`SignalConfig` from a parsed ``[signals]`` table."""
-    r = TableReader(table, "signals", source)
+def signal_config_from_table(r: TableReader) -> SignalConfig:
+    """Build a checked :class:`SignalConfig` from the reader of a ``[signals]`` table."""
     r.only(SIGNAL_FIELDS)
-    bits = r.integer("counter_bits", minimum=16)
+    bits = r.integer("counter_bits", minimum=16, maximum=32)
     start = r.integer("counter_at_start", minimum=0)
     if start >= 2**bits:
         raise r.error("counter_at_start", f"expected < 2^{bits}, got {start}")
     return SignalConfig(
+        encoder_sectors_per_rev=r.integer("encoder_sectors_per_rev", minimum=4,
+                                          maximum=2**bits // 4),
         counter_bits=bits,
         counter_at_start=start,
         lowpass_rad_per_s=r.number("lowpass_rad_per_s", positive=True),
         lowpass_discretisation=r.choice("lowpass_discretisation", LOWPASS_DISCRETISATIONS),
-        adc_bits=r.integer("adc_bits", minimum=2),
+        adc_bits=r.integer("adc_bits", minimum=2, maximum=24),
         adc_full_scale_v=r.number("adc_full_scale_v", positive=True),
         c1_full_scale_per_m=r.number("c1_full_scale_per_m", positive=True),
         c3_full_scale_per_m=r.number("c3_full_scale_per_m", positive=True),
-        dac_bits=r.integer("dac_bits", minimum=2),
+        dac_bits=r.integer("dac_bits", minimum=2, maximum=24),
         dac_full_scale_v=r.number("dac_full_scale_v", positive=True),
         dac_full_scale_nm=r.number("dac_full_scale_nm", positive=True),
-        source=source,
+        source=r.source,
     )
 
 
 # --- encoder -----------------------------------------------------------------------------------
 
-def encoder_sectors(alpha_rad: float) -> int:
+def rad_to_sectors(angle_rad: float, cfg: SignalConfig) -> float:
+    """Crank angle (rad) in encoder sectors, not rounded."""
+    return angle_rad * cfg.encoder_sectors_per_rev / (2.0 * math.pi)
+
+
+def sectors_to_rad(sectors: float, cfg: SignalConfig) -> float:
+    """Encoder sectors as an angle in rad."""
+    return sectors * (2.0 * math.pi) / cfg.encoder_sectors_per_rev
+
+
+def encoder_sectors(alpha_rad: float, cfg: SignalConfig) -> int:
     """Whole encoder sectors of a crank angle (the angle rounded to the nearest sector)."""
-    return round(rad_to_sectors(alpha_rad))
+    return round(rad_to_sectors(alpha_rad, cfg))
 
 
 def encoder_count(sectors: int, cfg: SignalConfig) -> int:
@@ -189,7 +205,7 @@ def lowpass_coefficients(cutoff_rad_per_s: float, sampling_time_s: float, method
         return LowpassCoefficients(a, 0.0, 1.0 - a)
     if method == "tustin":
         return LowpassCoefficients((2.0 - wt) / (2.0 + wt), wt / (2.0 + wt), wt / (2.0 + wt))
-    raise ValueError(f"method must be one of {LOWPASS_DISCRETISATIONS}, got {method!r}")
+    raise ArgumentError("method", f"expected one of {LOWPASS_DISCRETISATIONS}, got {method!r}")
 
 
 def lowpass_step(c: LowpassCoefficients, y_prev: float, x_prev: float, x: float) -> float:
@@ -269,7 +285,7 @@ class DecodedSensors:
 def encode_sensors(drive_alpha_rad: float, c1_per_m: float, c3_per_m: float,
                    cfg: SignalConfig) -> SensorFrame:
     """The frame the cards read for the drive's (filtered) angle and the two curvatures."""
-    return SensorFrame(encoder_count(encoder_sectors(drive_alpha_rad), cfg),
+    return SensorFrame(encoder_count(encoder_sectors(drive_alpha_rad, cfg), cfg),
                        curvature_to_adc(c1_per_m, 1, cfg), curvature_to_adc(c3_per_m, 3, cfg))
 
 
@@ -277,6 +293,6 @@ def decode_sensors(frame: SensorFrame, previous_sectors: int, cfg: SignalConfig
                    ) -> DecodedSensors:
     """Controller-side decoding: unwrap the counter, convert the ADC codes."""
     sectors = unwrap_count(frame.encoder_count, previous_sectors, cfg)
-    return DecodedSensors(sectors, sectors_to_rad(sectors),
+    return DecodedSensors(sectors, sectors_to_rad(sectors, cfg),
                           adc_to_curvature(frame.adc_c1, 1, cfg),
                           adc_to_curvature(frame.adc_c3, 3, cfg))

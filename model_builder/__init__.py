@@ -1,4 +1,5 @@
 """One LinkageSpec -> two plants: the in-house ERLS model and the Exudyn reference.
 
-Import direction: ``model_builder <- controller <- hil <- twin``, ``validation`` on top.
+The bottom layer: ``model_builder <- controller <- hil <- twin <- validation <- twin.cli``.
+It imports no ``socket``, ``time`` or ``argparse``.
 """

@@ -21,15 +21,35 @@ J_HAT = np.zeros((6, 6))
 J_HAT[0, 1], J_HAT[1, 0], J_HAT[3, 4], J_HAT[4, 3] = -1.0, 1.0, -1.0, 1.0
 
 
+def hermite(xi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cubic Hermite functions on xi in [0, 1] and their first and second xi-derivatives.
+
+    ``w(xi) = H1 w0 + H2 L w0' + H3 w1 + H4 L w1'`` interpolates a field and its x-slope at the
+    two ends of an element of length L; each returned array has the four functions on its last
+    axis (``xi`` may be a scalar or an array).
+    """
+    xi = np.asarray(xi, dtype=float)[..., None]
+    one = np.ones_like(xi)
+    h = np.concatenate([1.0 - 3.0 * xi**2 + 2.0 * xi**3, xi - 2.0 * xi**2 + xi**3,
+                        3.0 * xi**2 - 2.0 * xi**3, xi**3 - xi**2], axis=-1)
+    d1 = np.concatenate([6.0 * xi**2 - 6.0 * xi, 1.0 - 4.0 * xi + 3.0 * xi**2,
+                         6.0 * xi - 6.0 * xi**2, 3.0 * xi**2 - 2.0 * xi], axis=-1)
+    d2 = np.concatenate([12.0 * xi - 6.0, 6.0 * xi - 4.0, 6.0 - 12.0 * xi, 6.0 * xi - 2.0 * one],
+                        axis=-1)
+    return h, d1, d2
+
+
+# Local DOFs of the transverse field [v1, phi1, v2, phi2] and the length power of each Hermite
+# function's coefficient (phi is a slope: its function carries one factor L).
+_BENDING_DOFS = [1, 2, 4, 5]
+_SLOPE_POWER = np.array([0.0, 1.0, 0.0, 1.0])
+
+
 def shape_functions(xi: float, length_m: float) -> np.ndarray:
     """Shape function matrix N (2x6): rows give (axial, transverse) displacement at x = xi L."""
-    L = length_m
     n = np.zeros((2, 6))
     n[0, 0], n[0, 3] = 1.0 - xi, xi
-    n[1, 1] = 1.0 - 3.0 * xi**2 + 2.0 * xi**3
-    n[1, 2] = L * (xi - 2.0 * xi**2 + xi**3)
-    n[1, 4] = 3.0 * xi**2 - 2.0 * xi**3
-    n[1, 5] = L * (xi**3 - xi**2)
+    n[1, _BENDING_DOFS] = hermite(xi)[0] * length_m**_SLOPE_POWER
     return n
 
 
@@ -39,12 +59,8 @@ def curvature_row(xi: float, length_m: float) -> np.ndarray:
     The bending part of eq. (11); kappa > 0 when the beam bends towards its local +y side
     (counter-clockwise from the element axis).
     """
-    L = length_m
     b = np.zeros(6)
-    b[1] = (-6.0 + 12.0 * xi) / L**2
-    b[2] = (-4.0 + 6.0 * xi) / L
-    b[4] = (6.0 - 12.0 * xi) / L**2
-    b[5] = (-2.0 + 6.0 * xi) / L
+    b[_BENDING_DOFS] = hermite(xi)[2] * length_m ** (_SLOPE_POWER - 2.0)
     return b
 
 

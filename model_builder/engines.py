@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from model_builder.errors import ArgumentError
 from model_builder.modal import ModalResult
 from model_builder.plant import Plant
 from model_builder.spec import LinkageSpec
@@ -9,25 +10,34 @@ from model_builder.spec import LinkageSpec
 ENGINES = ("erls", "exudyn")
 
 
+def _check(engine: str) -> None:
+    if engine not in ENGINES:
+        raise ArgumentError("engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
+
+
 def make_plant(engine: str, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None
                ) -> Plant:
     """A fresh plant of ``engine`` for ``spec``; ``mesh`` overrides that engine's spec mesh."""
+    _check(engine)
     if engine == "erls":
-        from model_builder.erls_plant import ErlsPlant
+        from model_builder.erls import ErlsPlant
         return ErlsPlant(spec, mesh)
-    if engine == "exudyn":
-        from model_builder.exudyn_model import ExudynPlant
-        return ExudynPlant(spec, mesh)
-    raise ValueError(f"unknown engine {engine!r}, expected one of {ENGINES}")
+    from model_builder.exudyn_model import ExudynPlant
+    return ExudynPlant(spec, mesh)
 
 
 def compute_modes(engine: str, spec: LinkageSpec, alpha_rad: float, crank: str = "free",
                   mesh: tuple[int, int, int] | None = None) -> ModalResult:
     """Linearised modes of ``engine`` about the static equilibrium at ``alpha_rad``."""
+    _check(engine)
     if engine == "erls":
         from model_builder.erls import build_erls, modes
         return modes(build_erls(spec, mesh), alpha_rad, crank)
-    if engine == "exudyn":
-        from model_builder.exudyn_model import exudyn_modes
-        return exudyn_modes(spec, alpha_rad, crank, mesh)
-    raise ValueError(f"unknown engine {engine!r}, expected one of {ENGINES}")
+    from model_builder.exudyn_model import exudyn_modes
+    return exudyn_modes(spec, alpha_rad, crank, mesh)
+
+
+def default_mesh(engine: str, spec: LinkageSpec) -> tuple[int, int, int]:
+    """The mesh ``engine`` uses for ``spec`` when none is given."""
+    _check(engine)
+    return spec.erls_mesh if engine == "erls" else spec.exudyn_mesh

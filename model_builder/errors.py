@@ -1,7 +1,8 @@
 """The one exception hierarchy of the project.
 
 Every error the packages raise on purpose derives from :class:`TwinError`, so a caller (the CLI,
-the lockstep loop) can tell a reported problem from a bug.
+the lockstep loop) can tell a reported problem from a bug.  Each message names what was wrong
+(the field, the argument) and the value it got.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ class TwinError(Exception):
 
 
 class SpecError(TwinError):
-    """A linkage or controller specification is wrong.
+    """A field of a specification file (linkage, controller, signals, profile, study) is wrong.
 
     Parameters
     ----------
@@ -30,6 +31,27 @@ class SpecError(TwinError):
         self.source = source
         where = f"{source}: " if source else ""
         super().__init__(f"{where}field '{field}': {problem}")
+
+
+class ArgumentError(TwinError):
+    """An argument of a function or a command is wrong.
+
+    Parameters
+    ----------
+    argument : str
+        Its name as the caller wrote it, e.g. ``"dt_s"`` or ``"--duration"``.
+    problem : str
+        What is wrong, in the form "expected ..., got ...".
+    """
+
+    def __init__(self, argument: str, problem: str) -> None:
+        self.argument = argument
+        self.problem = problem
+        super().__init__(f"{argument}: {problem}")
+
+
+class AssemblyError(TwinError):
+    """The rigid linkage does not close at the requested crank angle."""
 
 
 class SolverError(TwinError):

@@ -12,12 +12,14 @@ import math
 import exudyn as exu
 import numpy as np
 
-from model_builder.errors import PlantStateError, SolverError, SpecError
-from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, check_mesh, linearize,
+from model_builder.beam import hermite
+from model_builder.errors import ArgumentError, PlantStateError
+from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, linearize,
                                          node_coordinates, quiet, read_sensors, release_crank,
                                          simulation_settings, solve_static)
+from model_builder.link_mesh import check_mesh
 from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
-from model_builder.plant import Measurement
+from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 
 DEFAULT_STEP_S = 1.25e-4
@@ -38,7 +40,7 @@ def exudyn_modes(spec: LinkageSpec, alpha_rad: float, crank: str = "free",
     into links by the strain energy of each link (:func:`link_strain_shares`).
     """
     if crank not in CRANK_CASES:
-        raise SpecError("crank", f"expected one of {CRANK_CASES}, got {crank!r}")
+        raise ArgumentError("crank", f"expected one of {CRANK_CASES}, got {crank!r}")
     lk = build_exudyn(spec, mesh, alpha_rad)
     torque = solve_static(lk)
     if crank == "free":
@@ -61,11 +63,8 @@ def link_strain_shares(lk: ExudynLinkage, shapes: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n_modes, 3)
     """
-    xi = _GAUSS_XI
-    # d/dx and d2/dx2 of the Hermite functions of [r0, r0', r1, r1'] (le = 1; scaled below).
-    d1 = np.stack([6 * xi ** 2 - 6 * xi, 1 - 4 * xi + 3 * xi ** 2,
-                   6 * xi - 6 * xi ** 2, 3 * xi ** 2 - 2 * xi], axis=1)
-    d2 = np.stack([12 * xi - 6, 6 * xi - 4, 6 - 12 * xi, 6 * xi - 2], axis=1)
+    # xi-derivatives of the Hermite functions of [r0, le r0', r1, le r1'] (scaled below).
+    _, d1, d2 = hermite(_GAUSS_XI)
     energy = np.zeros((shapes.shape[1], 3))
     for m in range(shapes.shape[1]):
         for j, coords in enumerate(node_coordinates(lk, shapes[:, m])):
@@ -85,7 +84,7 @@ def link_strain_shares(lk: ExudynLinkage, shapes: np.ndarray) -> np.ndarray:
     return energy / energy.sum(axis=1, keepdims=True)
 
 
-class ExudynPlant:
+class ExudynPlant(SteppedPlant):
     """The Exudyn model of a :class:`LinkageSpec` as a :class:`~model_builder.plant.Plant`.
 
     One generalized-alpha solver (``MainSolverImplicitSecondOrder``) is initialised at each
@@ -106,10 +105,8 @@ class ExudynPlant:
 
     Attributes
     ----------
-    status : str
-        ``"unset"`` before the first reset, ``"running"``, or ``"failed"`` (see ``message``).
-    n_steps : int
-        Integration steps since the last reset.
+    status, message, t_s, n_steps
+        See :class:`~model_builder.plant.Plant`.
     linkage : ExudynLinkage or None
         The Exudyn system of the current run.
     """
@@ -119,28 +116,20 @@ class ExudynPlant:
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
                  max_step_s: float = DEFAULT_STEP_S, rho_inf: float = DEFAULT_RHO_INF,
                  newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE) -> None:
-        if not max_step_s > 0.0:
-            raise SpecError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
+        super().__init__()
+        if not (math.isfinite(max_step_s) and max_step_s > 0.0):
+            raise ArgumentError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
         if not 0.0 <= rho_inf <= 1.0:
-            raise SpecError("rho_inf", f"expected a spectral radius in [0, 1], got {rho_inf!r}")
+            raise ArgumentError("rho_inf", f"expected a spectral radius in [0, 1], "
+                                f"got {rho_inf!r}")
         self.spec = spec
         self.mesh = check_mesh(mesh if mesh is not None else spec.exudyn_mesh)
         self.max_step_s = float(max_step_s)
         self.rho_inf = float(rho_inf)
         self.newton_tolerance = float(newton_tolerance)
-        self.status = "unset"
-        self.message = ""
-        self.t_s = 0.0
-        self.n_steps = 0
         self.linkage: ExudynLinkage | None = None
-        self._holding = math.nan
         self._solver: exu.MainSolverImplicitSecondOrder | None = None
         self._settings = self._dynamic_settings()
-
-    @property
-    def holding_torque_nm(self) -> float:
-        """Motor torque (N m) holding the equilibrium of the last reset."""
-        return self._holding
 
     def _dynamic_settings(self) -> exu.SimulationSettings:
         settings = simulation_settings()
@@ -158,68 +147,42 @@ class ExudynPlant:
         ti.newton.relativeTolerance = self.newton_tolerance
         return settings
 
-    def reset(self, alpha0_rad: float) -> Measurement:
-        """Static equilibrium at measured crank angle ``alpha0_rad``, at rest, t = 0.
-
-        A fresh Exudyn system is built in the rigid pose at ``alpha0_rad``, brought to static
+    def _reset_impl(self, alpha0_rad: float) -> tuple[Measurement, float]:
+        """A fresh Exudyn system built in the rigid pose at ``alpha0_rad``, brought to static
         equilibrium with the crank locked, released under the holding torque, and a new solver
-        is initialised from there.
-
-        Raises
-        ------
-        SolverError
-            If the static equilibrium does not converge.
-        """
-        self.status, self.message = "unset", ""
+        initialised from there."""
+        self.linkage = self._solver = None
         lk = build_exudyn(self.spec, self.mesh, alpha0_rad)
-        self._holding = solve_static(lk)
-        release_crank(lk, self._holding)
+        holding = solve_static(lk)
+        release_crank(lk, holding)
         solver = exu.MainSolverImplicitSecondOrder()
         with quiet():
             solver.InitializeSolver(lk.mbs, self._settings)
         self.linkage, self._solver = lk, solver
-        self.t_s = 0.0
-        self.n_steps = 0
-        self.status = "running"
-        return self.measure()
+        return self._measurement(0.0), holding
 
-    def advance(self, torque_nm: float, dt_s: float) -> Measurement:
-        """Hold ``torque_nm`` for ``dt_s`` (zero-order hold) and return the measurement.
-
-        Raises
-        ------
-        PlantStateError
-            If the plant was not reset or has failed.
-        SpecError
-            If ``dt_s`` is not positive or ``torque_nm`` not finite.
-        SolverError
-            If Exudyn's Newton iteration fails even on reduced steps (the plant is then
-            ``failed``).
-        """
-        if self.status != "running":
-            raise PlantStateError(f"Exudyn plant is {self.status}: "
-                                  f"{self.message or 'reset first'}")
-        if not dt_s > 0.0:
-            raise SpecError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
-        if not math.isfinite(torque_nm):
-            raise SpecError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
+    def _advance_impl(self, torque_nm: float, dt_s: float
+                      ) -> tuple[Measurement | None, int, float, str]:
         lk, solver = self.linkage, self._solver
-        lk.mbs.SetLoadParameter(lk.torque_load, "loadVector", [0.0, 0.0, float(torque_nm)])
+        lk.mbs.SetLoadParameter(lk.torque_load, "loadVector", [0.0, 0.0, torque_nm])
         solver.it.endTime = self.t_s + dt_s
         with quiet():
             ok = solver.SolveSteps(lk.mbs, self._settings)
-        self.n_steps += int(solver.it.currentStepIndex) - 1
+        # The step index counts from 1 within each SolveSteps call.
+        n_done = int(solver.it.currentStepIndex) - 1
+        t_now = float(lk.mbs.systemData.GetTime())
         if not ok:
-            self.status = "failed"
-            self.message = (f"Exudyn's Newton iteration failed in the interval ending at "
-                            f"t = {self.t_s + dt_s:.6f} s")
-            raise SolverError(self.message)
-        self.t_s = float(lk.mbs.systemData.GetTime())
-        return self.measure()
+            return None, n_done, t_now - self.t_s, (
+                f"Exudyn's Newton iteration failed in the interval ending at "
+                f"t = {self.t_s + dt_s:.6f} s")
+        return self._measurement(t_now), n_done, t_now - self.t_s, ""
 
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""
         if self.linkage is None:
-            raise PlantStateError("Exudyn plant is unset: reset first")
+            raise PlantStateError("exudyn plant is unset: reset it first")
+        return self._measurement(self.t_s)
+
+    def _measurement(self, t_s: float) -> Measurement:
         alpha, c, points = read_sensors(self.linkage)
-        return Measurement(self.t_s, alpha, float(c[0]), float(c[1]), float(c[2]), points)
+        return Measurement(t_s, alpha, float(c[0]), float(c[1]), float(c[2]), points)

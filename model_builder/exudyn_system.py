@@ -43,8 +43,9 @@ import exudyn.itemInterface as eii
 import numpy as np
 import scipy.linalg
 
-from model_builder.errors import SolverError, SpecError
+from model_builder.errors import SolverError
 from model_builder.kinematics import pose
+from model_builder.link_mesh import check_mesh, gauge_stations
 from model_builder.spec import LinkageSpec, LinkSpec
 
 HUB_MASS_KG = 0.01
@@ -137,8 +138,8 @@ def build_exudyn(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
 
     Raises
     ------
-    SpecError
-        If ``mesh`` is not three element counts >= 1.
+    ArgumentError
+        If ``mesh`` is not three element counts in [1, 64].
     AssemblyError
         If the rigid linkage cannot close at ``alpha_rad``.
     """
@@ -175,17 +176,6 @@ def build_exudyn(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
     return ExudynLinkage(spec, mesh, float(alpha_rad), sc, mbs, tuple(link_nodes),
                          tuple(link_elements), tuple(lengths), tuple(tangents), hub_a, lock,
                          torque_load, gauges)
-
-
-def check_mesh(mesh) -> tuple[int, int, int]:
-    """``mesh`` as three element counts >= 1 (crank, coupler, follower), else SpecError."""
-    try:
-        counts = tuple(int(n) for n in mesh)
-    except (TypeError, ValueError):
-        counts = ()
-    if len(counts) != 3 or min(counts) < 1 or tuple(mesh) != counts:
-        raise SpecError("mesh", f"expected three element counts >= 1, got {mesh!r}")
-    return counts
 
 
 def add_link(mbs: exu.MainSystem, link: LinkSpec, start: np.ndarray, end: np.ndarray,
@@ -251,13 +241,7 @@ def add_bearing(mbs: exu.MainSystem, centre: np.ndarray, mass_kg: float,
 def _gauge(mbs: exu.MainSystem, elements: tuple[int, ...], le: float, n_el: int,
            fraction: float) -> Gauge:
     """Curvature sensors of a gauge at ``fraction`` of a link of ``n_el`` elements."""
-    pos = fraction * n_el
-    k = round(pos)
-    if abs(pos - k) < 1e-9 and 0 < k < n_el:
-        on = ((elements[k - 1], le), (elements[k], 0.0))
-    else:
-        e = min(int(pos), n_el - 1)
-        on = ((elements[e], (pos - e) * le),)
+    on = tuple((elements[e], xi * le) for e, xi in gauge_stations(n_el, fraction))
     sensors = tuple(mbs.AddSensor(eii.SensorBody(
         bodyNumber=e, localPosition=[x, 0.0, 0.0], writeToFile=False,
         outputVariableType=_OUT.CurvatureLocal)) for e, x in on)

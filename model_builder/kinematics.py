@@ -1,34 +1,29 @@
-"""Rigid four-bar kinematics: assembly, link angles, sensitivity coefficients, gravity torque.
+"""Rigid four-bar kinematics: assembly, link angles, sensitivity coefficients.
 
 Frame: A (crank pivot) at the origin, x horizontal, y up, gravity along -y, angles
 counter-clockwise from +x.  The crank runs A->B, the coupler B->C, the follower D->C; each link's
 angle is the direction of that vector.  The generalized coordinate of the ERLS is the crank angle
 ``q`` (section 2.1 of [Trevisani 2003]).
 
-The scalar kernels are numba-compiled so that the ERLS integrator can call them from compiled
-code; the public functions below wrap them with checked arguments.
+The scalar kernels (:func:`closure_angles`, :func:`closure_rates`, :func:`point_rates`) are
+numba-compiled so that the ERLS kernels can call them from compiled code; they take the plain
+floats of :attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with
+checked arguments.  This module knows geometry only; the masses are in
+:mod:`model_builder.rigid`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
 
-from model_builder.errors import TwinError
-
-if TYPE_CHECKING:
-    from model_builder.spec import LinkageSpec
+from model_builder.errors import AssemblyError
+from model_builder.jit import njit
 
 CRANK, COUPLER, FOLLOWER = 0, 1, 2
 LINK_NAMES = ("crank", "coupler", "follower")
-
-
-class AssemblyError(TwinError):
-    """The rigid linkage does not close at the requested crank angle."""
 
 
 @dataclass(frozen=True)
@@ -52,8 +47,8 @@ class FourBarGeometry:
                 self.pivot_d_m[0], self.pivot_d_m[1], float(self.branch))
 
 
-@njit(cache=True)
-def _angles(q, l1, l2, l3, xd, yd, branch):
+@njit
+def closure_angles(q, l1, l2, l3, xd, yd, branch):
     """Link angles (theta1, theta2, theta3) in rad at crank angle q; NaN when it cannot close."""
     xb = l1 * math.cos(q)
     yb = l1 * math.sin(q)
@@ -72,8 +67,8 @@ def _angles(q, l1, l2, l3, xd, yd, branch):
     return q, math.atan2(yc - yb, xc - xb), math.atan2(yc - yd, xc - xd)
 
 
-@njit(cache=True)
-def _angle_rates(q, l1, l2, l3, xd, yd, branch):
+@njit
+def closure_rates(q, l1, l2, l3, xd, yd, branch):
     """Link angles and their first and second derivatives with respect to q.
 
     Returns three arrays of length 3: theta (rad), dtheta/dq (-), d2theta/dq2 (1/rad), from
@@ -82,7 +77,7 @@ def _angle_rates(q, l1, l2, l3, xd, yd, branch):
     th = np.empty(3)
     d1 = np.empty(3)
     d2 = np.empty(3)
-    th[0], th[1], th[2] = _angles(q, l1, l2, l3, xd, yd, branch)
+    th[0], th[1], th[2] = closure_angles(q, l1, l2, l3, xd, yd, branch)
     c1, s1 = math.cos(th[0]), math.sin(th[0])
     c2, s2 = math.cos(th[1]), math.sin(th[1])
     c3, s3 = math.cos(th[2]), math.sin(th[2])
@@ -101,8 +96,8 @@ def _angle_rates(q, l1, l2, l3, xd, yd, branch):
     return th, d1, d2
 
 
-@njit(cache=True)
-def _point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2):
+@njit
+def point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2):
     """ERLS position, sensitivity dr/dq and d2r/dq2 of the point at fraction s of a link.
 
     Returns ``(x, y, sx, sy, dsx, dsy)`` in m, m/rad, m/rad^2 (eqs. (3)-(5)).
@@ -127,6 +122,11 @@ def _point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2):
             dsx0 + r * (-dw * sn - w * w * c), dsy0 + r * (dw * c - w * w * sn))
 
 
+def can_assemble(geom: FourBarGeometry, q_rad: float) -> bool:
+    """Whether the rigid linkage closes at crank angle ``q_rad`` on the geometry's branch."""
+    return bool(np.isfinite(closure_angles(float(q_rad), *geom.params)[1]))
+
+
 def link_angles(geom: FourBarGeometry, q_rad: float) -> np.ndarray:
     """Angles (rad) of crank, coupler, follower at crank angle ``q_rad``.
 
@@ -135,7 +135,7 @@ def link_angles(geom: FourBarGeometry, q_rad: float) -> np.ndarray:
     AssemblyError
         If the linkage cannot close at ``q_rad``.
     """
-    th = np.array(_angles(float(q_rad), *geom.params))
+    th = np.array(closure_angles(float(q_rad), *geom.params))
     if not np.all(np.isfinite(th)):
         raise AssemblyError(f"the linkage cannot assemble at crank angle "
                             f"{math.degrees(q_rad):.3f} deg")
@@ -145,7 +145,7 @@ def link_angles(geom: FourBarGeometry, q_rad: float) -> np.ndarray:
 def angle_rates(geom: FourBarGeometry, q_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Link angles (rad) and their derivatives d/dq (-) and d2/dq2 (1/rad), shape (3,) each."""
     link_angles(geom, q_rad)
-    return _angle_rates(float(q_rad), *geom.params)
+    return closure_rates(float(q_rad), *geom.params)
 
 
 @dataclass(frozen=True)
@@ -177,7 +177,7 @@ def point_sensitivity(geom: FourBarGeometry, q_rad: float, link: int, s: float
     """
     th, d1, d2 = angle_rates(geom, q_rad)
     l1, l2, l3, xd, yd, _ = geom.params
-    x, y, sx, sy, dsx, dsy = _point_rates(link, float(s), l1, l2, l3, xd, yd, th, d1, d2)
+    x, y, sx, sy, dsx, dsy = point_rates(link, float(s), l1, l2, l3, xd, yd, th, d1, d2)
     return np.array([x, y]), np.array([sx, sy]), np.array([dsx, dsy])
 
 
@@ -188,40 +188,3 @@ def dx_c_dq(geom: FourBarGeometry, q_rad: float) -> float:
     definition only where this ratio does not vanish.
     """
     return float(point_sensitivity(geom, q_rad, FOLLOWER, 1.0)[1][0])
-
-
-def weight_points(spec: LinkageSpec) -> tuple[tuple[int, float, float], ...]:
-    """Where the weight of the rigid linkage acts: ``(link, fraction s, mass kg)`` per point.
-
-    Uniform links (mass at mid-length) and the lumped masses at B and C; the inertias at A and D
-    carry no weight offset.
-    """
-    return ((CRANK, 0.5, spec.crank.mass_kg), (COUPLER, 0.5, spec.coupler.mass_kg),
-            (FOLLOWER, 0.5, spec.follower.mass_kg), (CRANK, 1.0, spec.mass_b_kg),
-            (COUPLER, 1.0, spec.mass_c_kg))
-
-
-def _weight_rates(spec: LinkageSpec, q_rad: float) -> list[tuple[float, float, float]]:
-    """(mass, height y in m, dy/dq in m/rad) of every weight point at crank angle q."""
-    geom = spec.geometry
-    th, d1, d2 = angle_rates(geom, q_rad)
-    l1, l2, l3, xd, yd, _ = geom.params
-    out = []
-    for link, s, mass in weight_points(spec):
-        r = _point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2)
-        out.append((mass, r[1], r[3]))
-    return out
-
-
-def gravity_potential_j(spec: LinkageSpec, q_rad: float) -> float:
-    """Gravity potential V (J) of the rigid linkage at crank angle q, zero at y = 0."""
-    return spec.gravity_m_per_s2 * sum(m * y for m, y, _ in _weight_rates(spec, q_rad))
-
-
-def gravity_torque_nm(spec: LinkageSpec, alpha_rad: float) -> float:
-    """Rigid kinetostatic motor torque (N m, counter-clockwise) that holds the linkage at rest.
-
-    tau_g = dV/dalpha with V of :func:`gravity_potential_j`.  This is the gravity compensator of
-    section 4.3.1.
-    """
-    return spec.gravity_m_per_s2 * sum(m * sy for m, _, sy in _weight_rates(spec, alpha_rad))

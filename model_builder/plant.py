@@ -1,15 +1,24 @@
 """The Plant protocol and the Measurement every plant speaks (ERLS, Exudyn, the rig adapter).
 
 The control loop sees only this: it resets a plant to a static equilibrium, then advances it one
-zero-order-hold torque interval at a time and reads what the sensors would see.
+zero-order-hold torque interval at a time and reads what the sensors would see.  Every plant
+has the same status model (``unset`` -> ``running`` -> ``failed``) and counters;
+:class:`SteppedPlant` implements it once (like scipy's ``OdeSolver.step``: one public door that
+alone changes the status, time and counters, delegating the physics to ``_reset_impl`` and
+``_advance_impl``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
+
+from model_builder.errors import ArgumentError, PlantStateError, SolverError, TwinError
+
+PlantStatus = Literal["unset", "running", "failed"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,9 +60,17 @@ class Plant(Protocol):
     gravity (the motor holding it) and returns the measurement there; ``holding_torque_nm`` is the
     motor torque of that equilibrium.  ``advance`` holds ``torque_nm`` (N m, counter-clockwise on
     the crank) for ``dt_s`` seconds and returns the measurement at the end of the interval.
+
+    ``status`` is ``"unset"`` before the first successful reset, ``"running"``, or ``"failed"``
+    after a reset or step failed (``message`` says why; only a reset leaves that state);
+    ``t_s`` is the time since the reset and ``n_steps`` the integration steps taken since then.
     """
 
     name: str
+    status: PlantStatus
+    message: str
+    t_s: float
+    n_steps: int
 
     @property
     def holding_torque_nm(self) -> float: ...
@@ -61,3 +78,84 @@ class Plant(Protocol):
     def reset(self, alpha0_rad: float) -> Measurement: ...
 
     def advance(self, torque_nm: float, dt_s: float) -> Measurement: ...
+
+
+class SteppedPlant:
+    """The status model and argument checks of :class:`Plant`, written once.
+
+    Subclasses implement ``_reset_impl(alpha0_rad) -> (Measurement, holding_torque_nm)`` and
+    ``_advance_impl(torque_nm, dt_s) -> (measurement or None, n_steps_done, dt_done_s,
+    message)``; a ``None`` measurement means the step failed after ``dt_done_s`` seconds.
+    """
+
+    name = "plant"
+
+    def __init__(self) -> None:
+        self.status: PlantStatus = "unset"
+        self.message = ""
+        self.t_s = 0.0
+        self.n_steps = 0
+        self._holding = math.nan
+
+    @property
+    def holding_torque_nm(self) -> float:
+        """Motor torque (N m) holding the equilibrium of the last reset."""
+        return self._holding
+
+    def reset(self, alpha0_rad: float) -> Measurement:
+        """Static equilibrium at measured crank angle ``alpha0_rad``, at rest, t = 0.
+
+        Raises
+        ------
+        ArgumentError
+            If ``alpha0_rad`` is not finite.
+        TwinError
+            Whatever the equilibrium raised (the plant is then ``failed``, not left on an old
+            state).
+        """
+        if not math.isfinite(alpha0_rad):
+            raise ArgumentError("alpha0_rad", f"expected a finite angle (rad), got {alpha0_rad!r}")
+        self.status, self.message = "unset", ""
+        try:
+            measurement, holding = self._reset_impl(float(alpha0_rad))
+        except TwinError as exc:
+            self.status, self.message = "failed", f"reset failed: {exc}"
+            raise
+        self.t_s, self.n_steps, self._holding = 0.0, 0, float(holding)
+        self.status = "running"
+        return measurement
+
+    def advance(self, torque_nm: float, dt_s: float) -> Measurement:
+        """Hold ``torque_nm`` for ``dt_s`` (zero-order hold) and return the measurement.
+
+        Raises
+        ------
+        PlantStateError
+            If the plant was not reset or has failed.
+        ArgumentError
+            If ``torque_nm`` is not finite or ``dt_s`` not a positive finite interval.
+        SolverError
+            If the integration fails (the plant is then ``failed``; ``t_s`` is where it
+            stopped).
+        """
+        if self.status != "running":
+            raise PlantStateError(f"{self.name} plant is {self.status}: "
+                                  f"{self.message or 'reset it first'}")
+        if not math.isfinite(torque_nm):
+            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
+        measurement, n_done, dt_done, message = self._advance_impl(float(torque_nm), float(dt_s))
+        self.n_steps += n_done
+        self.t_s += dt_done
+        if measurement is None:
+            self.status, self.message = "failed", message
+            raise SolverError(message)
+        return measurement
+
+    def _reset_impl(self, alpha0_rad: float) -> tuple[Measurement, float]:
+        raise NotImplementedError
+
+    def _advance_impl(self, torque_nm: float, dt_s: float
+                      ) -> tuple[Measurement | None, int, float, str]:
+        raise NotImplementedError

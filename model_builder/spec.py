@@ -9,21 +9,24 @@ code trusts a spec it is given.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from model_builder.errors import SpecError
-from model_builder.kinematics import FourBarGeometry, _angles, dx_c_dq
+from model_builder.errors import ArgumentError, SpecError
+from model_builder.kinematics import FourBarGeometry, can_assemble, dx_c_dq
+from model_builder.link_mesh import check_mesh
+from model_builder.tables import TableReader, read_toml
 
 LINKAGES_DIR = Path(__file__).parent / "linkages"
 DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
 
 # Tables other packages read from the same file (controller gains, rig signal chain).
 FOREIGN_TABLES = ("controller", "signals")
+LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping", "gravity",
+                  "sensors", "operating_range", "mesh")
 
 
 @dataclass(frozen=True)
@@ -107,12 +110,6 @@ class LinkageSpec:
         return FourBarGeometry(self.crank.length_m, self.coupler.length_m,
                                self.follower.length_m, self.pivot_d_m, self.branch)
 
-    def with_mesh(self, erls: tuple[int, int, int] | None = None,
-                  exudyn: tuple[int, int, int] | None = None) -> LinkageSpec:
-        """A copy with another mesh for either engine."""
-        return replace(self, erls_mesh=tuple(erls) if erls else self.erls_mesh,
-                       exudyn_mesh=tuple(exudyn) if exudyn else self.exudyn_mesh)
-
     def with_stiffness_scaled(self, factor: float) -> LinkageSpec:
         """A copy with EJ and EA of every link multiplied by ``factor`` (rigid-link limit)."""
         links = {lk.name: replace(lk, flexural_stiffness_nm2=lk.flexural_stiffness_nm2 * factor,
@@ -133,70 +130,69 @@ def load_spec(path: str | Path | None = None) -> LinkageSpec:
         Naming the first wrong field: missing, unknown, wrong type, out of range, or a linkage
         that cannot assemble (or whose ERLS is singular) over its crank-angle range.
     """
-    path = Path(path) if path is not None else DEFAULT_SPEC_PATH
-    source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SpecError("<file>", f"cannot read the spec file ({exc.strerror})", source) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError("<file>", f"not valid TOML ({exc})", source) from None
+    data, source = read_toml(path if path is not None else DEFAULT_SPEC_PATH)
     return spec_from_dict(data, source)
 
 
 def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpec:
     """Build a checked :class:`LinkageSpec` from the parsed TOML tables (see :func:`load_spec`)."""
-    r = _Reader(data, source)
-    r.only("", ["name", "description", "ground", "links", "joints", "damping", "gravity",
-                "sensors", "operating_range", "mesh", *FOREIGN_TABLES])
-    r.only("ground", ["length_m", "pivot_angle_deg", "branch"])
-    r.only("links", ["crank", "coupler", "follower"])
+    top = TableReader(data, "", source)
+    top.only([*LINKAGE_TABLES, *FOREIGN_TABLES])
+    ground = top.sub("ground", ["length_m", "pivot_angle_deg", "branch"])
+    link_tables = top.sub("links", ["crank", "coupler", "follower"])
     links = []
     for name in ("crank", "coupler", "follower"):
-        t = f"links.{name}"
-        r.only(t, ["length_m", "mass_kg", "flexural_stiffness_nm2", "axial_stiffness_n"])
-        links.append(LinkSpec(name, r.positive(f"{t}.length_m"), r.positive(f"{t}.mass_kg"),
-                              r.positive(f"{t}.flexural_stiffness_nm2"),
-                              r.positive(f"{t}.axial_stiffness_n")))
-    r.only("joints", ["mass_b_kg", "mass_c_kg", "inertia_a_kgm2", "inertia_d_kgm2"])
-    r.only("damping", ["mass_proportional_1_per_s", "stiffness_proportional_s"])
-    r.only("gravity", ["g_m_per_s2"])
-    r.only("sensors", ["crank_gauge_fraction", "coupler_gauge_fraction",
-                       "follower_gauge_fraction"])
-    r.only("operating_range", ["alpha_min_deg", "alpha_max_deg"])
-    r.only("mesh", ["erls_elements", "exudyn_elements"])
-    branch = r.value("ground.branch", int)
+        r = link_tables.sub(name, ["length_m", "mass_kg", "flexural_stiffness_nm2",
+                                   "axial_stiffness_n"])
+        links.append(LinkSpec(name, r.number("length_m", positive=True),
+                              r.number("mass_kg", positive=True),
+                              r.number("flexural_stiffness_nm2", positive=True),
+                              r.number("axial_stiffness_n", positive=True)))
+    joints = top.sub("joints", ["mass_b_kg", "mass_c_kg", "inertia_a_kgm2", "inertia_d_kgm2"])
+    damping = top.sub("damping", ["mass_proportional_1_per_s", "stiffness_proportional_s"])
+    gravity = top.sub("gravity", ["g_m_per_s2"])
+    sensors = top.sub("sensors", ["crank_gauge_fraction", "coupler_gauge_fraction",
+                                  "follower_gauge_fraction"])
+    operating = top.sub("operating_range", ["alpha_min_deg", "alpha_max_deg"])
+    mesh = top.sub("mesh", ["erls_elements", "exudyn_elements"])
+    branch = ground.value("branch", int)
     if branch not in (1, -1):
-        raise SpecError("ground.branch", f"expected +1 or -1, got {branch}", source)
-    alpha_min = r.number("operating_range.alpha_min_deg")
-    alpha_max = r.number("operating_range.alpha_max_deg")
+        raise ground.error("branch", f"expected +1 or -1, got {branch}")
+    alpha_min = operating.number("alpha_min_deg", minimum=-180.0, maximum=180.0)
+    alpha_max = operating.number("alpha_max_deg", minimum=-180.0, maximum=180.0)
     if not alpha_min <= alpha_max:
-        raise SpecError("operating_range.alpha_max_deg",
-                        f"expected >= alpha_min_deg ({alpha_min}), got {alpha_max}", source)
+        raise operating.error("alpha_max_deg",
+                              f"expected >= alpha_min_deg ({alpha_min}), got {alpha_max}")
     spec = LinkageSpec(
-        name=r.value("name", str),
-        ground_length_m=r.positive("ground.length_m"),
-        ground_angle_rad=math.radians(r.number("ground.pivot_angle_deg")),
+        name=top.value("name", str),
+        ground_length_m=ground.number("length_m", positive=True),
+        ground_angle_rad=math.radians(ground.number("pivot_angle_deg")),
         branch=branch,
         crank=links[0], coupler=links[1], follower=links[2],
-        mass_b_kg=r.non_negative("joints.mass_b_kg"),
-        mass_c_kg=r.non_negative("joints.mass_c_kg"),
-        inertia_a_kgm2=r.non_negative("joints.inertia_a_kgm2"),
-        inertia_d_kgm2=r.non_negative("joints.inertia_d_kgm2"),
-        rayleigh_mass_1_per_s=r.non_negative("damping.mass_proportional_1_per_s"),
-        rayleigh_stiffness_s=r.non_negative("damping.stiffness_proportional_s"),
-        gravity_m_per_s2=r.non_negative("gravity.g_m_per_s2"),
-        gauge_fractions=tuple(r.fraction(f"sensors.{n}_gauge_fraction")
+        mass_b_kg=joints.number("mass_b_kg", minimum=0.0),
+        mass_c_kg=joints.number("mass_c_kg", minimum=0.0),
+        inertia_a_kgm2=joints.number("inertia_a_kgm2", minimum=0.0),
+        inertia_d_kgm2=joints.number("inertia_d_kgm2", minimum=0.0),
+        rayleigh_mass_1_per_s=damping.number("mass_proportional_1_per_s", minimum=0.0),
+        rayleigh_stiffness_s=damping.number("stiffness_proportional_s", minimum=0.0),
+        gravity_m_per_s2=gravity.number("g_m_per_s2", minimum=0.0),
+        gauge_fractions=tuple(sensors.fraction(f"{n}_gauge_fraction")
                               for n in ("crank", "coupler", "follower")),
         alpha_range_rad=(math.radians(alpha_min), math.radians(alpha_max)),
-        erls_mesh=r.mesh("mesh.erls_elements"),
-        exudyn_mesh=r.mesh("mesh.exudyn_elements"),
+        erls_mesh=_mesh(mesh, "erls_elements"),
+        exudyn_mesh=_mesh(mesh, "exudyn_elements"),
         source=source,
     )
     check_assembly(spec)
     return spec
+
+
+def _mesh(table: TableReader, key: str) -> tuple[int, int, int]:
+    counts = table.mesh(key)
+    try:
+        return check_mesh(counts, table.name(key))
+    except ArgumentError as exc:
+        raise table.error(key, exc.problem) from None
 
 
 def check_assembly(spec: LinkageSpec, n_samples: int = 181) -> None:
@@ -209,7 +205,7 @@ def check_assembly(spec: LinkageSpec, n_samples: int = 181) -> None:
     lo, hi = spec.alpha_range_rad
     qs = np.linspace(lo, hi, n_samples)
     for q in qs:
-        if not np.isfinite(_angles(q, *geom.params)[1]):
+        if not can_assemble(geom, q):
             xb, yb = geom.crank_m * math.cos(q), geom.crank_m * math.sin(q)
             bd = math.hypot(geom.pivot_d_m[0] - xb, geom.pivot_d_m[1] - yb)
             l2, l3 = geom.coupler_m, geom.follower_m
@@ -225,69 +221,3 @@ def check_assembly(spec: LinkageSpec, n_samples: int = 181) -> None:
             f"{rates[k]:.2e} m/rad at alpha = {math.degrees(qs[k]):.2f} deg (the horizontal "
             f"displacement at C cannot be the zeroed DOF); choose another pivot or branch",
             spec.source)
-
-
-class _Reader:
-    """Typed access to nested TOML tables by dotted name, raising SpecError on misuse."""
-
-    def __init__(self, data: dict[str, Any], source: str) -> None:
-        self.data = data
-        self.source = source
-
-    def _get(self, dotted: str) -> Any:
-        node: Any = self.data
-        for part in dotted.split("."):
-            if not isinstance(node, dict) or part not in node:
-                raise SpecError(dotted, "is missing", self.source)
-            node = node[part]
-        return node
-
-    def only(self, table: str, allowed: list[str]) -> None:
-        node = self._get(table) if table else self.data
-        if not isinstance(node, dict):
-            raise SpecError(table, f"expected a table, got {type(node).__name__}", self.source)
-        for key in node:
-            if key not in allowed:
-                name = f"{table}.{key}" if table else key
-                raise SpecError(name, f"unknown field (expected one of: {', '.join(allowed)})",
-                                self.source)
-
-    def value(self, dotted: str, kind: type) -> Any:
-        v = self._get(dotted)
-        if kind is int and isinstance(v, bool) or not isinstance(v, kind):
-            raise SpecError(dotted, f"expected {kind.__name__}, got {type(v).__name__} {v!r}",
-                            self.source)
-        return v
-
-    def number(self, dotted: str) -> float:
-        v = self._get(dotted)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise SpecError(dotted, f"expected a finite number, got {type(v).__name__} {v!r}",
-                            self.source)
-        return float(v)
-
-    def positive(self, dotted: str) -> float:
-        v = self.number(dotted)
-        if v <= 0.0:
-            raise SpecError(dotted, f"expected a positive number, got {v!r}", self.source)
-        return v
-
-    def non_negative(self, dotted: str) -> float:
-        v = self.number(dotted)
-        if v < 0.0:
-            raise SpecError(dotted, f"expected a number >= 0, got {v!r}", self.source)
-        return v
-
-    def fraction(self, dotted: str) -> float:
-        v = self.number(dotted)
-        if not 0.0 <= v <= 1.0:
-            raise SpecError(dotted, f"expected a fraction in [0, 1], got {v!r}", self.source)
-        return v
-
-    def mesh(self, dotted: str) -> tuple[int, int, int]:
-        v = self._get(dotted)
-        if (not isinstance(v, list) or len(v) != 3
-                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in v)):
-            raise SpecError(dotted, "expected three element counts >= 1 (crank, coupler, "
-                            f"follower), got {v!r}", self.source)
-        return (v[0], v[1], v[2])

@@ -17,12 +17,13 @@ def run_json(capsys, argv):
 
 def test_simulate_holds_still_under_the_holding_torque(capsys, tmp_path):
     report = run_json(capsys, ["simulate", "--duration", "0.1", "--json", "--out", str(tmp_path)])
-    assert set(report) == {"t_end", "alpha_end_rad", "wall_time_s", "steps"}
+    assert {"t_end", "alpha_end_rad", "wall_time_s", "steps", "status"} <= set(report)
+    assert report["status"] == "completed"
     assert report["t_end"] == pytest.approx(0.1)
     assert abs(report["alpha_end_rad"]) < 1e-9        # static equilibrium stays put
     with (tmp_path / "simulate.csv").open() as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["t_s", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m"]
+    assert rows[0] == ["t_s", "torque_nm", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m"]
     assert len(rows) == 1 + 51
 
 
@@ -38,9 +39,9 @@ def test_simulate_torque_file_is_added_to_the_holding_torque(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("content, problem", [
-    ("time,torque\n0,1\n", "columns 't' and 'torque'"),
-    ("t,torque\n0,abc\n", "expected numbers"),
-    ("t,torque\n1,0\n0,0\n", "strictly increasing"),
+    ("time,torque\n0,1\n", "a header naming a column 't_s' or 't'"),
+    ("t,torque\n0,abc\n", "line 2: expected numbers"),
+    ("t,torque\n1,0\n0,0\n", "line 3: expected times >= 0 and strictly increasing"),
 ])
 def test_bad_torque_file_is_a_clear_error(capsys, tmp_path, content, problem):
     path = tmp_path / "torque.csv"
@@ -68,7 +69,8 @@ def test_modes_json_at_45_degrees_locked(capsys):
 def test_main_job_response_frequencies_agree_with_the_modes(capsys, tmp_path):
     # Small rocking about the rest position: the elastic frequencies seen in the response are the
     # linearised modes (up to the integrator's period error, 0.11 % at 0.25 ms steps).
-    summary = run_json(capsys, ["run", "--json", "--out", str(tmp_path)])
+    summary = run_json(capsys, ["job", "--json", "--out", str(tmp_path)])
+    assert summary["status"] == "completed" and summary["passed"]
     links = summary["modes"]["free"]["links"]
     for link, f in summary["open_loop"]["response_frequencies_hz"].items():
         assert f == pytest.approx(links[link], rel=5e-3)

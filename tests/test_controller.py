@@ -7,23 +7,24 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.config import (SECTORS_PER_REV, controller_config_from_table,
-                               load_controller_config, rad_to_sectors, sectors_to_rad)
+from controller.config import controller_config_from_table, load_controller_config
 from controller.position import (DerivativeFilter, SaturatedIntegral, gravity_compensation_nm,
                                  position_error_sectors, proportional_nm)
 from controller.scheme import PaperController
 from controller.vibration import (MovingAverageDetrender, detrend_previous_mean,
                                   vibration_torque_nm)
+from hil.signals import load_signal_config, rad_to_sectors, sectors_to_rad
 from model_builder.errors import SpecError
-from model_builder.kinematics import gravity_torque_nm
+from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
+from model_builder.tables import TableReader
 from validation.paper import MOTOR_TORQUE_LIMIT_NM, SAMPLING_TIME_S
 
 T, TC, S1 = 2e-3, 5e-2, 12e3
 
 
 def test_defaults_are_table3():
-    c = load_controller_config()
+    c = load_controller_config(DEFAULT_SPEC_PATH)
     assert (c.kp_nm_per_sector, c.kd_nm_s_per_sector, c.s1_sectors_per_s, c.tc_s) == (
         480e-6, 140e-6, 12e3, 5e-2)
     assert (c.ki_nm_per_sector_s, c.s2_sectors, c.s3_sectors) == (1.5e-2, 5, 150)
@@ -33,9 +34,10 @@ def test_defaults_are_table3():
 
 
 def test_sector_units():
-    assert 360.0 / SECTORS_PER_REV == pytest.approx(2.197e-2, abs=5e-6)   # section 5
-    assert rad_to_sectors(math.radians(45.0)) == pytest.approx(2048.0)
-    assert sectors_to_rad(2048) == pytest.approx(math.pi / 4)
+    signals = load_signal_config(DEFAULT_SPEC_PATH)
+    assert signals.sector_deg == pytest.approx(2.197e-2, abs=5e-6)      # section 5
+    assert rad_to_sectors(math.radians(45.0), signals) == pytest.approx(2048.0)
+    assert sectors_to_rad(2048, signals) == pytest.approx(math.pi / 4)
 
 
 def test_position_error_and_proportional():
@@ -116,11 +118,30 @@ def test_integral_per_sample_reading():
     assert m == pytest.approx(1.5e-2 * 150)               # 2.25 N m
 
 
-def test_gravity_compensator_is_kinetostatic_torque():
+def test_gravity_compensator_holds_the_rigid_linkage():
+    """The compensator's torque is the virtual work of the weights per unit crank rotation:
+    tau = g sum m_i dy_i/dalpha, here with the joint positions from the law of cosines (no use of
+    the kinematics module) and dy/dalpha by central differences."""
     spec = load_spec()
+    l1, l2, l3 = (lk.length_m for lk in spec.links)
+    d = np.array(spec.pivot_d_m)
+
+    def heights(alpha):
+        b = l1 * np.array([math.cos(alpha), math.sin(alpha)])
+        bd = d - b
+        dist = np.linalg.norm(bd)
+        ang = math.atan2(bd[1], bd[0]) + spec.branch * math.acos(
+            (l2**2 + dist**2 - l3**2) / (2 * l2 * dist))
+        c = b + l2 * np.array([math.cos(ang), math.sin(ang)])
+        return np.array([b[1] / 2, (b[1] + c[1]) / 2, (d[1] + c[1]) / 2, b[1], c[1]])
+
+    masses = np.array([spec.crank.mass_kg, spec.coupler.mass_kg, spec.follower.mass_kg,
+                       spec.mass_b_kg, spec.mass_c_kg])
+    h = 1e-6
     for deg in (0.0, 22.5, 45.0):
         a = math.radians(deg)
-        assert gravity_compensation_nm(spec, a) == gravity_torque_nm(spec, a)
+        virtual_work = spec.gravity_m_per_s2 * masses @ (heights(a + h) - heights(a - h)) / (2 * h)
+        assert gravity_compensation_nm(spec, a) == pytest.approx(virtual_work, rel=1e-7)
 
 
 def test_moving_average_detrend_by_hand():
@@ -150,15 +171,15 @@ def test_vibration_torque_sign():
 
 def test_scheme_at_rest_holds_gravity_and_sums_terms_at_step():
     spec = load_spec()
-    c = load_controller_config()
+    c = load_controller_config(DEFAULT_SPEC_PATH)
     ctl = PaperController(c, spec)
     ctl.reset(0.0, 0, 0.05, -0.02)
-    rest = ctl.step(0.0, 0, 0.05, -0.02)
+    rest = ctl.step(0.0, 0, 0.0, 0.05, -0.02)
     assert rest.total_nm == pytest.approx(gravity_torque_nm(spec, 0.0))
     assert rest.proportional_nm == rest.derivative_nm == rest.integral_nm == 0.0
     assert rest.vibration_c1_nm == pytest.approx(0.0, abs=1e-14)
     assert rest.vibration_c3_nm == pytest.approx(0.0, abs=1e-14)
-    step = ctl.step(2048.0, 0, 0.05 + 0.01, -0.02 + 0.001)
+    step = ctl.step(2048.0, 0, 0.0, 0.05 + 0.01, -0.02 + 0.001)
     assert step.proportional_nm == pytest.approx(480e-6 * 2048)
     assert step.derivative_nm == pytest.approx(140e-6 * 12e3)             # S1-limited
     assert step.integral_nm == pytest.approx(1.5e-2 * T * 5)             # S2-limited
@@ -171,10 +192,10 @@ def test_scheme_at_rest_holds_gravity_and_sums_terms_at_step():
 
 
 def test_scheme_limits_total_torque():
-    ctl = PaperController(replace(load_controller_config(), kp_nm_per_sector=1.0), load_spec())
+    ctl = PaperController(replace(load_controller_config(DEFAULT_SPEC_PATH), kp_nm_per_sector=1.0), load_spec())
     ctl.reset(0.0, 0, 0.0, 0.0)
-    assert ctl.step(2048.0, 0, 0.0, 0.0).total_nm == MOTOR_TORQUE_LIMIT_NM
-    assert ctl.step(-2048.0, 0, 0.0, 0.0).total_nm == -MOTOR_TORQUE_LIMIT_NM
+    assert ctl.step(2048.0, 0, 0.0, 0.0, 0.0).total_nm == MOTOR_TORQUE_LIMIT_NM
+    assert ctl.step(-2048.0, 0, 0.0, 0.0, 0.0).total_nm == -MOTOR_TORQUE_LIMIT_NM
 
 
 def _table() -> dict:
@@ -194,19 +215,18 @@ def test_bad_controller_values_name_the_field(key, value, match):
     table = _table()
     table[key] = value
     with pytest.raises(SpecError, match=match):
-        controller_config_from_table(table)
+        controller_config_from_table(TableReader(table, "controller", "<test>"))
 
 
 def test_missing_controller_field_and_table(tmp_path):
     table = _table()
     del table["s3_sectors"]
     with pytest.raises(SpecError, match=r"controller\.s3_sectors.*missing"):
-        controller_config_from_table(table)
+        controller_config_from_table(TableReader(table, "controller", "<test>"))
     bare = tmp_path / "bare.toml"
     bare.write_text('name = "x"\n')
     with pytest.raises(SpecError, match=r"'controller'.*missing"):
         load_controller_config(bare)
-    assert load_controller_config(bare, fallback=True) == load_controller_config()
 
 
 def test_controller_toml_alone(tmp_path):

@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from model_builder.erls import build_erls, modes, static_equilibrium
-from model_builder.erls_plant import ErlsPlant
-from model_builder.kinematics import gravity_torque_nm
+from model_builder.erls import ErlsPlant, build_erls, modes, static_equilibrium
+from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
+from twin.experiments import RockingTorque
 from validation.paper import TABLE2_NUMERICAL_HZ
-from validation.scenarios import RockingTorque
 
 SPEC = load_spec()
 TICK = 2e-3
@@ -101,12 +100,13 @@ def test_energy_balance_without_damping():
     plant = ErlsPlant(spec)
     plant.reset(0.0)
     rate = modes(plant.model, 0.0).rigid_rate_1_per_s
-    torque = RockingTorque(plant.holding_torque_nm, 0.2, 2.0, rate)
+    rocking = RockingTorque(0.2, 2.0, rate)
+    hold = plant.holding_torque_nm
     e0 = sum(plant.energies())
     alpha_prev, work = 0.0, 0.0
     gap, change = [], []
     for k in range(500):
-        tau = torque(k * TICK)
+        tau = hold + rocking(k * TICK)
         m = plant.advance(tau, TICK)
         work += tau * (m.alpha_rad - alpha_prev)     # exact for a zero-order-hold torque
         alpha_prev = m.alpha_rad

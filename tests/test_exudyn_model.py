@@ -10,12 +10,12 @@ import exudyn.itemInterface as eii
 import numpy as np
 import pytest
 
-from model_builder.erls_plant import ErlsPlant
-from model_builder.errors import PlantStateError, SpecError
+from model_builder.erls import ErlsPlant
+from model_builder.errors import ArgumentError, PlantStateError
 from model_builder.exudyn_model import DEFAULT_STEP_S, ExudynPlant, exudyn_modes
 from model_builder.exudyn_system import (add_hub, add_link, build_exudyn, linearize, quiet,
                                          read_sensors, simulation_settings, solve_static)
-from model_builder.kinematics import gravity_torque_nm
+from model_builder.rigid import gravity_torque_nm
 from model_builder.modal import solve_modes
 from model_builder.plant import Plant
 from model_builder.spec import load_spec
@@ -175,7 +175,7 @@ def test_released_equilibrium_stays_at_rest():
 def test_plant_protocol_counters_and_state_errors():
     plant = ExudynPlant(SPEC, (2, 3, 3))
     assert isinstance(plant, Plant)
-    with pytest.raises(PlantStateError, match="reset first"):
+    with pytest.raises(PlantStateError, match="reset it first"):
         plant.advance(0.0, 2e-3)
     m = plant.reset(math.radians(10.0))
     assert m.alpha_rad == pytest.approx(math.radians(10.0), abs=1e-12)
@@ -184,10 +184,10 @@ def test_plant_protocol_counters_and_state_errors():
     assert plant.n_steps == round(2e-3 / DEFAULT_STEP_S)
     m = plant.advance(plant.holding_torque_nm, 0.3e-3)     # not a multiple of the step
     assert m.t_s == pytest.approx(2.3e-3)
-    with pytest.raises(SpecError, match="dt_s"):
+    with pytest.raises(ArgumentError, match="dt_s"):
         plant.advance(0.0, 0.0)
     for mesh in ((0, 3, 3), (2, 3), (2.5, 3, 3)):
-        with pytest.raises(SpecError, match="mesh"):
+        with pytest.raises(ArgumentError, match="mesh"):
             ExudynPlant(SPEC, mesh)
     plant.reset(0.0)
     assert plant.t_s == 0.0 and plant.n_steps == 0

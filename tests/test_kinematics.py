@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from model_builder.erls import _assemble, build_erls
-from model_builder.kinematics import gravity_torque_nm, point_sensitivity, pose
+from model_builder.erls import build_erls
+from model_builder.erls.kernels import assemble
+from model_builder.kinematics import point_sensitivity, pose
+from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 
 SPEC = load_spec()
@@ -38,7 +40,7 @@ def test_rigid_motion_strains_nothing():
     # K S = 0: the ERLS velocity field is a rigid motion of every element (eqs. 3, 17)
     model = build_erls(SPEC, (2, 3, 3))
     for q in ANGLES:
-        M, K, MG1, fg, S, dS = _assemble(model.arrays, q)
+        M, K, MG1, fg, S, dS = assemble(model.arrays, q)
         assert np.max(np.abs(K @ S)) < 1e-12 * np.max(np.abs(K)) * np.max(np.abs(S))
 
 

@@ -8,17 +8,17 @@ from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.signals import dac_to_torque, load_signal_config, torque_to_dac
 from model_builder.errors import PlantStateError, SolverError
-from model_builder.kinematics import gravity_torque_nm
-from model_builder.plant import Measurement, Plant
-from model_builder.spec import load_spec
+from model_builder.rigid import gravity_torque_nm
+from model_builder.plant import Measurement, Plant, SteppedPlant
+from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from twin.loop import ControlLoop, StepReference, ticks_for
 
 SPEC = load_spec()
-SIGNALS = load_signal_config()
+SIGNALS = load_signal_config(DEFAULT_SPEC_PATH)
 T = 2e-3
 
 
-class RigidCrank:
+class RigidCrank(SteppedPlant):
     """J alpha'' = torque - gravity_torque(alpha), gravity frozen over each interval (test plant).
 
     Records every (torque, dt) it is given; fails on purpose at ``fail_at`` (a call count).
@@ -27,35 +27,31 @@ class RigidCrank:
     name = "rigid-crank"
 
     def __init__(self, inertia_kgm2: float = 0.03, fail_at: int = -1) -> None:
+        super().__init__()
         self.inertia = inertia_kgm2
         self.fail_at = fail_at
         self.calls: list[tuple[float, float]] = []
 
-    @property
-    def holding_torque_nm(self) -> float:
-        return gravity_torque_nm(SPEC, 0.0)
-
-    def reset(self, alpha0_rad: float) -> Measurement:
-        self.t, self.alpha, self.omega = 0.0, alpha0_rad, 0.0
+    def _reset_impl(self, alpha0_rad: float):
+        self.alpha, self.omega = alpha0_rad, 0.0
         self.calls.clear()
-        return self._measure()
+        return self._measure(0.0), gravity_torque_nm(SPEC, alpha0_rad)
 
-    def advance(self, torque_nm: float, dt_s: float) -> Measurement:
+    def _advance_impl(self, torque_nm: float, dt_s: float):
         if len(self.calls) == self.fail_at:
-            raise SolverError("test failure")
+            return None, 0, 0.0, "test failure"
         self.calls.append((torque_nm, dt_s))
         acc = (torque_nm - gravity_torque_nm(SPEC, self.alpha)) / self.inertia
         self.alpha += self.omega * dt_s + 0.5 * acc * dt_s**2
         self.omega += acc * dt_s
-        self.t += dt_s
-        return self._measure()
+        return self._measure(self.t_s + dt_s), 1, dt_s, ""
 
-    def _measure(self) -> Measurement:
-        return Measurement(self.t, self.alpha, 0.01, 0.0, -0.005)
+    def _measure(self, t_s: float) -> Measurement:
+        return Measurement(t_s, self.alpha, 0.01, 0.0, -0.005)
 
 
 def make_loop(plant, **kw) -> ControlLoop:
-    ctl = PaperController(load_controller_config(), SPEC)
+    ctl = PaperController(load_controller_config(DEFAULT_SPEC_PATH), SPEC)
     ref = StepReference(0.0, math.radians(45.0), 0.1)
     return ControlLoop(plant, ctl, SIGNALS, ref, **kw)
 

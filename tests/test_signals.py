@@ -14,21 +14,22 @@ from hil.signals import (LOWPASS_DISCRETISATIONS, SensorFrame, adc_to_curvature,
                          lowpass_coefficients, lowpass_step, signal_config_from_table,
                          torque_to_dac, unwrap_count)
 from model_builder.errors import SpecError
+from model_builder.tables import TableReader
 from model_builder.plant import Measurement
 from model_builder.spec import DEFAULT_SPEC_PATH
 
-CFG = load_signal_config()
+CFG = load_signal_config(DEFAULT_SPEC_PATH)
 T, W = 2e-3, 250.0
 
 
 def test_encoder_resolution_and_rounding():
     assert CFG.sector_deg == pytest.approx(2.197e-2, abs=5e-6)
-    assert encoder_sectors(math.radians(45.0)) == 2048
+    assert encoder_sectors(math.radians(45.0), CFG) == 2048
     sector = 2 * math.pi / 2**14
-    assert encoder_sectors(0.6 * sector) == 1
-    assert encoder_sectors(0.4 * sector) == 0
-    assert encoder_sectors(-0.6 * sector) == -1
-    assert encoder_sectors(-1e-15) == 0
+    assert encoder_sectors(0.6 * sector, CFG) == 1
+    assert encoder_sectors(0.4 * sector, CFG) == 0
+    assert encoder_sectors(-0.6 * sector, CFG) == -1
+    assert encoder_sectors(-1e-15, CFG) == 0
 
 
 def test_counter_wraps_and_unwraps_both_ways():
@@ -124,7 +125,7 @@ def test_simulated_sensors_filter_before_quantising():
     c = lowpass_coefficients(W, T, "foh")
     assert s.drive_alpha_rad == pytest.approx(c.b0 * 0.1)          # 0.213 of the new sample
     assert s.read(Measurement(2 * T, 0.1, 0.0, 0.0, 0.0)).encoder_count == encoder_sectors(
-        c.a * c.b0 * 0.1 + (c.b0 + c.b1) * 0.1)
+        c.a * c.b0 * 0.1 + (c.b0 + c.b1) * 0.1, CFG)
 
 
 def _table() -> dict:
@@ -142,4 +143,4 @@ def test_bad_signal_values_name_the_field(key, value, match):
     table = _table()
     table[key] = value
     with pytest.raises(SpecError, match=match):
-        signal_config_from_table(table)
+        signal_config_from_table(TableReader(table, "signals", "<test>"))

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from model_builder.errors import ArgumentError
 from validation.spectra import peak_frequency
 
 
@@ -17,5 +18,5 @@ def test_damped_sum_of_modes_is_resolved_to_a_hundredth_of_a_percent():
 
 def test_too_narrow_band_is_refused():
     t = np.arange(100) * 2e-3
-    with pytest.raises(ValueError, match="fewer than 3"):
+    with pytest.raises(ArgumentError, match="band_hz"):
         peak_frequency(t, np.sin(t), (10.0, 10.01), pad=1)

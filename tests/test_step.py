@@ -12,29 +12,31 @@ from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.signals import load_signal_config
 from model_builder.engines import make_plant
-from model_builder.spec import load_spec
+from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from twin.cli import main
 from twin.loop import ControlLoop, ticks_for
+from twin.configuration import load_configuration
+from twin.experiments import PAPER_STEP, record_columns, run_step
 from validation.metrics import (curvature_decay_s, detrended_rms, first_crossing_s,
-                                settling_instant_s, step_features)
+                                settling_instant_s, step_features, step_run_features)
 from validation.paper import MOTOR_TORQUE_LIMIT_NM, SAMPLING_TIME_S, TABLE4_NUMERICAL
-from validation.step import record_columns, run_step, step_reference
 
+CONFIG = load_configuration()
 SPEC = load_spec()
-GAINS = load_controller_config()
-SIGNALS = load_signal_config()
+GAINS = load_controller_config(DEFAULT_SPEC_PATH)
+SIGNALS = load_signal_config(DEFAULT_SPEC_PATH)
 N = GAINS.n_detrend_samples
 T4 = TABLE4_NUMERICAL
 
 
 @pytest.fixture(scope="module")
 def with_vc():
-    return run_step(SPEC, GAINS, SIGNALS, vibration_control=True)
+    return run_step(CONFIG, vibration_control=True)
 
 
 @pytest.fixture(scope="module")
 def without_vc():
-    return run_step(SPEC, GAINS, SIGNALS, vibration_control=False)
+    return run_step(CONFIG, vibration_control=False)
 
 
 # --- metrics on signals whose features are known exactly --------------------------------------
@@ -73,22 +75,22 @@ def test_decay_of_a_damped_oscillation():
 # --- the experiment against Table 4 --------------------------------------------------------------
 
 def test_overshoot_matches_table4(with_vc):
-    assert abs(with_vc.features.overshoot_pct - T4.overshoot_pct) <= 2.0
+    assert abs(step_run_features(with_vc).overshoot_pct - T4.overshoot_pct) <= 2.0
 
 
 def test_settling_matches_table4(with_vc):
-    assert with_vc.features.settling_time_s == pytest.approx(T4.settling_time_s, rel=0.10)
+    assert step_run_features(with_vc).settling_time_s == pytest.approx(T4.settling_time_s, rel=0.10)
 
 
 def test_rise_and_response_match_table4(with_vc):
-    assert with_vc.features.rise_time_s == pytest.approx(T4.rise_time_s, rel=0.15)
-    assert with_vc.features.response_time_s == pytest.approx(T4.response_time_s, rel=0.15)
+    assert step_run_features(with_vc).rise_time_s == pytest.approx(T4.rise_time_s, rel=0.15)
+    assert step_run_features(with_vc).response_time_s == pytest.approx(T4.response_time_s, rel=0.15)
 
 
 def test_peak_torque_below_motor_limit_and_above_the_uncontrolled_case(with_vc, without_vc):
     """Section 6: vibration control raises the peak torque 'considerably', still below 11 N m."""
-    assert with_vc.features.peak_torque_nm < MOTOR_TORQUE_LIMIT_NM
-    assert with_vc.features.peak_torque_nm > 1.3 * without_vc.features.peak_torque_nm
+    assert step_run_features(with_vc).peak_torque_nm < MOTOR_TORQUE_LIMIT_NM
+    assert step_run_features(with_vc).peak_torque_nm > 1.3 * step_run_features(without_vc).peak_torque_nm
 
 
 def test_vibration_control_damps_the_curvatures(with_vc, without_vc):
@@ -115,7 +117,7 @@ def _detrended_growth(cfg, key: str) -> tuple[float, float]:
     """Detrended RMS of ``key`` over 0.1-0.2 s and 0.5-0.6 s of the step run with ``cfg``."""
     records = []
     loop = ControlLoop(make_plant("erls", SPEC), PaperController(cfg, SPEC), SIGNALS,
-                       step_reference(), sink=records.append)
+                       PAPER_STEP.reference(), sink=records.append)
     loop.reset(0.0)
     loop.run(ticks_for(0.6, SAMPLING_TIME_S))
     c = record_columns(tuple(records))
@@ -134,20 +136,22 @@ def test_the_chosen_vibration_sign_damps_and_the_other_grows(field, key):
 
 def test_per_sample_integral_reading_misses_table4():
     """M_i = Ki sum(e) (Ki in N m/sector) saturates at 2.25 N m and overshoots far beyond 12.84 %."""
-    run = run_step(SPEC, replace(GAINS, integral_reading="per_sample"), SIGNALS)
-    assert run.features.overshoot_pct > 4 * T4.overshoot_pct
+    run = run_step(replace(CONFIG, controller=replace(GAINS, integral_reading="per_sample")))
+    assert step_run_features(run).overshoot_pct > 4 * T4.overshoot_pct
 
 
 def test_cli_step_json_and_files(tmp_path: Path, capsys):
     assert main(["step", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"overshoot_deg", "overshoot_pct", "settling_time_s", "rise_time_s",
-                        "response_time_s", "peak_torque_nm", "c1_decay_s", "c3_decay_s",
-                        "wall_time_s"}
+    assert {"overshoot_deg", "overshoot_pct", "settling_time_s", "rise_time_s",
+            "response_time_s", "peak_torque_nm", "c1_decay_s", "c3_decay_s", "wall_time_s",
+            "status"} <= set(out)
+    assert out["status"] == "completed"
     assert abs(out["overshoot_pct"] - T4.overshoot_pct) <= 2.0
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["fig5_alpha.png", "fig6_c1.png", "fig7_c3.png", "fig8_torque.png",
-                     "step_with_vibration_control.csv", "step_without_vibration_control.csv"]
+                     "step_with_vibration_control.csv", "step_without_vibration_control.csv",
+                     "summary.json"]
     header = (tmp_path / "step_with_vibration_control.csv").read_text().splitlines()[0]
     for column in ("t_s", "reference_rad", "alpha_rad", "encoder_count", "adc_c1",
                    "sensed_sectors", "derivative_nm", "gravity_nm", "vibration_c3_nm",
@@ -166,8 +170,8 @@ def test_cli_step_table(capsys):
 @pytest.mark.slow
 def test_exudyn_step_matches_erls(with_vc):
     pytest.importorskip("model_builder.exudyn_model")
-    run = run_step(SPEC, GAINS, SIGNALS, engine="exudyn")
-    e, x = with_vc.features, run.features
+    run = run_step(CONFIG, engine="exudyn")
+    e, x = step_run_features(with_vc), step_run_features(run)
     assert x.overshoot_pct == pytest.approx(e.overshoot_pct, rel=0.10)
     assert x.settling_time_s == pytest.approx(e.settling_time_s, rel=0.10)
     assert x.rise_time_s == pytest.approx(e.rise_time_s, rel=0.10)
@@ -180,7 +184,7 @@ def test_ramp_invariant_lowpass_matches_the_finely_sampled_drive_filter(with_vc)
     overshoot to 0.02 deg, the step-invariant one is off by > 5x that."""
     from validation.step_variants import run_variants
     results = {r.variant.name: r.with_vc for r in run_variants(
-        SPEC, GAINS, SIGNALS, ["lowpass sampled at T/8", "lowpass zoh"])}
+        CONFIG, ["lowpass sampled at T/8", "lowpass zoh"])}
     fine = results["lowpass sampled at T/8"].overshoot_deg
-    assert abs(with_vc.features.overshoot_deg - fine) < 0.02
+    assert abs(step_run_features(with_vc).overshoot_deg - fine) < 0.02
     assert abs(results["lowpass zoh"].overshoot_deg - fine) > 0.1

@@ -7,20 +7,28 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from model_builder.erls import build_erls, modes, static_equilibrium
-from model_builder.erls_plant import ErlsPlant
+from model_builder.erls import ErlsPlant, build_erls, modes, static_equilibrium
 from model_builder.exudyn_model import ExudynPlant, exudyn_modes
 from model_builder.exudyn_system import build_exudyn, solve_static
-from model_builder.kinematics import gravity_torque_nm
+from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
-from validation.compare import (OpenLoopCase, erls_damping, exudyn_damping, full_config, nrmse,
-                                open_loop, validate)
+from twin.configuration import load_configuration
+from twin.experiments import open_loop
+from validation.campaign import OpenLoopCase, full_config, validate
+from validation.engine_response import erls_damping, exudyn_damping, nrmse
 from validation.report import FIGURES
 
 SPEC = load_spec()
-CONFIG = full_config(SPEC)
+CONFIGURATION = load_configuration()
+CONFIG = full_config(CONFIGURATION)
 ANGLES = [0.0, 22.5, 45.0]
+T = CONFIGURATION.sampling_time_s
+
+
+def run_case(plant):
+    case = OpenLoopCase()
+    return open_loop(plant, case.step, case.duration_s, T, alpha0_rad=case.alpha0_rad)
 
 
 @pytest.fixture(scope="module")
@@ -31,9 +39,8 @@ def erls_converged():
 @pytest.fixture(scope="module")
 def open_loop_traces():
     """Both engines, each at a step size at which its own response has converged."""
-    case = OpenLoopCase()
-    erls = open_loop(ErlsPlant(SPEC, CONFIG.erls_mesh, max_step_s=CONFIG.erls_step_s), case)
-    exudyn = open_loop(ExudynPlant(SPEC), case)
+    erls = run_case(ErlsPlant(SPEC, CONFIG.erls_mesh, max_step_s=CONFIG.erls_step_s))
+    exudyn = run_case(ExudynPlant(SPEC))
     return erls, exudyn
 
 
@@ -83,8 +90,7 @@ def test_mass_proportional_damping_is_negligible(open_loop_traces):
     band).  Exudyn's material damping equals the ERLS gamma K term to 1 %."""
     erls, _ = open_loop_traces
     no_beta = replace(SPEC, rayleigh_mass_1_per_s=0.0)
-    trace = open_loop(ErlsPlant(no_beta, CONFIG.erls_mesh, max_step_s=CONFIG.erls_step_s),
-                      OpenLoopCase())
+    trace = run_case(ErlsPlant(no_beta, CONFIG.erls_mesh, max_step_s=CONFIG.erls_step_s))
     assert max(nrmse(trace, erls).values()) < 5e-3
     with_beta = erls_damping(SPEC, CONFIG.erls_mesh, 0.0)
     without = erls_damping(no_beta, CONFIG.erls_mesh, 0.0)
@@ -99,7 +105,9 @@ def test_mass_proportional_damping_is_negligible(open_loop_traces):
 def test_twin_validate_quick_writes_the_report(capfd, tmp_path):
     assert main(["validate", "--quick", "--json", "--out", str(tmp_path)]) == 0
     report = json.loads(capfd.readouterr().out)
-    assert set(report) == {"max_mode_rel_diff", "open_loop_nrmse", "modes", "paper_table2"}
+    assert {"max_mode_rel_diff", "open_loop_nrmse", "modes", "paper_table2", "verdict",
+            "passed"} <= set(report)
+    assert report["passed"] and report["meshes"] == "quick: coarse meshes, not converged"
     assert set(report["open_loop_nrmse"]) == {"alpha", "C1", "C2", "C3"}
     assert len(report["modes"]) == 6
     assert report["paper_table2"]["numerical_hz"] == {"crank": 76.17, "follower": 36.13}
@@ -117,7 +125,7 @@ def test_twin_validate_quick_writes_the_report(capfd, tmp_path):
 
 @pytest.mark.slow
 def test_full_validation_meets_the_acceptance_criteria():
-    v = validate(SPEC)
+    v = validate(CONFIGURATION)
     summary = v.summary_json()
     assert summary["max_mode_rel_diff"] <= 0.01
     err = summary["open_loop_nrmse"]

@@ -22,11 +22,10 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from controller.config import rad_to_sectors
 from controller.scheme import PaperController, TorqueTerms
 from hil.sensors import Sensors, SimulatedSensors
 from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torque,
-                         decode_sensors, torque_to_dac)
+                         decode_sensors, rad_to_sectors, torque_to_dac)
 from model_builder.errors import PlantStateError, TwinError
 from model_builder.plant import Measurement, Plant
 
@@ -166,7 +165,7 @@ class ControlLoop:
         frame = self.sensors.reset(m)
         sensed = decode_sensors(frame, 0, self.signals)
         self._sectors = sensed.sectors
-        self.controller.reset(rad_to_sectors(self.reference(0.0)), sensed.sectors,
+        self.controller.reset(rad_to_sectors(self.reference(0.0), self.signals), sensed.sectors,
                               sensed.c1_per_m, sensed.c3_per_m)
         self._measurement = m
         self.k = 0
@@ -191,8 +190,8 @@ class ControlLoop:
         sensed = decode_sensors(frame, self._sectors, self.signals)
         self._sectors = sensed.sectors
         reference = self.reference(t)
-        terms = self.controller.step(rad_to_sectors(reference), sensed.sectors,
-                                     sensed.c1_per_m, sensed.c3_per_m)
+        terms = self.controller.step(rad_to_sectors(reference, self.signals), sensed.sectors,
+                                     sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m)
         code = torque_to_dac(terms.total_nm, self.signals)
         torque = dac_to_torque(code, self.signals)
         record = TickRecord(self.k, t, reference, m, self.sensors.drive_alpha_rad, frame, sensed,

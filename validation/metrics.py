@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.vibration import detrend_previous_mean
+from twin.experiments import StepRun
 
 SETTLING_BAND = 0.05        # +-5 % of the step
 RISE_LEVELS = (0.1, 0.9)    # 10-90 %
@@ -132,3 +133,12 @@ def response_features(t_s: np.ndarray, alpha_rad: np.ndarray, c1_per_m: np.ndarr
         peak_torque_nm=float(np.max(np.abs(torque_nm))),
         c1_decay_s=curvature_decay_s(t_s, c1_per_m, step_time_s, n_detrend_samples),
         c3_decay_s=curvature_decay_s(t_s, c3_per_m, step_time_s, n_detrend_samples))
+
+
+def step_run_features(run: StepRun) -> StepResponseFeatures:
+    """The features of a :class:`~twin.experiments.StepRun`, from the plant's true signals."""
+    cols = run.columns()
+    reference = run.experiment.reference()
+    return response_features(cols["t_s"], cols["alpha_rad"], cols["c1_per_m"], cols["c3_per_m"],
+                             cols["torque_nm"], reference.step_time_s, reference.initial_rad,
+                             reference.final_rad, run.n_detrend_samples)

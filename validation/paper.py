@@ -24,9 +24,40 @@ TABLE2_EXPERIMENTAL_HZ = {"crank": 75.92, "follower": 35.88}
 TABLE4_NUMERICAL = StepFeatures(5.78, 12.84, 0.718, 0.180, 0.122)
 TABLE4_EXPERIMENTAL = StepFeatures(2.88, 6.4, 0.482, 0.186, 0.116)
 
-# Section 5: the experiment and the rig.
-STEP_AMPLITUDE_DEG = 45.0
-STEP_TIME_S = 0.1
-STEP_DURATION_S = 1.5
+# Section 5: the rig (the step experiment itself is twin.experiments.PAPER_STEP).
 MOTOR_TORQUE_LIMIT_NM = 11.0
 SAMPLING_TIME_S = 2e-3
+
+
+# How close a simulated step must come to Table 4's numerical row to count as reproducing it:
+# the overshoot within 2 percentage points, the settling time within 10 %, rise and response
+# within 15 % (the paper's model differs from ours in its mesh, its integrator and choices it
+# does not state; docs/controller.md measures each of those at 0.1-1 pp of overshoot).
+TABLE4_TOLERANCES = {"overshoot_pct": ("abs", 2.0), "settling_time_s": ("rel", 0.10),
+                     "rise_time_s": ("rel", 0.15), "response_time_s": ("rel", 0.15)}
+
+
+def table4_verdict(features) -> dict[str, dict]:
+    """Each Table 4 feature of ``features`` against the numerical row and its tolerance."""
+    out = {}
+    for key, (kind, tol) in TABLE4_TOLERANCES.items():
+        value, paper = getattr(features, key), getattr(TABLE4_NUMERICAL, key)
+        error = abs(value - paper) if kind == "abs" else abs(value / paper - 1.0)
+        out[key] = {"value": value, "table4": paper, "tolerance": tol, "kind": kind,
+                    "passed": bool(error <= tol)}
+    return out
+
+
+def table4_rows(features) -> list[tuple[str, float, float | None, float | None]]:
+    """(feature name with unit, this run, Table 4 numerical, Table 4 experimental)."""
+    num, exp = TABLE4_NUMERICAL, TABLE4_EXPERIMENTAL
+    return [("overshoot (deg)", features.overshoot_deg, num.overshoot_deg, exp.overshoot_deg),
+            ("overshoot (%)", features.overshoot_pct, num.overshoot_pct, exp.overshoot_pct),
+            ("settling +-5 % (s)", features.settling_time_s, num.settling_time_s,
+             exp.settling_time_s),
+            ("rise 10-90 % (s)", features.rise_time_s, num.rise_time_s, exp.rise_time_s),
+            ("response 50 % (s)", features.response_time_s, num.response_time_s,
+             exp.response_time_s),
+            ("peak torque (N m)", features.peak_torque_nm, None, None),
+            ("C1 decay to 10 % (s)", features.c1_decay_s, None, None),
+            ("C3 decay to 10 % (s)", features.c3_decay_s, None, None)]

@@ -2,7 +2,8 @@
 
 ``write_report(v, out)`` writes ``out/report.md`` (the tables with the figures embedded),
 ``out/modes.png``, ``out/open_loop.png``, ``out/mesh_convergence.png`` and
-``out/validation.json``.  Figures use matplotlib's Agg backend (no display needed).
+``out/validation.json``.  Figures are drawn on matplotlib ``Figure`` objects and saved with the
+Agg canvas: no pyplot, no display, no global backend switch.
 """
 
 from __future__ import annotations
@@ -10,18 +11,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend is chosen first)
-import numpy as np  # noqa: E402
-
-from model_builder.kinematics import LINK_NAMES  # noqa: E402
-from model_builder.modal import CRANK_CASES  # noqa: E402
-from validation.compare import (N_MODES, SIGNALS, Validation, max_mode_rel_diff,  # noqa: E402
-                                table2_rel_diff)
-from validation.jsonio import dumps  # noqa: E402
-from validation.paper import TABLE2_EXPERIMENTAL_HZ, TABLE2_NUMERICAL_HZ  # noqa: E402
+from model_builder.kinematics import LINK_NAMES
+from model_builder.modal import CRANK_CASES
+from twin.jsonio import dumps
+from validation.campaign import Validation
+from validation.engine_modes import N_MODES, max_mode_rel_diff, table2_rel_diff
+from validation.engine_response import SIGNALS
+from validation.paper import TABLE2_EXPERIMENTAL_HZ, TABLE2_NUMERICAL_HZ
 
 FIGURES = ("modes.png", "open_loop.png", "mesh_convergence.png")
 _MODE_COLOURS = ("tab:blue", "tab:orange", "tab:green")
@@ -59,7 +58,7 @@ def modes_table(v: Validation) -> str:
     c = v.config
     header = ["alpha (deg)", "crank", "mode", f"ERLS {_m(c.erls_paper_mesh)} (Hz)",
               f"ERLS {_m(c.erls_mesh)} (Hz)", f"Exudyn {_m(c.exudyn_mesh)} (Hz)",
-              "ERLS conv. vs Exudyn", "ERLS paper mesh vs Exudyn"]
+              f"ERLS {_fine(v)} vs Exudyn", "ERLS paper mesh vs Exudyn"]
     rows = []
     for r in v.modes:
         fx = r.exudyn.frequencies_hz
@@ -73,7 +72,7 @@ def modes_table(v: Validation) -> str:
 
 def table2_table(v: Validation) -> str:
     header = ["alpha (deg)", "link", "Table 2 num. (Hz)", "Table 2 exp. (Hz)", "ERLS paper mesh",
-              "ERLS conv.", "Exudyn"]
+              f"ERLS {_fine(v)}", "Exudyn"]
     rows = []
     for r in (r for r in v.modes if r.crank == "free"):
         diffs = [table2_rel_diff(m) for m in (r.erls_paper, r.erls, r.exudyn)]
@@ -116,11 +115,11 @@ def runs_table(v: Validation) -> str:
     meta = {"erls": (c.erls_mesh, c.erls_step_s), "exudyn": (c.exudyn_mesh, c.exudyn_step_s),
             "erls defaults": (v.spec.erls_mesh, None)}
     rows = []
-    for t in (v.erls_trace, v.exudyn_trace, v.erls_default_trace):
-        mesh, step = meta[t.label]
-        step_text = f"{step * 1e3:g}" if step else f"{1e3 * float(t.t_s[-1]) / t.n_steps:g}"
-        rows.append([t.label, _m(mesh), step_text, f"{t.wall_time_s:.3f}",
-                     f"{t.wall_per_simulated_s:.3f}", str(t.n_steps)])
+    for label, (mesh, step) in meta.items():
+        t = v.runs[label]
+        step_text = f"{step * 1e3:g}" if step else f"{1e3 * t.t_end_s / t.n_steps:g}"
+        rows.append([label, _m(mesh), step_text, f"{t.wall_time_s:.3f}",
+                     f"{t.wall_time_s / t.t_end_s:.3f}", str(t.n_steps)])
     return _table(header, rows)
 
 
@@ -146,9 +145,20 @@ def _m(mesh: tuple[int, int, int]) -> str:
     return ",".join(str(n) for n in mesh)
 
 
+def _fine(v: Validation) -> str:
+    """What the comparison mesh is: converged (full run) or just finer (quick run)."""
+    return "finer" if v.config.quick else "converged"
+
+
+def verdict_table(v: Validation) -> str:
+    rows = [[name, f"{c['value']:.4g}", f"{c['tolerance']:.4g}",
+             "pass" if c["passed"] else "FAIL"] for name, c in v.verdict().items()]
+    return _table(["check", "measured", "tolerance", "result"], rows)
+
+
 def text_tables(v: Validation) -> str:
     """The tables printed by ``twin validate``."""
-    parts = [("Modes (first three elastic)", modes_table(v)),
+    parts = [("Verdict", verdict_table(v)),("Modes (first three elastic)", modes_table(v)),
              ("Table 2 (crank free)", table2_table(v)),
              ("Holding torques", holding_table(v)),
              ("Open loop NRMSE (RMS difference / range of the Exudyn signal)",
@@ -166,9 +176,11 @@ def markdown(v: Validation) -> str:
     return "\n\n".join([
         "# ERLS vs Exudyn cross-validation",
         f"Spec `{v.spec.source}`; {kind} run, {v.wall_time_s:.1f} s. ERLS paper mesh "
-        f"{_m(c.erls_paper_mesh)}, converged ERLS mesh {_m(c.erls_mesh)}, Exudyn mesh "
-        f"{_m(c.exudyn_mesh)}. Largest relative difference of the first three modes "
-        f"(converged ERLS vs Exudyn): **{_pct(max_mode_rel_diff(v.modes), 3, sign=False)}**.",
+        f"{_m(c.erls_paper_mesh)}, {_fine(v)} ERLS mesh {_m(c.erls_mesh)}, Exudyn mesh "
+        f"{_m(c.exudyn_mesh)} ({c.label}). Largest relative difference of the first three "
+        f"modes (ERLS {_m(c.erls_mesh)} vs Exudyn): "
+        f"**{_pct(max_mode_rel_diff(v.modes), 3, sign=False)}**.",
+        "## Verdict", verdict_table(v),
         "## Modes", modes_table(v), "![modes](modes.png)",
         "## Table 2 of the paper (link frequencies, crank free)",
         "The paper's values are means over the motion; a linearised mode at one pose matches "
@@ -180,8 +192,9 @@ def markdown(v: Validation) -> str:
         "elastic rotation times the gravity stiffness d tau_g / d alpha.", holding_table(v),
         "## Open loop",
         f"Static equilibrium at alpha = {math.degrees(ol.alpha0_rad):g} deg, holding torque "
-        f"+ {ol.step_torque_nm:g} N m from t = {ol.step_time_s:g} s, {ol.duration_s:g} s of "
-        f"{ol.tick_s * 1e3:g} ms ticks through the Plant protocol.", open_loop_table(v),
+        f"+ {ol.step.torque_nm:g} N m from t = {ol.step.step_time_s:g} s, {ol.duration_s:g} s "
+        f"of {v.configuration.sampling_time_s * 1e3:g} ms ticks through the Plant protocol.",
+        open_loop_table(v),
         runs_table(v), "![open loop](open_loop.png)",
         "## Mass-proportional damping",
         "Exudyn's cable elements damp strain rates only (the gamma term); the beta term of "
@@ -196,7 +209,8 @@ def markdown(v: Validation) -> str:
 def plot_modes(v: Validation, path: Path) -> Path:
     """Each of the first three modes against alpha, both crank cases, with Table 2; and the
     relative differences from Exudyn."""
-    fig, axes = plt.subplots(N_MODES + 1, 2, figsize=(12, 13), sharex=True)
+    fig = Figure(figsize=(12, 13))
+    axes = fig.subplots(N_MODES + 1, 2, sharex=True)
     c = v.config
     table2 = {0: "follower", 2: "crank"}
     for col, crank in enumerate(CRANK_CASES):
@@ -239,27 +253,27 @@ def plot_modes(v: Validation, path: Path) -> Path:
     fig.suptitle("First three elastic modes about the static equilibrium: ERLS vs Exudyn")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
 def plot_open_loop(v: Validation, path: Path) -> Path:
     """alpha, C1, C2, C3 of both engines overlaid, with the NRMSE of each signal."""
-    fig, axes = plt.subplots(4, 1, figsize=(11, 11), sharex=True)
+    fig = Figure(figsize=(11, 11))
+    axes = fig.subplots(4, 1, sharex=True)
     err = v.open_loop_nrmse
     c = v.config
     for j, (ax, name) in enumerate(zip(axes, SIGNALS)):
         scale = math.degrees(1.0) if name == "alpha" else 1.0
         for trace, style, label in (
-                (v.exudyn_trace, dict(color="black", lw=1.4),
+                (v.runs["exudyn"], dict(color="black", lw=1.4),
                  f"Exudyn {_m(c.exudyn_mesh)}, h = {c.exudyn_step_s * 1e3:g} ms"),
-                (v.erls_trace, dict(color="tab:red", lw=1.0, ls="--"),
+                (v.runs["erls"], dict(color="tab:red", lw=1.0, ls="--"),
                  f"ERLS {_m(c.erls_mesh)}, h = {c.erls_step_s * 1e3:g} ms"),
-                (v.erls_default_trace, dict(color="tab:blue", lw=0.8, ls=":"),
+                (v.runs["erls defaults"], dict(color="tab:blue", lw=0.8, ls=":"),
                  f"ERLS defaults {_m(v.spec.erls_mesh)}")):
             ax.plot(trace.t_s, scale * trace.signals[:, j], label=label, **style)
-        ax.axvline(c.open_loop.step_time_s, color="grey", lw=0.7, ls="-.",
-                   label=f"+{c.open_loop.step_torque_nm:g} N m torque step")
+        ax.axvline(c.open_loop.step.step_time_s, color="grey", lw=0.7, ls="-.",
+                   label=f"+{c.open_loop.step.torque_nm:g} N m torque step")
         ax.set_ylabel(_SIGNAL_LABELS[name])
         ax.set_title(f"{name}: NRMSE ERLS vs Exudyn = {100 * err[name]:.3f} % "
                      f"(ERLS defaults: {100 * v.default_open_loop_nrmse[name]:.3f} %)",
@@ -270,13 +284,13 @@ def plot_open_loop(v: Validation, path: Path) -> Path:
     fig.suptitle("Open loop from static equilibrium at alpha = 0: holding torque + step")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_mesh_convergence(v: Validation, path: Path) -> Path:
     """First three frequencies of both engines against the number of elements."""
-    fig, axes = plt.subplots(1, N_MODES, figsize=(14, 4.5))
+    fig = Figure(figsize=(14, 4.5))
+    axes = fig.subplots(1, N_MODES)
     table2 = {0: "follower", 2: "crank"}
     for k, ax in enumerate(axes):
         for engine, style in (("erls", dict(color="tab:red", marker="o", ls="--", mfc="none")),
@@ -302,5 +316,4 @@ def plot_mesh_convergence(v: Validation, path: Path) -> Path:
                  + "; ".join(_m(m) for m in v.config.convergence_meshes) + ")", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from model_builder.errors import ArgumentError
 from model_builder.kinematics import LINK_NAMES
 from model_builder.modal import ModalResult
 
@@ -29,7 +30,8 @@ def peak_frequency(t_s: np.ndarray, y: np.ndarray, band_hz: tuple[float, float],
     freqs = np.fft.rfftfreq(n, dt)
     inside = np.flatnonzero((freqs >= band_hz[0]) & (freqs <= band_hz[1]))
     if inside.size < 3:
-        raise ValueError(f"band {band_hz} Hz holds fewer than 3 spectral bins")
+        raise ArgumentError("band_hz", f"expected a band holding >= 3 spectral bins, "
+                            f"got {band_hz} Hz")
     k = int(inside[np.argmax(spectrum[inside])])
     if k in (inside[0], inside[-1]):
         return float(freqs[k])

@@ -8,10 +8,12 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from validation.metrics import RISE_LEVELS, SETTLING_BAND, first_crossing_s
-from validation.paper import (MOTOR_TORQUE_LIMIT_NM, STEP_AMPLITUDE_DEG, STEP_TIME_S,
-                              TABLE4_NUMERICAL)
-from validation.step import StepRun
+from twin.experiments import PAPER_STEP, StepRun
+from validation.metrics import RISE_LEVELS, SETTLING_BAND, first_crossing_s, step_run_features
+from validation.paper import MOTOR_TORQUE_LIMIT_NM, TABLE4_NUMERICAL
+
+STEP_AMPLITUDE_DEG = PAPER_STEP.amplitude_deg
+STEP_TIME_S = PAPER_STEP.step_time_s
 
 # Section 6: with vibration control the fundamental oscillations are "damped in about 0.25 s".
 PAPER_DAMPING_TIME_S = 0.25
@@ -27,7 +29,7 @@ def _label(run: StepRun) -> str:
 
 
 def _feature_text(run: StepRun) -> str:
-    f = run.features
+    f = step_run_features(run)
     return (f"{'with' if run.vibration_control else 'without'}: overshoot {f.overshoot_deg:.2f} deg"
             f" ({f.overshoot_pct:.2f} %), settling {f.settling_time_s:.3f} s, "
             f"rise {f.rise_time_s:.3f} s, response {f.response_time_s:.3f} s")
@@ -87,7 +89,7 @@ def curvature_figure(runs: list[StepRun], channel: int, path: Path) -> Path:
     ax.axvline(STEP_TIME_S + PAPER_DAMPING_TIME_S, **PAPER, ls="--",
                label=f"paper: damped ~{PAPER_DAMPING_TIME_S} s after the step (section 6)")
     for run in runs:
-        decay = getattr(run.features, f"c{channel}_decay_s")
+        decay = getattr(step_run_features(run), f"c{channel}_decay_s")
         if run.vibration_control and math.isfinite(decay):
             ax.axvline(STEP_TIME_S + decay, color=WITH["color"], lw=0.8, ls="-.",
                        label=f"this run: below 10 % of its envelope after {decay:.3f} s")
@@ -107,7 +109,7 @@ def torque_figure(runs: list[StepRun], path: Path) -> Path:
     for run in runs:
         c = run.columns()
         ax.plot(c["t_s"], c["torque_nm"], **(WITH if run.vibration_control else WITHOUT),
-                label=f"{_label(run)} (peak {run.features.peak_torque_nm:.2f} N m)")
+                label=f"{_label(run)} (peak {step_run_features(run).peak_torque_nm:.2f} N m)")
     for sign in (1, -1):
         ax.axhline(sign * MOTOR_TORQUE_LIMIT_NM, **PAPER, ls="--",
                    label="motor limit +-11 N m (section 5)" if sign > 0 else None)

@@ -16,11 +16,11 @@ from controller.config import ControllerConfig
 from hil.sensors import SimulatedSensors
 from hil.signals import SensorFrame, SignalConfig
 from model_builder.engines import make_plant
-from model_builder.errors import TwinError
 from model_builder.plant import Measurement, Plant
 from model_builder.spec import LinkageSpec
-from validation.metrics import StepResponseFeatures
-from validation.step import StepRun, run_step
+from twin.configuration import Configuration
+from twin.experiments import StepRun, run_step
+from validation.metrics import StepResponseFeatures, step_run_features
 
 Setup = tuple[LinkageSpec, ControllerConfig, SignalConfig]
 
@@ -89,33 +89,36 @@ class VariantResult:
     error: str = ""
 
 
-def run_variants(spec: LinkageSpec, gains: ControllerConfig, signals: SignalConfig,
-                 names: list[str] | None = None, engine: str = "erls") -> list[VariantResult]:
+def run_variants(configuration: Configuration, names: list[str] | None = None,
+                 engine: str = "erls") -> list[VariantResult]:
     """Run the step experiment (with and without vibration control) for each variant."""
     out = []
     for v in VARIANTS:
         if names is not None and v.name not in names:
             continue
-        s, g, c = v.change(spec, gains, signals)
-        runs: list[StepRun | None] = []
+        s, g, c = v.change(configuration.linkage, configuration.controller,
+                           configuration.signals)
+        changed = replace(configuration, linkage=s, controller=g, signals=c)
+        features: list[StepResponseFeatures | None] = []
         error = ""
         for vib in (True, False):
-            try:
-                runs.append(_run(v, s, g, c, engine, vib))
-            except TwinError as exc:
-                runs.append(None)
-                error = f"{'with' if vib else 'without'} vibration control: {exc}"
-        out.append(VariantResult(v, *(r.features if r else None for r in runs), error))
+            run = _run(v, changed, engine, vib)
+            if run.status == "completed":
+                features.append(step_run_features(run))
+            else:
+                features.append(None)
+                error = f"{'with' if vib else 'without'} vibration control: {run.message}"
+        out.append(VariantResult(v, *features, error))
     return out
 
 
-def _run(v: Variant, s: LinkageSpec, g: ControllerConfig, c: SignalConfig, engine: str,
-         vib: bool) -> StepRun:
+def _run(v: Variant, configuration: Configuration, engine: str, vib: bool) -> StepRun:
     if v.n_sensor_substeps == 1:
-        return run_step(s, g, c, engine=engine, mesh=v.mesh, vibration_control=vib)
-    plant = SubsampledPlant(make_plant(engine, s, v.mesh), v.n_sensor_substeps)
-    sensors = SubsampledSensors(c, g.sampling_time_s, plant)
-    return run_step(s, g, c, vibration_control=vib, plant=plant, sensors=sensors)
+        return run_step(configuration, engine=engine, mesh=v.mesh, vibration_control=vib)
+    plant = SubsampledPlant(make_plant(engine, configuration.linkage, v.mesh),
+                            v.n_sensor_substeps)
+    sensors = SubsampledSensors(configuration.signals, configuration.sampling_time_s, plant)
+    return run_step(configuration, vibration_control=vib, plant=plant, sensors=sensors)
 
 
 class SubsampledPlant:
@@ -131,6 +134,22 @@ class SubsampledPlant:
     @property
     def holding_torque_nm(self) -> float:
         return self.plant.holding_torque_nm
+
+    @property
+    def status(self) -> str:
+        return self.plant.status
+
+    @property
+    def message(self) -> str:
+        return self.plant.message
+
+    @property
+    def t_s(self) -> float:
+        return self.plant.t_s
+
+    @property
+    def n_steps(self) -> int:
+        return self.plant.n_steps
 
     def reset(self, alpha0_rad: float) -> Measurement:
         m = self.plant.reset(alpha0_rad)

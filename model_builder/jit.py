@@ -1,0 +1,82 @@
+"""Compiled code without stale machine code: numba's cache keyed on every compiled source.
+
+numba's ``cache=True`` keys a function's cached machine code on its own file only: a cached
+function that calls a compiled function of *another* file keeps running the old callee after
+that file is edited (measured here: stale results, no error).  This module therefore puts the
+whole cache in a directory named by a hash of every source file that defines compiled code
+(any module of the package that imports :data:`njit` from here), and of the versions of Python,
+numba, llvmlite and numpy.  Editing any compiled source, or upgrading, selects a fresh directory.
+
+Every compiled module imports ``from model_builder.jit import njit`` *before* it defines a
+function, so the cache directory is set before the first compile.  The root of the caches is
+``$NUMBA_CACHE_ROOT`` if set, else ``$XDG_CACHE_HOME/flexible-four-bar-twin/numba`` (default
+``~/.cache/...``); the newest few directories are kept.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import llvmlite
+import numba
+import numpy as np
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+_MARKER = "from model_builder.jit import njit"
+_KEEP = 6
+
+
+def compiled_sources() -> list[Path]:
+    """The package's source files that define compiled code (they import :data:`njit`)."""
+    return sorted(p for p in PACKAGE_DIR.rglob("*.py")
+                  if p.name != "jit.py" and _MARKER in p.read_text(encoding="utf-8"))
+
+
+def source_hash() -> str:
+    """Hash of every compiled source's bytes and of the toolchain's versions (16 hex digits)."""
+    h = hashlib.sha256()
+    for part in (sys.version, numba.__version__, llvmlite.__version__, np.__version__):
+        h.update(part.encode())
+    for path in compiled_sources():
+        h.update(str(path.relative_to(PACKAGE_DIR)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """Where the hash-named cache directories live."""
+    if os.environ.get("NUMBA_CACHE_ROOT"):
+        return Path(os.environ["NUMBA_CACHE_ROOT"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "flexible-four-bar-twin" / "numba"
+
+
+def _select_cache_dir() -> Path:
+    directory = cache_root() / source_hash()
+    directory.mkdir(parents=True, exist_ok=True)
+    os.utime(directory)
+    others = sorted((p for p in directory.parent.iterdir() if p.is_dir() and p != directory),
+                    key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in others[_KEEP - 1:]:
+        shutil.rmtree(old, ignore_errors=True)
+    # numba re-reads NUMBA_CACHE_DIR from the environment when it compiles; set both.
+    os.environ["NUMBA_CACHE_DIR"] = str(directory)
+    numba.config.CACHE_DIR = str(directory)
+    return directory
+
+
+CACHE_DIR = _select_cache_dir()
+
+
+def cache_is_cold() -> bool:
+    """True when no compiled function has been cached yet for the current sources."""
+    return not any(CACHE_DIR.rglob("*.nbi"))
+
+
+njit = functools.partial(numba.njit, cache=True)
+"""``numba.njit(cache=True)``, with the cache in :data:`CACHE_DIR`."""

@@ -1,0 +1,119 @@
+"""``twin step``: the paper's closed-loop step experiment against Table 4 (Figs. 5-8)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from controller.config import load_controller_config
+from twin.cli.checks import load_checked
+from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
+from twin.experiments import StepRun, run_step, warm_up
+from twin.outputs import OutputDir, write_dict_rows
+from validation.metrics import step_run_features
+from validation.paper import table4_rows, table4_verdict
+from validation.step_figures import step_figures
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "step", formatter_class=HelpFormatter,
+        help="the paper's closed-loop step experiment (Table 4, Figs. 5-8)",
+        description="Equilibrium at alpha = 0 held by the gravity compensator, a +45 deg step of "
+                    "the reference at t = 0.1 s, 1.5 s of the paper's controller at 2 ms "
+                    "(section 5). Prints the Table 4 features beside the paper's numerical and "
+                    "experimental rows.\n\nWith --out DIR also runs the other case (with/without "
+                    "vibration control) and writes DIR/step_with_vibration_control.csv, "
+                    "DIR/step_without_vibration_control.csv (every tick and every torque term), "
+                    "DIR/fig5_alpha.png .. fig8_torque.png and DIR/summary.json. Without --out "
+                    "it writes nothing.")
+    add_common(p, out="directory for the CSVs, figures and summary.json (default: write "
+                      "nothing)")
+    p.add_argument("--no-vibration-control", action="store_true",
+                   help="Kc1 = Kc3 = 0 (the paper's comparison case)")
+    p.add_argument("--controller", type=Path, default=None, metavar="FILE.toml",
+                   help="a TOML whose [controller] table replaces the spec's")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    console = Console(args)
+    configuration = load_checked(args, console)
+    if args.controller is not None:
+        configuration = replace(configuration,
+                                controller=load_controller_config(args.controller))
+    out = OutputDir(args.out) if args.out is not None else None
+    vib = not args.no_vibration_control
+    compile_s = warm_up(configuration)
+    try:
+        with stop_on_sigint() as stop:
+            console.note(f"{args.model}: +45 deg step at 0.1 s, "
+                         f"{'with' if vib else 'without'} vibration control "
+                         f"(gains from {configuration.controller.source})")
+            main_run = run_step(configuration, engine=args.model, mesh=args.mesh,
+                                vibration_control=vib, stop=stop)
+            runs = [main_run]
+            if out is not None and main_run.status == "completed":
+                console.note(f"{args.model}: the {'without' if vib else 'with'} case for the "
+                             f"overlays")
+                runs.append(run_step(configuration, engine=args.model, mesh=args.mesh,
+                                     vibration_control=not vib, stop=stop))
+        summary = step_summary(main_run)
+        summary["compile_time_s"] = compile_s
+        if out is not None:
+            _write_files(runs, out, console)
+            summary["out"] = str(out.finish(summary))
+    except BaseException:
+        if out is not None and not out.finished:
+            out.discard()
+        raise
+    if main_run.status != "completed":
+        console.warn(f"the run {main_run.status} at t = "
+                     f"{main_run.records[-1].t_s if main_run.records else 0:.3f} s: "
+                     f"{main_run.message}")
+    if args.json:
+        console.emit_json(summary)
+    else:
+        print(step_table(main_run))
+    return exit_code(main_run.status)
+
+
+def step_summary(run: StepRun) -> dict:
+    """The ``twin step --json`` object: Table 4 features, status, wall time."""
+    features = vars(step_run_features(run)) if len(run.records) > 1 else {}
+    return {**features, "status": run.status, "message": run.message,
+            "engine": run.engine, "vibration_control": run.vibration_control,
+            "wall_time_s": run.wall_time_s}
+
+
+def step_table(run: StepRun) -> str:
+    """The human table: this run beside Table 4's numerical and experimental rows."""
+    features = step_run_features(run)
+    lines = [f"step response, {run.engine}, {'with' if run.vibration_control else 'without'} "
+             f"vibration control (times from the step at 0.1 s)",
+             f"{'feature':<22}{'this run':>10}{'Table 4 num':>13}{'Table 4 exp':>13}"]
+    for name, value, paper_num, paper_exp in table4_rows(features):
+        cells = "".join(f"{v:>13.4g}" if v is not None else f"{'-':>13}"
+                        for v in (paper_num, paper_exp))
+        lines.append(f"{name:<22}{value:>10.4g}{cells}")
+    if run.vibration_control:
+        verdict = table4_verdict(features)
+        failed = [k for k, c in verdict.items() if not c["passed"]]
+        lines.append("Table 4 (numerical) reproduced within the tolerances"
+                     if not failed else f"outside the Table 4 tolerances: {', '.join(failed)}")
+    lines.append(f"wall time {run.wall_time_s:.3f} s for {run.experiment.duration_s:g} s "
+                 f"simulated (JIT compilation excluded)")
+    return "\n".join(lines)
+
+
+def _write_files(runs: list[StepRun], out: OutputDir, console: Console) -> None:
+    for r in runs:
+        name = "with" if r.vibration_control else "without"
+        path = write_dict_rows(out.path / f"step_{name}_vibration_control.csv",
+                               [rec.as_row() for rec in r.records])
+        console.note(f"wrote {path.name}")
+    if len(runs) == 2:
+        ordered = sorted(runs, key=lambda r: not r.vibration_control)
+        for path in step_figures(ordered, out.path):
+            console.note(f"wrote {path.name}")

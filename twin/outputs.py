@@ -1,0 +1,132 @@
+"""Output folders that are never half-written, and files streamed into them.
+
+A command that writes files works in a fresh hidden folder beside its destination
+(``.NAME.partial-PID``) and, when it ends (completed, failed or interrupted), writes a
+``summary.json`` whose ``status`` says how it ended, then renames the folder into place: the
+destination is either absent, the previous run's complete folder, or this run's complete folder
+-- never a mix of two runs.  A process killed outright (SIGKILL) leaves only the hidden partial
+folder behind.
+
+:class:`OutputDir` checks the destination before any work (a bad ``--out`` is found in
+milliseconds, not after an hour of simulation).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from model_builder.errors import ArgumentError
+from twin.jsonio import dumps
+
+
+def check_output_dir(path: Path, argument: str = "--out") -> Path:
+    """Refuse, before any work, a destination that cannot become this run's output folder.
+
+    It must not be an existing file, and a folder must be creatable in its nearest existing
+    ancestor (tried for real: permission bits say nothing for root or on read-only mounts).
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ArgumentError(argument, f"expected a directory, got the existing file {str(path)!r}")
+    ancestor = path.resolve().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ArgumentError(argument, f"cannot create {str(path)!r}: {str(ancestor)!r} is a "
+                            f"file, not a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".twin-probe-", dir=ancestor))
+    except OSError as exc:
+        raise ArgumentError(argument, f"cannot create {str(path)!r}: {exc.strerror} in "
+                            f"{str(ancestor)!r}") from None
+    return path
+
+
+class OutputDir:
+    """A run's output folder, written in a hidden partial folder and renamed into place.
+
+    Parameters
+    ----------
+    destination : Path
+        Where the finished folder goes (checked by :func:`check_output_dir` first).
+    argument : str
+        The option that named it, for error messages.
+
+    Use ``out.path / name`` for files while the run goes on, then :meth:`finish` once with the
+    summary (it always writes ``summary.json`` with the given ``status``).
+    """
+
+    def __init__(self, destination: Path, argument: str = "--out") -> None:
+        self.destination = check_output_dir(Path(destination), argument).resolve()
+        self.path = self.destination.parent / f".{self.destination.name}.partial-{os.getpid()}"
+        try:
+            self.destination.parent.mkdir(parents=True, exist_ok=True)
+            if self.path.exists():
+                shutil.rmtree(self.path)
+            self.path.mkdir()
+        except OSError as exc:
+            raise ArgumentError(argument, f"cannot create {str(destination)!r}: "
+                                f"{exc.strerror}") from None
+        self.finished = False
+
+    def finish(self, summary: dict[str, Any]) -> Path:
+        """Write ``summary.json`` (which must hold a ``status``) and rename into place."""
+        if "status" not in summary:
+            raise ArgumentError("summary", "expected a 'status' entry")
+        (self.path / "summary.json").write_text(dumps(summary, indent=2) + "\n",
+                                                encoding="utf-8")
+        old = None
+        if self.destination.exists():
+            old = self.destination.parent / f".{self.destination.name}.old-{os.getpid()}"
+            os.replace(self.destination, old)
+        os.replace(self.path, self.destination)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        self.finished = True
+        return self.destination
+
+    def discard(self) -> None:
+        """Remove the partial folder (a run that produced nothing worth keeping)."""
+        shutil.rmtree(self.path, ignore_errors=True)
+
+
+class CsvStream:
+    """Rows appended to a CSV file as they are made (flushed, so a crash keeps what was written)."""
+
+    def __init__(self, path: Path, columns: Sequence[str]) -> None:
+        self.path = Path(path)
+        self._fh = self.path.open("w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh)
+        self._writer.writerow(columns)
+        self.n_rows = 0
+
+    def write(self, row: Sequence[Any]) -> None:
+        self._writer.writerow(row)
+        self.n_rows += 1
+        if self.n_rows % 500 == 0:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> CsvStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_dict_rows(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
+    """A list of flat dicts as CSV (columns from the first row)."""
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return Path(path)
