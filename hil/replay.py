@@ -1,0 +1,85 @@
+"""Replay protection of one datagram stream: a sliding sequence window and a clock rule.
+
+docs/protocol.md, section 5 (after IPsec/DTLS anti-replay windows and MAVLink 2's signed
+timestamps).  A stream is one sender's messages of one type; a receiver keeps one
+:class:`ReplayGuard` per stream.  Pure state, no clocks: the clock compared is the sender's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hil.protocol import Reject
+
+REPLAY_WINDOW = 64
+"""Sequence numbers remembered behind the newest accepted one."""
+
+_SEQUENCE_SPAN = 2**32
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """A message the replay guard let through.
+
+    ``gap``: sequence numbers skipped since the previous accepted one (lost, or to arrive later
+    and be refused as ``out_of_order``); ``first``: the first since construction or resync.
+    """
+
+    gap: int
+    first: bool = False
+
+
+class ReplayGuard:
+    """Anti-replay state of one stream: newest sequence and clock, and a window bitmap.
+
+    Parameters
+    ----------
+    window : int
+        How many sequence numbers behind the newest are remembered (64).
+
+    Notes
+    -----
+    docs/protocol.md, section 5.  Sequence numbers compare modulo 2^32; a newer one must carry a
+    later clock.  A sender that restarted is refused until the caller calls :meth:`resync`.
+    """
+
+    def __init__(self, window: int = REPLAY_WINDOW) -> None:
+        if not 1 <= window <= 2**16:
+            raise ValueError(f"window must be in [1, 65536], got {window}")
+        self.window = window
+        self.resync()
+
+    @property
+    def last_sequence(self) -> int | None:
+        """The newest accepted sequence number (None before the first)."""
+        return self._last_sequence
+
+    def resync(self) -> None:
+        """Forget the stream: the next message is accepted as its start."""
+        self._last_sequence: int | None = None
+        self._last_clock_ns = 0
+        self._seen = 0
+
+    def check(self, sequence: int, clock_ns: int) -> Accepted | Reject:
+        """Accept or refuse (``duplicate``, ``stale``, ``out_of_order``) the message."""
+        last = self._last_sequence
+        if last is None:
+            self._last_sequence, self._last_clock_ns, self._seen = sequence, clock_ns, 1
+            return Accepted(gap=0, first=True)
+        ahead = (sequence - last) % _SEQUENCE_SPAN
+        if 0 < ahead < _SEQUENCE_SPAN // 2:
+            if clock_ns <= self._last_clock_ns:
+                return Reject("stale", f"sequence {sequence} follows {last} but its clock "
+                              f"{clock_ns} ns is not after {self._last_clock_ns} ns")
+            seen = (self._seen << ahead | 1) if ahead < self.window else 1
+            self._seen = seen & ((1 << self.window) - 1)
+            self._last_sequence, self._last_clock_ns = sequence, clock_ns
+            return Accepted(gap=ahead - 1)
+        behind = -ahead % _SEQUENCE_SPAN
+        if behind >= self.window:
+            return Reject("stale", f"sequence {sequence} is {behind} behind the newest {last} "
+                          f"(window {self.window}); a restarted sender needs resync()")
+        if self._seen >> behind & 1:
+            return Reject("duplicate", f"sequence {sequence} was seen already")
+        self._seen |= 1 << behind
+        return Reject("out_of_order", f"sequence {sequence} came after {last}")
