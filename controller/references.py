@@ -1,0 +1,42 @@
+"""Crank-angle references (rad) as functions of time (s): what the controller is asked to follow.
+
+The rig's own controller (observe mode) and the host's follow the same references, so they are
+written once, here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# Tolerance on t >= t_step against round-off in k * T (s).
+TIME_EPS_S = 1e-9
+
+
+@dataclass(frozen=True)
+class StepReference:
+    """``initial_rad`` until ``step_time_s``, then ``final_rad`` (the paper's experiment)."""
+
+    initial_rad: float
+    final_rad: float
+    step_time_s: float
+
+    def __call__(self, t_s: float) -> float:
+        return self.final_rad if t_s >= self.step_time_s - TIME_EPS_S else self.initial_rad
+
+
+@dataclass(frozen=True)
+class BackAndForth:
+    """``initial_rad`` until ``first_step_s``, then ``final_rad`` and back every ``hold_s``:
+    the paper's step, repeated (the lockstep run's reference)."""
+
+    initial_rad: float
+    final_rad: float
+    first_step_s: float
+    hold_s: float = 2.0
+
+    def __call__(self, t_s: float) -> float:
+        if t_s < self.first_step_s - TIME_EPS_S:
+            return self.initial_rad
+        n = math.floor((t_s - self.first_step_s + TIME_EPS_S) / self.hold_s)
+        return self.final_rad if n % 2 == 0 else self.initial_rad

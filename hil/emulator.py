@@ -1,0 +1,352 @@
+"""The rig emulator: an :class:`~hil.emulated_rig.EmulatedRig` on UDP, paced by the wall clock.
+
+docs/protocol.md, section 10.  :class:`RigEmulator` binds one UDP socket and plays the rig's
+side of the timing contract (section 7) at the rig's T = 2 ms, on ``time.perf_counter_ns``
+deadlines t_k = t_0 + k T (never a sleep of T).  Each tick k:
+
+1. frame k goes out (clock t_k, sequence k, the cards' reading at t_k, the code the drive
+   applied over the last tick and the command it came from, the status bits) to the host of the
+   open session, through the run's network faults (:class:`~hil.emulator_outbox.FrameOutbox`);
+2. control mode: the emulator waits until t_k + 1 ms for the command answering frame k
+   (:class:`~hil.emulator_intake.CommandIntake` checks every datagram); observe mode: it does
+   not wait, and the commands received since the last tick act with their requests only;
+3. ``rig.tick`` plays [t_k, t_k+1] with that command (or none: the drive holds its code and its
+   watchdog counts), plus any late command that acts on arrival;
+4. until t_k+1 it keeps reading: commands that come now are late (counted, not applied).
+
+A tick that ends after t_k+1 is an overrun (counted).  The clock is kept: frame k+1 still goes
+out, late, if no more than :data:`LATE_SEND_S` has passed since t_k+1 (the host can still answer
+it within the command window); otherwise the deadlines too far behind are skipped (their frames
+never exist: the host sees a gap) and counted as missed ticks.  Nothing on the wire makes
+the emulator raise.  One thread, no threads started; :meth:`RigEmulator.close` closes the socket.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.references import TIME_EPS_S
+from model_builder.errors import PlantStateError, TwinError
+
+from hil.emulated_rig import EmulatedRig, RigSample
+from hil.emulator_intake import CommandIntake, acts_on_arrival, drive_requests
+from hil.emulator_outbox import FrameOutbox
+from hil.endpoints import AuthKey, Endpoint, ProtocolConfigError, check_endpoint, parse_rig_url
+from hil.link import COMMAND_DEADLINE_S
+from hil.protocol import (MAX_DATAGRAM_BYTES, Command, Frame, FrameStatus, check_signal_config,
+                          encode_frame)
+
+LATE_SEND_S = 0.5e-3
+"""After an overrun, a frame is still sent this late at most (s); later deadlines are skipped."""
+COMPUTE_WINDOW = 1 << 15
+"""Ticks kept for the compute-time percentiles (a ring buffer: the last ~65 s)."""
+
+_NS = 1_000_000_000
+_MAX_BATCH = 256                 # datagrams read between two clock checks
+
+
+@dataclass(frozen=True)
+class EmulatorSummary:
+    """What a run of the emulator did (the ``twin rig-emulator`` summary).
+
+    Attributes
+    ----------
+    status, message : str
+        ``"completed"``, or ``"failed"`` when the plant failed (``message`` says why).
+    stopped_by : str
+        What ended the run: ``duration``, ``failure``, or the reason ``stop()`` gave (a signal,
+        the parent).
+    mode, url : str
+        ``"control"`` or ``"observe"``; where the emulator listened.
+    ticks, missed_ticks, overruns : int
+        Ticks played, deadlines skipped after overruns, ticks that ended after their slot.
+    rig_time_s : float
+        The rig's clock at the end (s since the start): (ticks + missed_ticks) T.
+    compute_ms : dict
+        ``p50``, ``p99``, ``max`` (ms) of rig.tick + frame encoding + its send, over the last
+        ``n`` ticks.
+    frames : dict
+        :class:`~hil.emulator_outbox.OutboxCounters` as a dict.
+    commands : dict
+        ``datagrams``, ``accepted``, ``on_time``, ``late``, ``acted_on_arrival`` (late ones
+        that acted, section 7.6), ``rejected`` by reason.
+    sessions : list of dict
+        Hosts taken as the peer: ``peer`` URL, rig time ``t_s``, ``restart``.
+    faults : list of dict
+        Every fault: its text, its time, when it acted (rig time, None if it did not).
+    """
+
+    status: str
+    message: str
+    stopped_by: str
+    mode: str
+    url: str
+    ticks: int
+    missed_ticks: int
+    overruns: int
+    rig_time_s: float
+    compute_ms: dict
+    frames: dict
+    commands: dict
+    sessions: list
+    faults: list
+
+    def as_dict(self) -> dict:
+        """Every field, for JSON."""
+        return dict(vars(self))
+
+
+class RigEmulator:
+    """An emulated rig on UDP: frames out every T, commands in, the timing contract kept.
+
+    Parameters
+    ----------
+    rig : EmulatedRig
+        The rig to play (its ``onboard`` controller, if any, means observe mode); its
+        ``faults`` give the network faults too.
+    bind : Endpoint or str
+        Where to listen (``udp://127.0.0.1:0``: an ephemeral loopback port).
+    key : AuthKey, optional
+        Authenticate both directions; needed to bind outside loopback.
+    seed : int, optional
+        Seed of the packet-loss draws; default the rig's seed.
+    alpha0_rad : float
+        Crank angle of the rig's rest at the start (rad).
+
+    Raises
+    ------
+    ProtocolConfigError
+        A bad bind endpoint, one the loopback-or-key policy refuses (before any socket
+        exists), or a failed bind.
+    SpecError
+        A signal chain the protocol cannot carry.
+    """
+
+    def __init__(self, rig: EmulatedRig, *, bind: Endpoint | str = "udp://127.0.0.1:0",
+                 key: AuthKey | None = None, seed: int | None = None,
+                 alpha0_rad: float = 0.0) -> None:
+        check_signal_config(rig.signals)
+        self.bind = parse_rig_url(bind, argument="--bind") if isinstance(bind, str) else bind
+        check_endpoint(self.bind, key, purpose="bind", argument="--bind")
+        self.rig, self.key, self.alpha0_rad = rig, key, alpha0_rad
+        self.mode = "observe" if rig.onboard is not None else "control"
+        self.tick_ns = round(rig.tick_s * _NS)
+        self._deadline_ns = round(COMMAND_DEADLINE_S * _NS)
+        self._late_send_ns = round(LATE_SEND_S * _NS)
+        family = socket.AF_INET if self.bind.address.version == 4 else socket.AF_INET6
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(self.bind.sockaddr)
+            self._sock.setblocking(False)
+        except OSError as exc:
+            self._sock.close()
+            raise ProtocolConfigError(f"--bind {self.bind.url}: cannot bind ({exc.strerror})"
+                                      ) from None
+        self._buffer = bytearray(MAX_DATAGRAM_BYTES + 1)  # one more: a longer one is seen
+        self._view = memoryview(self._buffer)
+        self.intake = CommandIntake(key)
+        self.outbox = FrameOutbox(rig.faults, rig.seed if seed is None else int(seed),
+                                  self._sendto)
+        self._compute_ns: deque[int] = deque(maxlen=COMPUTE_WINDOW)
+        self._on_time = self._late = self._acted = 0
+        self._t0_ns = 0
+        self._ran = False
+
+    @property
+    def local(self) -> Endpoint:
+        """The bound endpoint, with the port the OS chose."""
+        host, port = self._sock.getsockname()[:2]
+        text = f"[{host}]" if ":" in host else host
+        return parse_rig_url(f"udp://{text}:{port}", argument="--bind")
+
+    def run(self, *, duration_s: float | None = None,
+            stop: Callable[[], str | None] = lambda: None) -> EmulatorSummary:
+        """Reset the rig and play ticks until ``duration_s`` of rig time or ``stop()`` gives a
+        reason (checked every tick); the summary of the run.
+
+        A plant failure ends the run with status ``"failed"``; it does not raise.  An emulator
+        runs once (its counts are the run's).
+
+        Raises
+        ------
+        PlantStateError
+            If the emulator is closed or has run already.
+        TwinError
+            If the rig's reset fails (its static equilibrium).
+        """
+        if self._sock.fileno() < 0 or self._ran:
+            raise PlantStateError(f"the emulator at {self.bind.url} "
+                                  + ("is closed" if self._ran is False else "has run already"))
+        self._ran = True
+        sample = self.rig.reset(self.alpha0_rad)
+        status, message, stopped_by = "completed", "", "duration"
+        k = missed = overruns = 0
+        pending: list[Command] = []
+        self._t0_ns = t0 = time.perf_counter_ns()
+        datagram = self._frame(0, sample)
+        while True:
+            reason = stop()
+            if reason or (duration_s is not None
+                          and k * self.rig.tick_s >= duration_s - TIME_EPS_S):
+                stopped_by = reason or "duration"
+                break
+            t_k = t0 + k * self.tick_ns
+            started = time.perf_counter_ns()
+            self.outbox.submit(datagram, self.intake.peer and self.intake.peer.sockaddr,
+                               k * self.rig.tick_s, t_k)
+            self.outbox.flush(t_k)
+            send_ns = time.perf_counter_ns() - started
+            if self.mode == "control" and self.intake.peer is not None:
+                self._serve(t_k + self._deadline_ns, pending, answering=k, sample=sample)
+            else:  # no answer expected: nobody to answer, or observe mode
+                self._serve(time.perf_counter_ns(), pending, answering=None, sample=sample)
+            started = time.perf_counter_ns()
+            inputs = drive_requests(pending, enable=self.mode == "observe" and k == 0)
+            pending = []
+            try:
+                sample = (self.rig.tick() if inputs is None else self.rig.tick(
+                    inputs.dac_code, inputs.command_seq, inputs.enable, stop=inputs.stop,
+                    clear_trip=inputs.clear_trip))
+            except TwinError as exc:
+                status, message, stopped_by = "failed", str(exc), "failure"
+                break
+            next_k = k + 1
+            now = time.perf_counter_ns()
+            if now > t0 + next_k * self.tick_ns:
+                overruns += 1
+                next_k = max(next_k, -(-(now - self._late_send_ns - t0) // self.tick_ns))
+                missed += next_k - k - 1
+            datagram = self._frame(next_k, sample)
+            self._compute_ns.append(time.perf_counter_ns() - started + send_ns)
+            self._serve(t0 + next_k * self.tick_ns, pending, answering=None, sample=sample)
+            k = next_k
+        return self._summary(status, message, stopped_by, missed, overruns)
+
+    def _serve(self, until_ns: int, pending: list[Command], *, answering: int | None,
+               sample: RigSample) -> None:
+        """Read commands and send due frames until ``until_ns``, or until the on-time answer
+        of frame ``answering`` arrives.  Commands that act on the next tick go to ``pending``.
+        """
+        while True:
+            if self._read(pending, answering, sample):
+                return
+            now = time.perf_counter_ns()
+            self.outbox.flush(now)
+            if now >= until_ns:
+                return
+            due = self.outbox.next_due_ns
+            wake = until_ns if due is None else min(until_ns, due)
+            # select(2) takes a timeval (µs); epoll and poll round timeouts up to whole ms.
+            select.select((self._sock,), (), (), max(0, wake - now) / _NS)
+
+    def _read(self, pending: list[Command], answering: int | None, sample: RigSample) -> bool:
+        """Take what is queued on the socket; True once the on-time answer came."""
+        for _ in range(_MAX_BATCH):
+            try:
+                n, sender = self._sock.recvfrom_into(self._buffer)
+            except BlockingIOError:
+                return False
+            except OSError:  # an ICMP error some platforms report on UDP: not a datagram
+                continue
+            now = time.perf_counter_ns()
+            command = self.intake.take(self._view[:n], sender, now)
+            if command is None:
+                continue
+            if self.mode == "observe":
+                self._on_time += 1
+                pending.append(command)
+                continue
+            t_k = self._t0_ns + (answering or 0) * self.tick_ns
+            if (answering is not None and command.frame_sequence == answering % 2**32
+                    and now <= t_k + self._deadline_ns):
+                self._on_time += 1
+                pending.append(command)
+                return True
+            self._late += 1
+            if acts_on_arrival(command, sample.drive_enabled, sample.watchdog_tripped):
+                self._acted += 1
+                pending.append(command)
+        return False
+
+    def _frame(self, k: int, sample: RigSample) -> bytes:
+        """The datagram of frame k: clock t_k, the cards' reading of ``sample``, its status.
+
+        In observe mode the reference is the onboard controller's at the reading's time, the
+        one it uses for the next tick's code.
+        """
+        status = FrameStatus.EMULATOR
+        applied = sample.command_applied and sample.command_seq is not None
+        for bit, on in ((FrameStatus.DRIVE_ENABLED, sample.drive_enabled),
+                        (FrameStatus.WATCHDOG_TRIPPED, sample.watchdog_tripped),
+                        (FrameStatus.OBSERVE_MODE, sample.observe_mode),
+                        (FrameStatus.COMMAND_APPLIED, applied),
+                        (FrameStatus.FAULT_INJECTED, sample.fault_injected
+                         or self.outbox.fault_started(k * self.rig.tick_s))):
+            if on:
+                status |= bit
+        onboard = self.rig.onboard
+        reference = round(onboard.reference_sectors(sample.t_s)) if onboard is not None else 0
+        frame = Frame(k % 2**32, self._t0_ns + k * self.tick_ns, sample.frame.encoder_count,
+                      sample.frame.adc_c1, sample.frame.adc_c3, sample.dac_code,
+                      sample.command_seq % 2**32 if applied else 0, reference, status)
+        return encode_frame(frame, self.key)
+
+    def _sendto(self, datagram: bytes, peer: tuple) -> bool:
+        try:
+            self._sock.sendto(datagram, peer)
+        except OSError:
+            return False
+        return True
+
+    def _summary(self, status: str, message: str, stopped_by: str, missed: int,
+                 overruns: int) -> EmulatorSummary:
+        ms = np.array(self._compute_ns, dtype=float) * 1e-6
+        p50, p99, top = np.percentile(ms, [50, 99, 100]) if ms.size else [math.nan] * 3
+        intake, T = self.intake, self.rig.tick_s
+        commands = {"datagrams": intake.n_datagrams, "accepted": intake.n_accepted,
+                    "on_time": self._on_time, "late": self._late,
+                    "acted_on_arrival": self._acted, "rejected": dict(intake.rejected)}
+        sessions = [{"peer": s.peer.url, "t_s": (s.t_ns - self._t0_ns) / _NS,
+                     "restart": s.restart} for s in intake.sessions]
+        return EmulatorSummary(
+            status, message, stopped_by, self.mode, self.local.url, self.rig.k, missed,
+            overruns, (self.rig.k + missed) * T,
+            {"p50": float(p50), "p99": float(p99), "max": float(top), "n": int(ms.size)},
+            vars(self.outbox.counters), commands, sessions, self._fault_report())
+
+    def _fault_report(self) -> list[dict]:
+        """Every fault as written, its time, and when it acted (rig time, s; None if not)."""
+        T, faults = self.rig.tick_s, self.rig.faults
+        last_tick_s = (self.rig.k - 1) * T
+        report = []
+        for fault in faults.physical:
+            acted_s = math.ceil(fault.at_s / T - 1e-6) * T
+            report.append({"fault": fault.text, "at_s": fault.at_s,
+                           "acted_s": acted_s if acted_s <= last_tick_s + TIME_EPS_S else None})
+        for kind in ("packet_loss", "delay", "silence"):
+            fault = getattr(faults, kind)
+            if fault is not None:
+                entry = {"fault": fault.text, "at_s": fault.at_s,
+                         "acted_s": self.outbox.first_acted_s(kind)}
+                if kind == "silence":
+                    entry["until_s"] = fault.until_s
+                report.append(entry)
+        return report
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        self._sock.close()
+
+    def __enter__(self) -> RigEmulator:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
