@@ -177,6 +177,40 @@ class ExudynPlant(SteppedPlant):
                 f"t = {self.t_s + dt_s:.6f} s")
         return self._measurement(t_now), n_done, t_now - self.t_s, ""
 
+    def set_bearing_mass(self, joint: str, mass_kg: float) -> None:
+        """Set the lumped mass of bearing ``joint`` (``"B"`` or ``"C"``) to ``mass_kg`` mid-run.
+
+        Weight and inertia both change from the next :meth:`advance`: the solver keeps the mass
+        matrix it stored at initialisation, so it is recomputed here (``Assemble`` would restart
+        the trajectory).
+
+        Raises
+        ------
+        PlantStateError
+            If the plant is not running.
+        ArgumentError
+            If ``joint`` is not B or C, or ``mass_kg`` is not a finite mass >= 0.
+        """
+        if self.status != "running":
+            raise PlantStateError(f"exudyn plant is {self.status}: "
+                                  f"{self.message or 'reset it first'}")
+        if joint not in ("B", "C"):
+            raise ArgumentError("joint", f"expected 'B' or 'C', got {joint!r}")
+        if not (math.isfinite(mass_kg) and mass_kg >= 0.0):
+            raise ArgumentError("mass_kg", f"expected a finite mass >= 0 (kg), got {mass_kg!r}")
+        lk = self.linkage
+        mbs = lk.mbs
+        # The bearing's point mass sits on the coupler's end node at that joint.
+        end = lk.link_nodes[1][0 if joint == "B" else -1]
+        where = list(mbs.GetNodeParameter(end, "referenceCoordinates"))[:2]
+        body = next(i for i in range(mbs.systemData.NumberOfObjects())
+                    if mbs.GetObject(i)["objectType"] == "MassPoint2D"
+                    and list(mbs.GetNodeParameter(mbs.GetObject(i)["nodeNumber"],
+                                                  "referenceCoordinates")) == where)
+        mbs.SetObjectParameter(body, "mass", float(mass_kg))
+        with quiet():
+            self._solver.ComputeMassMatrix(mbs)
+
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""
         if self.linkage is None:

@@ -13,6 +13,7 @@ the DOF forced to zero (section 3); ``x = [u_in, q]`` collects the independent u
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -81,7 +82,7 @@ class ErlsModel:
     gauge_rows: np.ndarray
     points: np.ndarray
 
-    @property
+    @cached_property
     def link_slices(self) -> tuple[slice, slice, slice]:
         """Rows of ``points`` belonging to crank, coupler, follower."""
         ends = np.cumsum([0] + [m + 1 for m in self.mesh])
@@ -92,7 +93,7 @@ class ErlsModel:
         """Number of full elastic DOFs (the zeroed one included) = size of x = [u_in, q]."""
         return self.arrays.lump_mass.size
 
-    @property
+    @cached_property
     def independent(self) -> np.ndarray:
         """Indices of the elastic DOFs that are not forced to zero (``u_in``)."""
         return np.delete(np.arange(self.n_dof), self.arrays.dof_zero)

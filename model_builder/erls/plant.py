@@ -10,7 +10,7 @@ from model_builder.erls.integrator import (DEFAULT_RHO_INF, INITIAL_RATE, gen_al
                                            tick)
 from model_builder.erls.mesh import ErlsModel, build_erls, pack_state
 from model_builder.erls.statics import energies, measure, static_equilibrium
-from model_builder.errors import ArgumentError, AssemblyError
+from model_builder.errors import ArgumentError, AssemblyError, PlantStateError
 from model_builder.kinematics import dx_c_dq
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
@@ -60,6 +60,7 @@ class ErlsPlant(SteppedPlant):
         self._rate = INITIAL_RATE
         n = self.model.n_dof
         self._x, self._v, self._acc, self._xdd = (np.zeros(n) for _ in range(4))
+        self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
 
     @property
     def spec(self) -> LinkageSpec:
@@ -105,6 +106,30 @@ class ErlsPlant(SteppedPlant):
             return (f"; at q = {math.degrees(q):.2f} deg dx_C/dq = {rate:.3f} m/rad: the ERLS "
                     f"(horizontal displacement at C zeroed) is close to singular")
         return ""
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of ``x = [u_in, q]`` (m, rad) and its rate, the observer's view of the plant."""
+        return self._x.copy(), self._v.copy()
+
+    def set_state(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Move the running plant to the state ``(x, v)`` (an observer's small correction).
+
+        The integrator's accelerations are kept: the next step's Newton iteration satisfies
+        eq. (23) at its end whatever they are, and a correction of an observer is small.
+        """
+        if self.status != "running":
+            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        x = np.asarray(x, dtype=float)
+        v = np.asarray(v, dtype=float)
+        if x.shape != self._x.shape or v.shape != self._v.shape:
+            raise ArgumentError("x, v", f"expected shape {self._x.shape}, got {x.shape}, {v.shape}")
+        self._x, self._v = x.copy(), v.copy()
+
+    @property
+    def alpha_rad(self) -> float:
+        """The measured crank angle alpha = q + phi_A of the current state (rad)."""
+        return float(self._x[-1] + self._x[self._a_in])
 
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""
