@@ -24,7 +24,7 @@ LINKAGES_DIR = Path(__file__).parent / "linkages"
 DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
 
 # Tables other packages read from the same file (controller gains, rig signal chain).
-FOREIGN_TABLES = ("controller", "signals")
+FOREIGN_TABLES = ("controller", "signals", "monitor")
 LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping", "gravity",
                   "sensors", "operating_range", "mesh")
 

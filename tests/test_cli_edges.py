@@ -58,7 +58,7 @@ def test_a_failed_run_does_not_mix_with_the_previous_one(tmp_path):
     (out / "old.csv").write_text("t\n")
     r = twin("simulate", "--torque", "0.5", "--duration", "1", "--out", str(out))
     assert r.returncode == 1
-    assert sorted(p.name for p in out.iterdir()) == ["simulate.csv", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["run.mcap", "simulate.csv", "summary.json"]
     assert "stale" not in (out / "summary.json").read_text()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no partial left
 

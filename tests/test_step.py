@@ -150,8 +150,8 @@ def test_cli_step_json_and_files(tmp_path: Path, capsys):
     assert abs(out["overshoot_pct"] - T4.overshoot_pct) <= 2.0
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["fig5_alpha.png", "fig6_c1.png", "fig7_c3.png", "fig8_torque.png",
-                     "step_with_vibration_control.csv", "step_without_vibration_control.csv",
-                     "summary.json"]
+                     "run.mcap", "step_with_vibration_control.csv",
+                     "step_without_vibration_control.csv", "summary.json"]
     header = (tmp_path / "step_with_vibration_control.csv").read_text().splitlines()[0]
     for column in ("t_s", "reference_rad", "alpha_rad", "encoder_count", "adc_c1",
                    "sensed_sectors", "derivative_nm", "gravity_nm", "vibration_c3_nm",

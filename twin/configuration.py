@@ -1,7 +1,7 @@
 """Everything a run is configured by, read from one spec file and checked as a whole.
 
 A spec file holds the linkage (:mod:`model_builder.spec`), the controller's ``[controller]``
-table and the rig's ``[signals]`` table.  :func:`load_configuration` reads the file once and has
+table, the rig's ``[signals]`` table and the lockstep twin's ``[monitor]`` table.  :func:`load_configuration` reads the file once and has
 every table checked, so a typo in a table a command does not use is still reported.  A linkage
 file without those tables takes them from the prototype (``trevisani2003.toml``), and says so in
 ``Configuration.sources``.
@@ -16,6 +16,8 @@ from controller.config import ControllerConfig, controller_config_from_table
 from hil.signals import SignalConfig, signal_config_from_table
 from model_builder.spec import DEFAULT_SPEC_PATH, LinkageSpec, spec_from_dict
 from model_builder.tables import TableReader, read_toml
+from twin.divergence import MonitorSettings, monitor_settings_from_table
+from twin.observer_gains import ObserverSettings, observer_settings_from_table
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,10 @@ class Configuration:
     linkage : LinkageSpec
     controller : ControllerConfig
     signals : SignalConfig
+    monitor : MonitorSettings
+        The lockstep twin's divergence monitor (``[monitor]``; defaults when absent).
+    observer : ObserverSettings
+        The lockstep twin's observer (``[monitor.observer]``).
     text : str
         The spec file's text (for the run log's metadata).
     """
@@ -34,6 +40,8 @@ class Configuration:
     linkage: LinkageSpec
     controller: ControllerConfig
     signals: SignalConfig
+    monitor: MonitorSettings
+    observer: ObserverSettings
     text: str
 
     @property
@@ -66,6 +74,11 @@ def load_configuration(path: str | Path | None = None) -> Configuration:
         else:
             fallback, fallback_source = read_toml(DEFAULT_SPEC_PATH)
             tables[name] = TableReader(fallback[name], name, fallback_source)
+    monitor = TableReader(data.get("monitor", {}), "monitor", source)
+    observer = (monitor.sub("observer") if monitor.has("observer")
+                else TableReader({}, "monitor.observer", source))
     return Configuration(linkage, controller_config_from_table(tables["controller"]),
                          signal_config_from_table(tables["signals"]),
+                         monitor_settings_from_table(monitor),
+                         observer_settings_from_table(observer),
                          path.read_text(encoding="utf-8-sig"))

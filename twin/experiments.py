@@ -22,13 +22,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controller.references import BackAndForth, StepReference
 from controller.scheme import PaperController
 from hil.sensors import Sensors
 from model_builder.engines import make_plant
 from model_builder.errors import TwinError
 from model_builder.plant import Plant
 from twin.configuration import Configuration
-from twin.loop import ControlLoop, StepReference, TickRecord, ticks_for
+from twin.loop import ControlLoop, TickRecord, ticks_for
 
 RUN_STATUSES = ("completed", "failed", "interrupted")
 OPEN_LOOP_COLUMNS = ("t_s", "torque_nm", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m")
@@ -36,7 +37,8 @@ OPEN_LOOP_COLUMNS = ("t_s", "torque_nm", "alpha_rad", "c1_per_m", "c2_per_m", "c
 Stop = Callable[[], bool]
 
 
-def _never() -> bool:
+def never() -> bool:
+    """A stop() that never asks to stop."""
     return False
 
 
@@ -133,7 +135,7 @@ class OpenLoopRun:
 def open_loop(plant: Plant, extra_torque_nm: Callable[[float], float], duration_s: float,
               tick_s: float, *, alpha0_rad: float = 0.0,
               sink: Callable[[tuple[float, ...]], None] | None = None, keep: bool = True,
-              stop: Stop = _never, progress: Callable[[int, int], None] | None = None
+              stop: Stop = never, progress: Callable[[int, int], None] | None = None
               ) -> OpenLoopRun:
     """Run ``plant`` open loop from static equilibrium at ``alpha0_rad``.
 
@@ -200,6 +202,10 @@ class StepExperiment:
 
 
 PAPER_STEP = StepExperiment()
+LOCKSTEP_REFERENCE = BackAndForth(0.0, math.radians(PAPER_STEP.amplitude_deg),
+                                  PAPER_STEP.step_time_s, 2.0)
+"""The lockstep run's reference: the paper's +45 deg step at 0.1 s, then back and forth every
+2 s."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,7 +253,7 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
              mesh: tuple[int, int, int] | None = None, vibration_control: bool = True,
              experiment: StepExperiment = PAPER_STEP, plant: Plant | None = None,
              sensors: Sensors | None = None, sink: Callable[[TickRecord], None] | None = None,
-             stop: Stop = _never) -> StepRun:
+             stop: Stop = never) -> StepRun:
     """Run the step experiment on a fresh plant of ``engine`` (or on ``plant``).
 
     ``vibration_control=False`` zeroes Kc1 and Kc3 (the paper's comparison case); ``sensors``

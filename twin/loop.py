@@ -22,28 +22,13 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from controller.references import StepReference
 from controller.scheme import PaperController, TorqueTerms
 from hil.sensors import Sensors, SimulatedSensors
 from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torque,
                          decode_sensors, rad_to_sectors, torque_to_dac)
 from model_builder.errors import PlantStateError, TwinError
 from model_builder.plant import Measurement, Plant
-
-# Tolerance on t >= t_step against round-off in k * T (s).
-_TIME_EPS_S = 1e-9
-
-
-@dataclass(frozen=True)
-class StepReference:
-    """Crank-angle reference: ``initial_rad`` until ``step_time_s``, then ``final_rad``."""
-
-    initial_rad: float
-    final_rad: float
-    step_time_s: float
-
-    def __call__(self, t_s: float) -> float:
-        return self.final_rad if t_s >= self.step_time_s - _TIME_EPS_S else self.initial_rad
-
 
 @dataclass(frozen=True, eq=False)
 class TickRecord:

@@ -48,16 +48,20 @@ def table4_verdict(features) -> dict[str, dict]:
     return out
 
 
-def table4_rows(features) -> list[tuple[str, float, float | None, float | None]]:
-    """(feature name with unit, this run, Table 4 numerical, Table 4 experimental)."""
+def table4_rows(features: dict) -> list[tuple[str, float, float | None, float | None]]:
+    """(feature name with unit, this run, Table 4 numerical, Table 4 experimental).
+
+    ``features`` maps the names of :class:`~validation.metrics.StepResponseFeatures` to values.
+    """
     num, exp = TABLE4_NUMERICAL, TABLE4_EXPERIMENTAL
-    return [("overshoot (deg)", features.overshoot_deg, num.overshoot_deg, exp.overshoot_deg),
-            ("overshoot (%)", features.overshoot_pct, num.overshoot_pct, exp.overshoot_pct),
-            ("settling +-5 % (s)", features.settling_time_s, num.settling_time_s,
+    f = features
+    return [("overshoot (deg)", f["overshoot_deg"], num.overshoot_deg, exp.overshoot_deg),
+            ("overshoot (%)", f["overshoot_pct"], num.overshoot_pct, exp.overshoot_pct),
+            ("settling +-5 % (s)", f["settling_time_s"], num.settling_time_s,
              exp.settling_time_s),
-            ("rise 10-90 % (s)", features.rise_time_s, num.rise_time_s, exp.rise_time_s),
-            ("response 50 % (s)", features.response_time_s, num.response_time_s,
+            ("rise 10-90 % (s)", f["rise_time_s"], num.rise_time_s, exp.rise_time_s),
+            ("response 50 % (s)", f["response_time_s"], num.response_time_s,
              exp.response_time_s),
-            ("peak torque (N m)", features.peak_torque_nm, None, None),
-            ("C1 decay to 10 % (s)", features.c1_decay_s, None, None),
-            ("C3 decay to 10 % (s)", features.c3_decay_s, None, None)]
+            ("peak torque (N m)", f["peak_torque_nm"], None, None),
+            ("C1 decay to 10 % (s)", f["c1_decay_s"], None, None),
+            ("C3 decay to 10 % (s)", f["c3_decay_s"], None, None)]

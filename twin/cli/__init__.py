@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib.metadata import PackageNotFoundError, version
 
 from model_builder.errors import TwinError
-from twin.cli import job, modes, simulate, step, validate
+from twin import package_version
+from twin.cli import job, modes, replay, rig_emulator, run, simulate, step, validate
 from twin.cli.common import (EXIT_BAD_INPUT, EXIT_CODES_HELP, EXIT_INTERRUPTED, Console,
-                             HelpFormatter, join_negative_values)
+                             HelpFormatter, join_negative_values, stop_on_sigint)
 
-COMMANDS = (job, modes, simulate, step, validate)
+COMMANDS = (run, job, modes, simulate, step, validate, replay, rig_emulator)
 DESCRIPTION = """\
 Digital twin of the flexible four-bar linkage of Trevisani (J. Sound Vib. 268, 2003): the ERLS
 finite-element model, its Exudyn reference, the paper's controller in one 2 ms loop.
@@ -22,13 +22,6 @@ finite-element model, its Exudyn reference, the paper's controller in one 2 ms l
 Every command takes --spec FILE.toml (default: the paper's prototype); --json prints exactly one
 JSON object on stdout; progress and warnings go to stderr; --out DIR (where offered) receives
 files, written in a hidden folder and renamed into place when the command ends."""
-
-
-def package_version() -> str:
-    try:
-        return version("flexible-four-bar-twin")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     Console(args).compiling_notice()
     try:
-        return args.func(args)
+        with stop_on_sigint():
+            return args.func(args)
     except TwinError as exc:
         print(f"twin {args.command}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

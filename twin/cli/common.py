@@ -192,7 +192,15 @@ class StopFlag:
 
 @contextmanager
 def stop_on_sigint() -> Iterator[StopFlag]:
-    """Install :class:`StopFlag` as the SIGINT handler for the block (restored afterwards)."""
+    """Install :class:`StopFlag` as the SIGINT handler for the block (restored afterwards).
+
+    ``main`` installs one before any command runs, so that a Ctrl-C during the set-up is a
+    request too; a nested call hands out the flag already installed.
+    """
+    current = signal.getsignal(signal.SIGINT)
+    if isinstance(getattr(current, "__self__", None), StopFlag):
+        yield current.__self__
+        return
     flag = StopFlag()
     previous = signal.signal(signal.SIGINT, flag._handle)
     try:

@@ -14,6 +14,7 @@ from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, numb
                              stop_on_sigint)
 from twin.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
 from twin.outputs import CsvStream, OutputDir
+from twin.run_log import RunLogger
 from twin.torque_file import read_torque_file
 
 DEFAULT_DURATION_S = 0.5
@@ -29,7 +30,7 @@ def add_parser(sub) -> None:
                     "zero-order-hold interval (the spec's [controller].sampling_time_s) at a "
                     "time.\n\nWith --out DIR writes DIR/simulate.csv (t_s, torque_nm, alpha_rad, "
                     "c1_per_m, c2_per_m, c3_per_m; streamed, so a run of any length needs no "
-                    "memory) and DIR/summary.json (status: completed, failed -- e.g. the "
+                    "memory), DIR/run.mcap (the same as an MCAP log) and DIR/summary.json (status: completed, failed -- e.g. the "
                     "singular pose of the ERLS -- or interrupted, with everything up to there)."
                     "\n\nTorque file: CSV with a header naming t_s and torque_nm (or t, torque), "
                     "'#' comment lines, a BOM and spaces tolerated; times in s strictly "
@@ -92,14 +93,21 @@ def _simulate(args, console, configuration, programme, duration, alpha0, out) ->
     console.note(f"{args.model}: {n_ticks} ticks of {tick * 1e3:g} ms from alpha0 = "
                  f"{args.alpha0:g} deg")
     csv_stream = CsvStream(out.path / "simulate.csv", OPEN_LOOP_COLUMNS) if out else None
+    logger = RunLogger(out.path / "run.mcap", configuration) if out else None
+
+    def sink(row: tuple[float, ...]) -> None:
+        csv_stream.write(row)
+        logger.open_loop_row(row)
+
     try:
         with stop_on_sigint() as stop, console.bar(n_ticks, "tick", "simulate") as bar:
             result = open_loop(plant, programme, duration, tick, alpha0_rad=alpha0,
-                               sink=csv_stream.write if csv_stream else None, keep=False,
-                               stop=stop, progress=lambda done, total: bar.update(done - bar.n))
+                               sink=sink if out else None, keep=False, stop=stop,
+                               progress=lambda done, total: bar.update(done - bar.n))
     finally:
-        if csv_stream is not None:
+        if out is not None:
             csv_stream.close()
+            logger.close()
     last = result.rows[-1]
     report = {"status": result.status, "message": result.message, "model": args.model,
               "t_end": float(last[0]), "alpha_end_rad": float(last[2]),

@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import time
 from dataclasses import replace
 from pathlib import Path
 
 from controller.config import load_controller_config
+from model_builder.engines import make_plant
+from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
 from twin.experiments import StepRun, run_step, warm_up
 from twin.outputs import OutputDir, write_dict_rows
+from twin.run_log import RunLogger
+from twin.view_feed import ViewFeed
 from validation.metrics import step_run_features
 from validation.paper import table4_rows, table4_verdict
 from validation.step_figures import step_figures
@@ -26,14 +32,20 @@ def add_parser(sub) -> None:
                     "experimental rows.\n\nWith --out DIR also runs the other case (with/without "
                     "vibration control) and writes DIR/step_with_vibration_control.csv, "
                     "DIR/step_without_vibration_control.csv (every tick and every torque term), "
-                    "DIR/fig5_alpha.png .. fig8_torque.png and DIR/summary.json. Without --out "
-                    "it writes nothing.")
+                    "DIR/fig5_alpha.png .. fig8_torque.png, DIR/run.mcap (every tick of the "
+                    "main case: frame, plant, every control term, scene) and DIR/summary.json. "
+                    "Without --out it writes nothing.")
     add_common(p, out="directory for the CSVs, figures and summary.json (default: write "
                       "nothing)")
     p.add_argument("--no-vibration-control", action="store_true",
                    help="Kc1 = Kc3 = 0 (the paper's comparison case)")
     p.add_argument("--controller", type=Path, default=None, metavar="FILE.toml",
                    help="a TOML whose [controller] table replaces the spec's")
+    p.add_argument("--view", action="store_true",
+                   help="show the bending linkage live in meshcat (ERLS model; a browser page "
+                        "on 127.0.0.1); the run then goes at real time")
+    p.add_argument("--html", type=Path, default=None, metavar="FILE",
+                   help="write a self-contained meshcat animation of the run (ERLS model)")
     p.set_defaults(func=run)
 
 
@@ -51,8 +63,7 @@ def run(args: argparse.Namespace) -> int:
             console.note(f"{args.model}: +45 deg step at 0.1 s, "
                          f"{'with' if vib else 'without'} vibration control "
                          f"(gains from {configuration.controller.source})")
-            main_run = run_step(configuration, engine=args.model, mesh=args.mesh,
-                                vibration_control=vib, stop=stop)
+            main_run = _main_run(args, configuration, out, console, vib, stop)
             runs = [main_run]
             if out is not None and main_run.status == "completed":
                 console.note(f"{args.model}: the {'without' if vib else 'with'} case for the "
@@ -79,6 +90,47 @@ def run(args: argparse.Namespace) -> int:
     return exit_code(main_run.status)
 
 
+def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
+    """The main case, logged into ``out/run.mcap`` and drawn when asked."""
+    drawing = args.view or args.html is not None
+    if drawing and args.model != "erls":
+        raise ArgumentError("--view/--html", f"draw the ERLS model's shapes: use --model erls, "
+                            f"got {args.model}")
+    plant = make_plant(args.model, configuration.linkage, args.mesh)
+    with contextlib.ExitStack() as stack:
+        logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration))
+                  if out is not None else None)
+        feed = (stack.enter_context(ViewFeed(configuration.linkage, live=args.view,
+                                             html=args.html)) if drawing else None)
+        pace = RealTime() if args.view else None
+
+        def sink(rec) -> None:
+            if logger is not None:
+                logger.tick_record(rec)
+            if feed is not None:
+                feed.update(rec.t_s, plant, rec.plant.alpha_rad)
+            if pace is not None:
+                pace.wait(rec.t_s)
+
+        run = run_step(configuration, vibration_control=vib, plant=plant, stop=stop,
+                       sink=sink if logger or feed else None)
+        if feed is not None and args.html is not None:
+            console.note(f"wrote {feed.close()}")
+    return run
+
+
+class RealTime:
+    """Hold a simulation to the wall clock (for watching it live): deadline pacing."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+
+    def wait(self, t_s: float) -> None:
+        delay = self.start + t_s - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+
+
 def step_summary(run: StepRun) -> dict:
     """The ``twin step --json`` object: Table 4 features, status, wall time."""
     features = vars(step_run_features(run)) if len(run.records) > 1 else {}
@@ -93,7 +145,7 @@ def step_table(run: StepRun) -> str:
     lines = [f"step response, {run.engine}, {'with' if run.vibration_control else 'without'} "
              f"vibration control (times from the step at 0.1 s)",
              f"{'feature':<22}{'this run':>10}{'Table 4 num':>13}{'Table 4 exp':>13}"]
-    for name, value, paper_num, paper_exp in table4_rows(features):
+    for name, value, paper_num, paper_exp in table4_rows(vars(features)):
         cells = "".join(f"{v:>13.4g}" if v is not None else f"{'-':>13}"
                         for v in (paper_num, paper_exp))
         lines.append(f"{name:<22}{value:>10.4g}{cells}")

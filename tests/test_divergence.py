@@ -1,0 +1,47 @@
+"""The divergence monitor on recorded frames of the emulated rig: each fault on the right
+channel with the right cause within its deadline, and the default profile's bounded differences
+from the twin (stiffer links by 1.1-1.3 %, friction, gauge noise) raising nothing."""
+
+import math
+
+import pytest
+
+from tests.rig_frames import record, watch
+
+FAULT_AT_S = 3.0          # at rest near alpha = 0, 0.9 s after the step back at 2.1 s
+DEADLINE_S = {"sensor": 0.2, "actuator": 0.5, "stiffness": 1.0, "load": 1.0}
+
+
+@pytest.mark.parametrize("fault, channel, cause, where", [
+    ("gauge-bias=C3:+0.02", "C3", "sensor", "C3"),
+    ("encoder-glitch=100", "alpha", "sensor", "encoder"),
+    ("torque-gain=-15%", "torque", "actuator", "drive"),
+    ("follower-stiffness=-10%", "C3", "stiffness", "follower"),
+    ("tip-mass=+0.05kg", "C1", "load", "tip"),
+])
+def test_each_fault_is_named_in_time(fault, channel, cause, where):
+    events = watch(record(FAULT_AT_S + 1.5, (f"{fault}@{FAULT_AT_S}",)))
+    assert events, "nothing was flagged"
+    first = events[0]
+    assert (first.cause, first.where) == (cause, where), first
+    assert first.channel == channel or first.cause == "load"
+    assert FAULT_AT_S - 1e-9 <= first.t <= FAULT_AT_S + DEADLINE_S[cause]
+
+
+def test_the_estimates_are_the_faults():
+    """The diagnosed sizes: the bias and the miscount exactly (a jump), the drive gain and the
+    follower's EJ from the torque and static-curvature shifts within their noise."""
+    sizes = {}
+    for fault in ("gauge-bias=C3:+0.02", "encoder-glitch=100", "torque-gain=-15%",
+                  "follower-stiffness=-10%"):
+        first = watch(record(FAULT_AT_S + 1.0, (f"{fault}@{FAULT_AT_S}",)))[0]
+        sizes[fault] = first.estimate
+    assert sizes["gauge-bias=C3:+0.02"]["offset"] == pytest.approx(0.02, abs=3e-4)
+    assert sizes["encoder-glitch=100"]["offset"] == pytest.approx(100, abs=1)
+    assert sizes["torque-gain=-15%"]["torque_gain"] == pytest.approx(0.85, abs=0.03)
+    assert sizes["follower-stiffness=-10%"]["ej_factor"] == pytest.approx(0.9, abs=0.03)
+
+
+def test_the_default_profile_raises_nothing():
+    """10 s of the back-and-forth reference on the default profile: no event."""
+    assert watch(record(10.0)) == []

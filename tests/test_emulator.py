@@ -1,0 +1,513 @@
+"""The rig emulator process on real UDP (127.0.0.1 only), driven by the project's own host side.
+
+Each process test starts ``python -m twin.cli rig-emulator --port 0`` as a subprocess, reads the
+port from its ready line and talks to it with :class:`~hil.link.RigLink` and
+:class:`~hil.adapter.RigAdapter`.  The emulator's wait for commands is measured against the wall
+clock, so the host here must answer each frame within 1 ms: it does (p99 ~0.3-0.4 ms measured on
+this 2-core machine), and the assertions on applied commands leave room for the few ticks a
+loaded runner makes late.  The rules of the receiving and sending sides are also checked in
+process, on their pure state.
+"""
+
+import json
+import math
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+
+import pytest
+
+from controller.scheme import PaperController
+from hil.adapter import RigAdapter
+from hil.emulated_rig import EmulatedRig
+from controller.references import BackAndForth
+from hil.emulator import RigEmulator
+from hil.emulator_intake import (PEER_TIMEOUT_S, CommandIntake, acts_on_arrival,
+                                 drive_requests, opens_session)
+from hil.emulator_outbox import FrameOutbox
+from hil.endpoints import AuthKey
+from hil.faults import parse_faults
+from hil.link import RigLink
+from hil.protocol import Command, CommandBits, FrameStatus, encode_command
+from hil.rig_profile import load_rig_profile
+from hil.signals import adc_to_curvature, dac_to_torque, rad_to_sectors
+from model_builder.errors import PlantStateError
+from model_builder.rigid import gravity_torque_nm
+from twin.configuration import load_configuration
+from twin.experiments import PAPER_STEP
+from twin.loop import ControlLoop
+
+CONFIGURATION = load_configuration()
+SIGNALS = CONFIGURATION.signals
+T = CONFIGURATION.sampling_time_s
+T_NS = 2_000_000
+S, C = FrameStatus, CommandBits
+HOLD_NM = gravity_torque_nm(CONFIGURATION.linkage, 0.0)
+# The paper's step reference, as the emulator's observe mode repeats it (docs/protocol.md 10).
+REFERENCE = BackAndForth(0.0, math.radians(45.0), 0.1, 2.0)
+STRANGER_SEQUENCE = 10**9   # a stranger's command numbers: far from any the host reaches here
+START_TIMEOUT_S = 60.0      # interpreter + Exudyn import + rig build; ~1 s measured
+STOP_BOUND_S = 1.0          # "exits within 1 s" of SIGINT / SIGTERM / its parent's death
+
+
+# --- the process -----------------------------------------------------------------------------
+
+def _command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "twin.cli", "rig-emulator", "--port", "0", "--json", *args]
+
+
+@contextmanager
+def emulator(*args: str):
+    """A running emulator process and its URL; killed (by pid) if the test leaves it running."""
+    proc = subprocess.Popen(_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        yield proc, _ready_url(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
+def _ready_url(proc) -> str:
+    readable, _, _ = select.select((proc.stdout,), (), (), START_TIMEOUT_S)
+    line = proc.stdout.readline() if readable else ""
+    if not line.startswith("ready udp://127.0.0.1:"):
+        proc.kill()
+        _, err = proc.communicate()
+        pytest.fail(f"no ready line from the emulator (got {line!r}); stderr:\n{err}")
+    return line.split()[1]
+
+
+def finish(proc, *, signum: int | None = None, timeout_s: float = 30.0) -> tuple[dict, str]:
+    """Wait for the process to end (after ``signum``, if given): its JSON summary, stderr."""
+    if signum is not None:
+        proc.send_signal(signum)
+    out, err = proc.communicate(timeout=timeout_s)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err, err
+    [line] = out.splitlines()            # after the ready line: the summary, one JSON line
+    return json.loads(line), err
+
+
+class RecordingLink(RigLink):
+    """A :class:`RigLink` that keeps every command it sent (hellos apart)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.commands: list[Command] = []
+
+    def send_command(self, frame_sequence, dac_code, bits=C(0)):
+        command = super().send_command(frame_sequence, dac_code, bits)
+        if command is not None:
+            self.commands.append(command)
+        return command
+
+
+def stranger_command(k: int, frame_sequence: int, bits: C) -> bytes:
+    return encode_command(Command(STRANGER_SEQUENCE + k, time.monotonic_ns(), frame_sequence,
+                                  -1234, bits))
+
+
+def echoes(frames: list, commands: list[Command]) -> tuple[int, int]:
+    """(frames that follow an answered frame, those naming that answer as applied, code too)."""
+    answer = {c.frame_sequence: c for c in commands}
+    following = applied = 0
+    for previous, frame in zip(frames, frames[1:]):
+        if frame.sequence != previous.sequence + 1 or previous.sequence not in answer:
+            continue
+        following += 1
+        c = answer[previous.sequence]
+        applied += (S.COMMAND_APPLIED in frame.status and frame.command_sequence == c.sequence
+                    and frame.dac_code == c.dac_code)
+    return following, applied
+
+
+# --- control mode ------------------------------------------------------------------------------
+
+def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothing():
+    with emulator("--duration", "2") as (proc, url), RecordingLink(url) as link, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        stranger.bind(("127.0.0.1", 0))
+        rig = link.rig.sockaddr
+        adapter = RigAdapter(link, SIGNALS)
+        loop = ControlLoop(adapter, PaperController(CONFIGURATION.controller,
+                                                    CONFIGURATION.linkage),
+                           SIGNALS, PAPER_STEP.reference(), sensors=adapter.sensors)
+        loop.reset(0.0)
+        frames, records, n_stranger = [adapter.frame], [], 0
+        t0 = time.monotonic()
+        for k in range(750):                                    # 1.5 s
+            records.append(loop.tick())
+            if adapter.frame_is_fresh:
+                frames.append(adapter.frame)
+            if k % 10 == 5:      # a valid command from another port: a hello, or torque
+                bits = C(0) if k % 20 == 5 else C.ENABLE | C.CLEAR_TRIP
+                stranger.sendto(stranger_command(n_stranger, 0 if not bits else
+                                                 adapter.frame.sequence, bits), rig)
+                n_stranger += 1
+        wall_s = time.monotonic() - t0
+        timing, host_url = adapter.timing, link.local.url
+        summary, _ = finish(proc)
+    # 500 Hz on the wall clock; the rig's clock exactly T per sequence number
+    assert len(frames) / wall_s == pytest.approx(500.0, rel=0.1), (
+        len(frames), wall_s, adapter.events[:4], summary["missed_ticks"])
+    assert all(b.clock_ns - a.clock_ns == (b.sequence - a.sequence) * T_NS
+               for a, b in zip(frames, frames[1:]))
+    assert all(S.EMULATOR in f.status and S.FAULT_INJECTED not in f.status for f in frames)
+    # the rig follows the step: at rest before it, within Table 4's +-5 % band 1.4 s after
+    alpha_deg = [math.degrees(r.plant.alpha_rad) for r in records]
+    assert max(abs(a) for a in alpha_deg[:50]) < 0.5
+    assert max(alpha_deg) > 45.0
+    assert all(abs(a - 45.0) < 0.05 * 45.0 for a in alpha_deg[-50:])
+    # the host's commands are applied, and said so: the frame after each answer names it
+    assert link.commands[0].command_bits == C.ENABLE | C.CLEAR_TRIP
+    following, applied = echoes(frames, link.commands)
+    assert following >= 0.9 * 750 and applied >= 0.95 * following
+    assert timing.commands_not_applied <= 0.05 * timing.n_commands
+    # every applied code is the code of a command of the host; the stranger only counted
+    sent = {c.sequence: c.dac_code for c in link.commands}
+    assert all(sent[f.command_sequence] == f.dac_code for f in frames
+               if S.COMMAND_APPLIED in f.status)
+    assert summary["commands"]["rejected"]["source"] == n_stranger
+    assert summary["commands"]["accepted"] == len(link.commands) + link.counters.hellos
+    assert [s["peer"] for s in summary["sessions"]] == [host_url]
+    assert summary["status"] == "completed" and summary["stopped_by"] == "duration"
+    assert summary["ticks"] + summary["missed_ticks"] == 1000
+    assert summary["compute_ms"]["n"] == summary["ticks"]
+
+
+def test_a_restarted_host_takes_the_rig_over_after_the_peer_timeout():
+    with emulator("--duration", "3") as (proc, url):
+        for host in range(2):
+            with RecordingLink(url) as link:
+                adapter = RigAdapter(link, SIGNALS)
+                adapter.reset(0.0)
+                first = adapter.frame
+                frames = [first]
+                for _ in range(100):
+                    adapter.advance(HOLD_NM, T)
+                    frames.append(adapter.frame)
+                host_url = link.local.url
+            following, applied = echoes(frames, link.commands)
+            assert following >= 90 and applied >= 0.9 * following
+            if host == 1:   # the first host stopped answering: the drive tripped meanwhile
+                assert S.WATCHDOG_TRIPPED in first.status
+                assert [e.kind for e in adapter.events][:1] == ["drive-tripped"]
+                assert link.counters.hellos >= math.floor(PEER_TIMEOUT_S / 0.1) - 1
+        summary, _ = finish(proc)
+    first, second = summary["sessions"]
+    assert second["peer"] == host_url and not second["restart"]
+    assert second["t_s"] - first["t_s"] >= 100 * T + PEER_TIMEOUT_S
+
+
+# --- network faults ----------------------------------------------------------------------------
+
+def test_packet_loss_and_delay_as_the_host_sees_them():
+    onset_s = 0.8
+    with emulator("--duration", "1.7", "--seed", "11", "--fault", "packet-loss=10%",
+                  "--fault", f"delay=3ms@{onset_s}") as (proc, url), RigLink(url) as link:
+        link.send_hello()
+        offsets = {}           # rig time (s) -> host arrival - rig clock (ns, constant epoch)
+        while True:
+            frame = link.receive(0.2)
+            if frame is None or frame.sequence * T > 1.6:
+                break
+            assert S.FAULT_INJECTED in frame.status
+            offsets[frame.sequence * T] = link.arrival_ns - frame.clock_ns
+        counters = link.counters
+        summary, _ = finish(proc)
+    n = counters.received + counters.missing
+    lost = counters.missing / n
+    # binomial: 10 % of ~700 frames has a standard deviation of 1.1 %; 4 of them, plus any
+    # ticks the emulator missed after an overrun (also gaps to the host)
+    assert lost == pytest.approx(0.10, abs=4 * math.sqrt(0.1 * 0.9 / n)
+                                 + summary["missed_ticks"] / n)
+    frames = summary["frames"]
+    assert frames["lost"] / (frames["lost"] + frames["sent"]) == pytest.approx(
+        0.10, abs=4 * math.sqrt(0.1 * 0.9 / frames["sent"]))
+    before = sorted(v for t, v in offsets.items() if t < onset_s - 0.05)
+    after = sorted(v for t, v in offsets.items() if t >= onset_s + 0.05)
+    delay_ms = (after[len(after) // 2] - before[len(before) // 2]) * 1e-6
+    assert delay_ms == pytest.approx(3.0, abs=0.5)   # medians: scheduling jitter ~0.1-0.3 ms
+    acted = {f["fault"]: f["acted_s"] for f in summary["faults"]}
+    assert onset_s <= acted[f"delay=3ms@{onset_s}"] < onset_s + 10 * T
+
+
+def test_silence_the_host_commands_zero_and_the_rig_resumes():
+    with emulator("--fault", "silence@0.5", "--duration", "30") as (proc, url), \
+            RecordingLink(url) as link:
+        adapter = RigAdapter(link, SIGNALS)
+        adapter.reset(0.0)
+        while adapter.frame.sequence * T < 1.2:
+            adapter.advance(HOLD_NM, T)
+        t0 = time.monotonic()
+        summary, err = finish(proc, signum=signal.SIGINT, timeout_s=STOP_BOUND_S)
+        stop_s = time.monotonic() - t0
+    # frames 249 and 500 are the last before and the first after the silence (a tick the
+    # emulator skipped after an overrun, rare, would move them by one)
+    last, first = round(0.5 / T) - 1, round(1.0 / T)
+    silent = next(e for e in adapter.events if e.kind == "rig-silent"
+                  and last - 3 <= e.frame_sequence <= last)
+    resumed = next(e for e in adapter.events if e.kind == "rig-resumed"
+                   and first <= e.frame_sequence <= first + 3)
+    assert resumed.silence_s == pytest.approx(0.5, abs=0.05)
+    # the host commanded zero torque, answering its last frame, until the rig resumed
+    zeros = [c for c in link.commands if c.frame_sequence == silent.frame_sequence][1:]
+    assert len(zeros) >= 0.4 / T and all(c.dac_code == 0 and c.command_bits == C(0)
+                                         for c in zeros)
+    # those are late (they answer an old frame): the drive tripped, the host enabled it again
+    assert ("drive-tripped", resumed.frame_sequence) in [(e.kind, e.frame_sequence)
+                                                         for e in adapter.events]
+    after = [c for c in link.commands if c.frame_sequence >= resumed.frame_sequence]
+    assert after[0].command_bits == C.ENABLE | C.CLEAR_TRIP
+    assert S.DRIVE_ENABLED in adapter.frame.status
+    # the rig withheld 250 frames and still received the zero commands (late: not applied)
+    assert summary["frames"]["silenced"] <= 250 <= (summary["frames"]["silenced"]
+                                                   + summary["missed_ticks"])
+    assert summary["commands"]["late"] >= len(zeros) - 5
+    assert summary["stopped_by"] == "SIGINT" and stop_s < STOP_BOUND_S
+    [silence] = summary["faults"]
+    assert (silence["at_s"], silence["until_s"]) == (0.5, 1.0)
+
+
+# --- observe mode --------------------------------------------------------------------------------
+
+def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
+    fault_s = 0.3
+    with emulator("--mode", "observe", "--fault", f"torque-gain=-10%@{fault_s}") as (proc, url), \
+            RigLink(url) as link:
+        adapter = RigAdapter(link, SIGNALS, mode="observe")
+        adapter.reset(0.0)
+        frames = [adapter.frame]
+        for _ in range(300):
+            adapter.advance(0.0, T)
+            frames.append(adapter.frame)
+        counters = link.counters
+        t0 = time.monotonic()
+        summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=STOP_BOUND_S)
+        stop_s = time.monotonic() - t0
+    missed = summary["missed_ticks"]
+    assert counters.sent == 0 and counters.hellos >= 1            # the host only listened
+    for f in frames:
+        assert S.OBSERVE_MODE in f.status and S.DRIVE_ENABLED in f.status
+        assert S.COMMAND_APPLIED not in f.status and f.command_sequence == 0
+        # the reference at the frame's time (either side of a switch within the ticks the
+        # emulator may have missed: its plant time then lags the clock)
+        t_s = f.sequence * T
+        assert f.reference_sectors in {round(rad_to_sectors(REFERENCE(t), SIGNALS))
+                                       for t in (t_s - missed * T, t_s)}
+        # a physical fault acts in the plant's time: the tick starting at 0.3 s, frame 151 on
+        if t_s < fault_s + T or t_s > fault_s + (missed + 1) * T:
+            assert (S.FAULT_INJECTED in f.status) == (t_s > fault_s + T / 2)
+    # the rig's own controller: before the step, the gravity holding torque, then the step's
+    before = [f for f in frames if f.sequence * T < REFERENCE.first_step_s]
+    assert before and all(abs(dac_to_torque(f.dac_code, SIGNALS) - HOLD_NM)
+                          <= rest_torque_tolerance_nm() for f in before)
+    assert len({f.dac_code for f in frames}) > 10
+    assert adapter.applied_torque_nm == dac_to_torque(frames[-1].dac_code, SIGNALS)
+    assert summary["mode"] == "observe" and summary["stopped_by"] == "SIGTERM"
+    assert summary["commands"]["accepted"] == counters.hellos
+    assert summary["faults"] == [{"fault": f"torque-gain=-10%@{fault_s}", "at_s": fault_s,
+                                  "acted_s": pytest.approx(fault_s, abs=1e-12)}]
+    assert stop_s < STOP_BOUND_S
+
+
+def rest_torque_tolerance_nm() -> float:
+    """How far the controller's torque at rest may be from the gravity holding torque (N m).
+
+    At rest its position terms are nil and its gravity compensator is the rigid kinetostatics
+    (``gravity_torque_nm``); what is left is the vibration control acting on the gauges' noise
+    (4 standard deviations of Kc1 n1 and Kc3 n3, the profile's noise; detrending adds 1/35 of
+    the variance, neglected), one ADC step on each gauge through its gain, one DAC step.
+    """
+    gains, profile = CONFIGURATION.controller, load_rig_profile()
+    n1, n3 = profile.gauge_noise_per_m
+    lsb1, lsb3 = (adc_to_curvature(1, ch, SIGNALS) - adc_to_curvature(0, ch, SIGNALS)
+                  for ch in (1, 3))
+    return (4.0 * math.hypot(gains.kc1_nm2 * n1, gains.kc3_nm2 * n3)
+            + gains.kc1_nm2 * abs(lsb1) + gains.kc3_nm2 * abs(lsb3) + SIGNALS.torque_lsb_nm)
+
+
+# --- process life --------------------------------------------------------------------------------
+
+def _gone(pid: int) -> bool:
+    """Whether ``pid`` has exited (no such process, or a zombie not reaped yet)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+# The parent: starts the emulator, prints its pid, waits.  "inherit": the emulator writes to the
+# test's pipe (its summary is read); "pipe": to a pipe the parent owns, gone with the parent.
+PARENT_CODE = ("import subprocess, sys; out = subprocess.PIPE if sys.argv[1] == 'pipe' else None; "
+               "p = subprocess.Popen(sys.argv[3:], stdout=out, stderr=open(sys.argv[2], 'w')); "
+               "print(p.pid, flush=True); print(p.stdout.readline().decode().strip() if out "
+               "else '', flush=True); p.wait()")
+
+
+@pytest.mark.parametrize("stdout", ["inherit", "pipe"])
+def test_the_emulator_exits_when_its_parent_dies(stdout, tmp_path):
+    err = tmp_path / "stderr.txt"
+    parent = subprocess.Popen([sys.executable, "-c", PARENT_CODE, stdout, str(err),
+                               *_command("--duration", "30")], stdout=subprocess.PIPE, text=True)
+    pid = None
+    try:
+        lines = []
+        while not any(line.startswith("ready udp://127.0.0.1:") for line in lines):
+            readable, _, _ = select.select((parent.stdout,), (), (), START_TIMEOUT_S)
+            assert readable and parent.poll() is None, f"the emulator did not start: {lines}"
+            lines.append(parent.stdout.readline())
+        pid = int(lines[0])
+        assert not _gone(pid)
+        parent.kill()
+        parent.wait()
+        t0 = time.monotonic()
+        while not _gone(pid) and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
+        assert _gone(pid) and time.monotonic() - t0 < STOP_BOUND_S
+        assert "Traceback" not in err.read_text()
+        if stdout == "inherit":
+            summary = json.loads(parent.stdout.read().splitlines()[-1])
+            assert summary["stopped_by"] == "parent-exited"
+    finally:
+        if pid is not None and not _gone(pid):
+            os.kill(pid, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+        parent.communicate()
+
+
+def test_an_emulator_in_process_runs_once_and_stops_when_asked():
+    rig = EmulatedRig(CONFIGURATION.linkage, load_rig_profile(), SIGNALS)
+    with RigEmulator(rig) as emu:
+        assert emu.local.is_loopback and emu.local.port != 0
+        summary = emu.run(duration_s=0.05)
+        assert summary.ticks + summary.missed_ticks == 25 == round(summary.rig_time_s / T)
+        assert summary.frames["no_peer"] == summary.ticks and summary.sessions == []
+        with pytest.raises(PlantStateError, match="has run already"):
+            emu.run()
+    with RigEmulator(rig) as emu:
+        assert emu.run(stop=lambda: "asked").stopped_by == "asked"
+    closed = RigEmulator(rig)
+    closed.close()
+    with pytest.raises(PlantStateError, match="is closed"):
+        closed.run()
+
+
+def test_non_loopback_without_a_key_is_refused_before_any_socket(capsys, monkeypatch):
+    from twin.cli import main
+    made = []
+    monkeypatch.setattr(socket, "socket", lambda *a, **k: made.append(a))
+    assert main(["rig-emulator", "--bind", "udp://10.0.0.5:9000", "--duration", "1"]) == 2
+    assert "--bind udp://10.0.0.5:9000: 10.0.0.5 is not a loopback address" in \
+        capsys.readouterr().err
+    assert made == []
+
+
+# --- the receiving side's rules, in process ------------------------------------------------------
+
+HOST, OTHER = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+MS = 1_000_000
+
+
+def _datagram(sequence, frame_sequence=0, code=0, bits=C(0), clock_ns=None, key=None):
+    clock = 1_000 + sequence if clock_ns is None else clock_ns
+    return encode_command(Command(sequence, clock, frame_sequence, code, bits), key)
+
+
+def test_a_session_opens_with_a_hello_and_strangers_are_refused_while_it_lives():
+    intake = CommandIntake()
+    assert intake.take(_datagram(0, 5, 100, C.ENABLE), HOST, 0) is None   # no session: source
+    assert intake.rejected["source"] == 1 and intake.peer is None
+    assert intake.take(_datagram(1), HOST, 1 * MS).sequence == 1          # hello: the peer
+    assert intake.peer.sockaddr == HOST
+    assert intake.take(_datagram(2, 7, 300, C.ENABLE), HOST, 2 * MS).dac_code == 300
+    assert intake.take(_datagram(0), OTHER, 3 * MS) is None               # a live session
+    assert intake.take(_datagram(3, 8, 300), HOST, 4 * MS) is not None
+    assert intake.take(_datagram(3, 8, 300), HOST, 5 * MS) is None        # replayed
+    assert intake.rejected["source"] == 2 and intake.rejected["duplicate"] == 1
+    timeout_ns = round(PEER_TIMEOUT_S * 1e9)
+    late = 4 * MS + timeout_ns
+    assert intake.take(_datagram(9, 8, 50), OTHER, late) is None          # no hello: refused
+    assert intake.take(_datagram(0), OTHER, late + 1) is not None         # taken over
+    assert intake.peer.sockaddr == OTHER and intake.n_accepted == 4
+    # the same address restarted (sequence back at 0): only an opening command resyncs
+    assert intake.take(_datagram(0, 1, 10), OTHER, late + 2 * timeout_ns) is None
+    assert intake.rejected["duplicate"] == 2
+    assert intake.take(_datagram(0, 0, 0, C.CLEAR_TRIP), OTHER, late + 3 * timeout_ns)
+    assert [(s.peer.sockaddr, s.restart) for s in intake.sessions] == [
+        (HOST, False), (OTHER, False), (OTHER, True)]
+
+
+def test_an_authenticated_intake_refuses_plain_and_foreign_keys():
+    key = AuthKey(bytes(range(32)))
+    intake = CommandIntake(key)
+    assert intake.take(_datagram(0), HOST, 0) is None
+    assert intake.take(_datagram(0, key=AuthKey(bytes(32))), HOST, 0) is None
+    assert intake.take(_datagram(0, key=key), HOST, 0) is not None
+    assert (intake.rejected["unauthenticated"], intake.rejected["auth"]) == (1, 1)
+
+
+def _cmd(sequence, code=0, bits=C(0)):
+    return Command(sequence, sequence, 0, code, bits)
+
+
+def test_what_acts_on_arrival_and_how_one_ticks_commands_merge():
+    assert opens_session(_cmd(0)) and opens_session(_cmd(4, 100, C.ENABLE | C.CLEAR_TRIP))
+    assert not opens_session(Command(1, 1, 3, 0, C(0)))
+    stop, clear = _cmd(1, 0, C.STOP), _cmd(2, 0, C.CLEAR_TRIP)
+    assert acts_on_arrival(stop, drive_enabled=True, tripped=False)
+    assert acts_on_arrival(clear, drive_enabled=False, tripped=True)
+    assert not acts_on_arrival(_cmd(3), drive_enabled=True, tripped=False)      # plain zero
+    assert not acts_on_arrival(_cmd(3, 5, C.STOP), drive_enabled=True, tripped=False)
+    assert not acts_on_arrival(_cmd(3, 0, C.ENABLE), drive_enabled=False, tripped=False)
+    assert drive_requests([]) is None
+    merged = drive_requests([stop, clear, _cmd(3, 700, C.ENABLE)])
+    assert (merged.dac_code, merged.command_seq, merged.enable, merged.stop,
+            merged.clear_trip) == (700, 3, True, False, True)
+    assert drive_requests([_cmd(3, 700, C.ENABLE), stop]).stop
+    first = drive_requests([], enable=True)
+    assert (first.dac_code, first.command_seq, first.enable) == (0, None, True)
+
+
+# --- the sending side's faults, in process --------------------------------------------------------
+
+def _outbox(faults: str, seed: int = 3):
+    sent = []
+    return FrameOutbox(parse_faults(faults), seed, lambda d, p: sent.append(d) or True), sent
+
+
+def test_silence_withholds_its_window_and_delay_holds_frames_back():
+    outbox, sent = _outbox("silence=10ms@0.004,delay=3ms@0.02")
+    for k in range(20):
+        t_ns = k * T_NS
+        outbox.submit(bytes([k]), HOST, k * T, t_ns)
+        outbox.flush(t_ns)
+    # 2-6 silenced (t in [4, 14) ms); from 20 ms each frame goes 3 ms after its tick
+    assert [d[0] for d in sent] == [0, 1, 7, 8, 9, *range(10, 18)]
+    assert outbox.counters.silenced == 5 and outbox.counters.delayed == 10
+    assert outbox.next_due_ns == 18 * T_NS + 3 * MS
+    outbox.flush(19 * T_NS + 3 * MS)
+    assert [d[0] for d in sent][-2:] == [18, 19] and outbox.next_due_ns is None
+    assert not outbox.fault_started(0.0) and outbox.fault_started(0.004)
+    outbox.submit(b"x", None, 0.1, 0)
+    assert outbox.counters.no_peer == 1 and outbox.first_acted_s("silence") == 0.004
+
+
+def test_packet_loss_is_seeded():
+    def lost(seed):
+        outbox, sent = _outbox("packet-loss=30%", seed)
+        for k in range(1000):
+            outbox.submit(bytes([k % 256]), HOST, k * T, k * T_NS)
+        return outbox.counters.lost
+
+    assert lost(5) == lost(5) != lost(6)
+    assert lost(5) == pytest.approx(300, abs=4 * math.sqrt(1000 * 0.3 * 0.7))

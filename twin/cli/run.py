@@ -1,0 +1,212 @@
+"""``twin run``: the twin in lockstep with a rig (or the built-in emulator), divergence flagged."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+from pathlib import Path
+
+from hil.adapter import RigAdapter
+from hil.endpoints import load_key, parse_rig_url
+from hil.faults import parse_faults
+from hil.link import RigLink
+from hil.rig_profile import DEFAULT_PROFILE_PATH
+from model_builder.errors import ArgumentError
+from twin.cli.checks import load_checked
+from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
+                             stop_on_sigint)
+from twin.configuration import Configuration
+from twin.emulator_process import EmulatorProcess
+from twin.outputs import OutputDir, write_dict_rows
+from twin.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
+from twin.run_log import RunLogger
+from twin.view_feed import ViewFeed
+from validation.lockstep_report import compute_ms, residual_rms, step_features_of, step_table
+
+DEFAULT_DURATION_S = 10.0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "run", formatter_class=HelpFormatter,
+        help="the twin in lockstep with a rig or the built-in emulator; divergence flagged",
+        description="The paper's controller drives the rig at 500 Hz over UDP (control mode) "
+                    "or the rig runs its own (observe mode); the ERLS twin runs beside it as an "
+                    "observer on the torque the rig applied, and the divergence monitor flags "
+                    "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
+                    "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
+                    "model of the rig, a separate process on 127.0.0.1) is started and stopped "
+                    "with the run.\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
+                    "rig, twin, residuals), DIR/run.mcap (every frame, prediction, residual, "
+                    "command and event; Foxglove opens it), DIR/events.json and "
+                    "DIR/summary.json.")
+    add_common(p, model=False, out="directory for run.mcap, frames.csv, events.json and "
+                                    "summary.json (default: write nothing)")
+    p.add_argument("--rig", default=None, metavar="udp://HOST:PORT",
+                   help="the rig's address (default: start the built-in emulator)")
+    p.add_argument("--mode", choices=("control", "observe"), default="control",
+                   help="control: this host runs the controller; observe: the rig runs its own")
+    p.add_argument("--duration", type=number_type(0.0, 86400.0, lo_open=True),
+                   default=DEFAULT_DURATION_S, metavar="S", help="rig time to run, s")
+    p.add_argument("--fault", action="append", default=[], metavar="TEXT",
+                   help="a fault for the emulator, e.g. follower-stiffness=-10%%@5 (repeatable)")
+    p.add_argument("--profile", type=Path, default=None, metavar="FILE.toml",
+                   help="the emulator's rig profile (default: hil/profiles/default.toml)")
+    p.add_argument("--seed", type=int, default=None, help="the emulator's noise seed")
+    p.add_argument("--view", action="store_true",
+                   help="show the linkage live in meshcat (a browser page on 127.0.0.1)")
+    p.add_argument("--html", type=Path, default=None, metavar="FILE",
+                   help="write a self-contained meshcat animation of the run")
+    p.add_argument("--key-file", type=Path, default=None, metavar="F",
+                   help="shared key (32 bytes or 64 hex) authenticating every datagram; "
+                        "required off loopback")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    console = Console(args)
+    configuration = load_checked(args, console)
+    key = load_key(args.key_file) if args.key_file is not None else None
+    if args.rig is not None:
+        rig = parse_rig_url(args.rig)
+        if args.fault or args.profile or args.seed is not None:
+            raise ArgumentError("--rig", "--fault, --profile and --seed are for the built-in "
+                                f"emulator; the rig at {args.rig} has its own")
+    else:
+        parse_faults(args.fault)
+    out = OutputDir(args.out) if args.out is not None else None
+    try:
+        with stop_on_sigint() as stop, contextlib.ExitStack() as stack:
+            emulator = None
+            if args.rig is None:
+                console.note("starting the rig emulator (Exudyn, a separate process)")
+                emulator = stack.enter_context(EmulatorProcess(
+                    args.spec, mode=args.mode, faults=args.fault, profile=args.profile,
+                    seed=args.seed, key_file=args.key_file))
+                rig = parse_rig_url(emulator.url)
+            link = stack.enter_context(RigLink(rig, key=key))
+            logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration,
+                                                    profile_text=_profile_text(args),
+                                                    real_time=True))
+                      if out is not None else None)
+            feed = (stack.enter_context(ViewFeed(configuration.linkage, live=args.view,
+                                                 html=args.html))
+                    if args.view or args.html else None)
+
+            def sink(rec) -> None:
+                if logger is not None:
+                    logger.lockstep_frame(rec)
+                if feed is not None:
+                    feed.update(rec.t_s, rec.twin.plant, rec.sensed.alpha_rad)
+            adapter = RigAdapter(link, configuration.signals, mode=args.mode,
+                                 tick_s=configuration.sampling_time_s)
+            console.note(f"{args.mode} mode with {rig.url} for {args.duration:g} s")
+            def on_event(event):
+                console.note(f"event: {event.summary}")
+                if logger is not None:
+                    logger.event(event)
+                if feed is not None:
+                    feed.event(event.t)
+
+            result = run_lockstep(configuration, adapter, duration_s=args.duration,
+                                  sink=sink if logger or feed else None,
+                                  on_event=on_event, stop=stop,
+                                  progress=lambda t: console.note(f"  t = {t:.0f} s"))
+            timing, counters = adapter.timing, link.counters
+            if emulator is not None:
+                emulator.stop()
+            if feed is not None and args.html is not None:
+                console.note(f"wrote {feed.close()}")
+            summary = lockstep_summary(configuration, result, timing, counters,
+                                       emulator.summary if emulator else {})
+        if out is not None:
+            write_dict_rows(out.path / "frames.csv",
+                            [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])
+            (out.path / "events.json").write_text(
+                json.dumps(summary["divergence_events"], indent=1))
+            summary["out"] = str(out.finish(summary))
+    except BaseException:
+        if out is not None and not out.finished:
+            out.discard()
+        raise
+    if args.json:
+        console.emit_json(summary)
+    else:
+        print(format_summary(summary))
+    return exit_code(result.status)
+
+
+def _profile_text(args: argparse.Namespace) -> str:
+    """The rig profile the emulator runs on (its text, for the log's metadata)."""
+    if args.rig is not None:
+        return ""
+    return Path(args.profile or DEFAULT_PROFILE_PATH).read_text(encoding="utf-8")
+
+
+def lockstep_summary(configuration: Configuration, result: RigRun, timing, counters,
+                     emulator: dict) -> dict:
+    """The ``twin run --json`` object."""
+    n_detrend = configuration.controller.n_detrend_samples
+    learn_s = result.monitor.settings.learn_s if result.monitor else 1.0
+    frames = {"received": counters.received, "dropped": dict(counters.dropped),
+              "n_dropped": counters.n_dropped, "gaps": counters.gaps,
+              "missing": counters.missing, "late": timing.late_commands}
+    return {
+        "status": result.status, "message": result.message, "mode": result.mode,
+        "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
+        "divergence_events": [e.as_dict() for e in result.events],
+        "frames": frames,
+        "tick_compute_ms": compute_ms(result, (timing.compute_p50_us, timing.compute_p99_us)),
+        "late_commands": timing.late_commands,
+        "commands_not_applied": timing.commands_not_applied,
+        "residual_rms": residual_rms(result, learn_s),
+        "rig_step": step_features_of(result, "rig", n_detrend),
+        "twin_step": step_features_of(result, "twin", n_detrend),
+        "rig_events": [vars(e) for e in result.rig_events],
+        "accommodations": result.accommodations,
+        "learned": _learned(result),
+        "emulator": emulator,
+    }
+
+
+def _learned(result: RigRun) -> dict:
+    if result.monitor is None:
+        return {}
+    learned = result.monitor.learned
+    return {"noise": dict(zip(("alpha_sectors", "c1_per_m", "c3_per_m", "torque_nm"),
+                              map(float, learned.sigma))),
+            "frequency_ratio": {k: list(v) for k, v in learned.frequency_ratio.items()}}
+
+
+def format_summary(s: dict) -> str:
+    """The human report of a lockstep run."""
+    lines = [f"lockstep run ({s['mode']} mode): {s['status']} after {s['duration_s']:.2f} s"
+             + (f" -- {s['message']}" if s["message"] else "")]
+    lines.append(step_table(s["rig_step"], s["twin_step"]))
+    r = s["residual_rms"]
+    lines.append(f"residual RMS: alpha {r['alpha_sectors']:.3g} sectors, C1 {r['c1_per_m']:.3g}"
+                 f" 1/m, C3 {r['c3_per_m']:.3g} 1/m, torque {r['torque_nm']:.3g} N m")
+    f = s["frames"]
+    dropped = ", ".join(f"{k} {v}" for k, v in f["dropped"].items() if v) or "none"
+    lines.append(f"frames: received {f['received']}, dropped {f['n_dropped']} ({dropped}), "
+                 f"missing {f['missing']}, late commands {s['late_commands']}")
+    c = s["tick_compute_ms"]
+    lines.append(f"tick compute (twin + monitor): p50 {c['p50']:.3f} ms, p99 {c['p99']:.3f} ms; "
+                 f"frame to command: p50 {_ms(c['host_command_p50'])}, "
+                 f"p99 {_ms(c['host_command_p99'])}")
+    events = s["divergence_events"]
+    lines.append(f"divergence events: {len(events) or 'none'}")
+    for e in events:
+        size = ", ".join(f"{k} {v:.4g}" for k, v in e["estimate"].items())
+        lines.append(f"  t = {e['t']:7.3f} s  {e['channel']:<6} {e['kind']:<11} "
+                     f"{e['magnitude']:+.4g}  {e['cause']} ({e['where']}"
+                     f"{', ' + size if size else ''})")
+    for e in s["rig_events"]:
+        lines.append(f"  rig: {e['kind']} at {e['rig_t_s']:.3f} s {e['message']}")
+    return "\n".join(lines)
+
+
+def _ms(value: float) -> str:
+    return f"{value:.3f} ms" if math.isfinite(value) else "-"

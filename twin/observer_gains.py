@@ -1,0 +1,225 @@
+"""The lockstep twin's Kalman gains: the ERLS linearised about a grid of poses, each solved once.
+
+At poses every few degrees the linearisation of eq. (23) (:func:`model_builder.erls.linearized`)
+is discretised exactly over T with the torque held (zero-order hold), augmented with the
+random-walk torque disturbance ``d`` and the drive's low-pass on the crank angle, and the
+discrete Riccati equation gives the steady-state gain and innovation covariance.  The schedule is
+cached on disk, keyed by a hash of everything it depends on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from hil.signals import SignalConfig, lowpass_coefficients
+from model_builder.erls import build_erls, linearized, modes, static_equilibrium
+from model_builder.erls.kernels import assemble
+from model_builder.erls.kernels import measure as measure_kernel
+from model_builder.jit import cache_root, source_hash
+from model_builder.spec import LinkageSpec
+from model_builder.tables import TableReader
+
+CHANNELS = ("alpha", "C1", "C3")
+"""The measured channels, in the order of every innovation vector."""
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """How the lockstep twin is built and tuned (the spec's ``[monitor.observer]`` table).
+
+    Attributes
+    ----------
+    mesh : tuple of int
+        ERLS elements per link of the twin.  The default equals the emulator's 2,3,3 mesh: both
+        engines interpolate the links by cubic Hermite functions on the same elements, so their
+        gauge curvatures share the discretisation error (static C3 within 1 ADC count of each
+        other, 4 % off the converged value); a real rig calls for a finer mesh.
+    max_step_s : float
+        Largest integration step of the twin (s).
+    grid_step_deg, grid_margin_deg : float
+        Poses of the gain schedule: every ``grid_step_deg`` over the spec's operating range
+        widened by ``grid_margin_deg`` on both sides.
+    torque_walk_nm_per_sqrt_s : float
+        Random-walk intensity of the torque disturbance (how fast ``d`` may change).
+    torque_noise_nm : float
+        White torque noise per tick (unmodelled torque: friction, ripple).
+    force_noise_n : float
+        White force noise per elastic DOF per tick (elastic model error).
+    gauge_noise_per_m : tuple of float
+        Noise of C1 and C3 (1/m RMS) before the ADC; the ADC's and the encoder's quantisation
+        are added from the signal chain.
+    """
+
+    mesh: tuple[int, int, int] = (2, 3, 3)
+    max_step_s: float = 5e-4
+    grid_step_deg: float = 5.0
+    grid_margin_deg: float = 25.0
+    torque_walk_nm_per_sqrt_s: float = 0.5
+    torque_noise_nm: float = 0.01
+    force_noise_n: float = 0.005
+    gauge_noise_per_m: tuple[float, float] = (1e-4, 1e-4)
+
+
+def observer_settings_from_table(r: TableReader) -> ObserverSettings:
+    """Read a ``[monitor.observer]`` table (every field optional, defaults above)."""
+    d = ObserverSettings()
+    r.only([f for f in asdict(d)])
+    mesh = r.mesh("mesh") if r.has("mesh") else d.mesh
+    noise = r.value("gauge_noise_per_m", list, list(d.gauge_noise_per_m))
+    if len(noise) != 2 or not all(isinstance(v, (int, float)) and v >= 0 for v in noise):
+        raise r.error("gauge_noise_per_m", f"expected two noise levels >= 0 (C1, C3), "
+                      f"got {noise!r}")
+    return ObserverSettings(
+        mesh=mesh,
+        max_step_s=r.number("max_step_s", positive=True, default=d.max_step_s),
+        grid_step_deg=r.number("grid_step_deg", positive=True, default=d.grid_step_deg),
+        grid_margin_deg=r.number("grid_margin_deg", minimum=0.0, default=d.grid_margin_deg),
+        torque_walk_nm_per_sqrt_s=r.number("torque_walk_nm_per_sqrt_s", positive=True,
+                                           default=d.torque_walk_nm_per_sqrt_s),
+        torque_noise_nm=r.number("torque_noise_nm", minimum=0.0, default=d.torque_noise_nm),
+        force_noise_n=r.number("force_noise_n", minimum=0.0, default=d.force_noise_n),
+        gauge_noise_per_m=(float(noise[0]), float(noise[1])))
+
+
+@dataclass(frozen=True, eq=False)
+class GainSchedule:
+    """Steady-state Kalman gains of the linearised twin at a grid of poses.
+
+    Attributes
+    ----------
+    alpha_rad : ndarray, shape (p,)
+        The poses (measured crank angle).
+    gain : ndarray, shape (p, 2n + 2, 3)
+        Gain from the innovation (alpha rad, C1, C3 1/m) to the correction of
+        ``[x (n), v (n), d (N m), drive-filter alpha (rad)]``.
+    innovation_cov : ndarray, shape (p, 3, 3)
+        Steady-state innovation covariance S = H P H^T + R.
+    frequencies_hz : ndarray, shape (p, 3)
+        The twin's lowest crank-, coupler- and follower-dominated modes at each pose (crank
+        free), for the frequency tracker.
+    """
+
+    alpha_rad: np.ndarray
+    gain: np.ndarray
+    innovation_cov: np.ndarray
+    frequencies_hz: np.ndarray
+
+    def at(self, alpha_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(gain, innovation covariance, link frequencies) interpolated at ``alpha_rad``."""
+        a = self.alpha_rad
+        x = min(max(alpha_rad, a[0]), a[-1])
+        j = min(int(np.searchsorted(a, x, side="right")) - 1, a.size - 2)
+        w = (x - a[j]) / (a[j + 1] - a[j])
+        return ((1 - w) * self.gain[j] + w * self.gain[j + 1],
+                (1 - w) * self.innovation_cov[j] + w * self.innovation_cov[j + 1],
+                (1 - w) * self.frequencies_hz[j] + w * self.frequencies_hz[j + 1])
+
+
+def schedule_key(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
+                 settings: ObserverSettings) -> str:
+    """A hash of everything the schedule depends on (the cache file's name)."""
+    h = hashlib.sha256()
+    # The content, not where it was read from: the same linkage from another file is the same.
+    for part in (repr(replace(spec, source="")), repr(replace(signals, source="")),
+                 repr(sampling_time_s), repr(settings),
+                 source_hash(), Path(__file__).read_text(encoding="utf-8")):
+        h.update(part.encode())
+    return h.hexdigest()[:20]
+
+
+def gain_schedule(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
+                  settings: ObserverSettings, *, cache: bool = True) -> GainSchedule:
+    """The gain schedule of the twin, from the cache when the same inputs were seen before."""
+    path = cache_root().parent / "observer" / f"{schedule_key(spec, signals, sampling_time_s, settings)}.npz"
+    if cache and path.exists():
+        data = np.load(path)
+        return GainSchedule(data["alpha_rad"], data["gain"], data["innovation_cov"],
+                            data["frequencies_hz"])
+    lo, hi = spec.alpha_range_rad
+    margin = math.radians(settings.grid_margin_deg)
+    step = math.radians(settings.grid_step_deg)
+    poses = np.arange(lo - margin, hi + margin + 0.5 * step, step)
+    model = build_erls(spec, settings.mesh)
+    gains, covs, freqs = [], [], []
+    for alpha in poses:
+        k, s = _steady_state_gain(model, float(alpha), signals, sampling_time_s, settings)
+        gains.append(k)
+        covs.append(s)
+        links = modes(model, float(alpha)).link_frequencies()
+        freqs.append([links["crank"], links["coupler"], links["follower"]])
+    schedule = GainSchedule(poses, np.array(gains), np.array(covs), np.array(freqs))
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, alpha_rad=schedule.alpha_rad, gain=schedule.gain,
+                 innovation_cov=schedule.innovation_cov, frequencies_hz=schedule.frequencies_hz)
+        tmp.replace(path)
+    return schedule
+
+
+def _steady_state_gain(model, alpha_rad: float, signals: SignalConfig, T: float,
+                       settings: ObserverSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman gain and innovation covariance of the twin linearised at ``alpha_rad``."""
+    st = static_equilibrium(model, alpha_rad)
+    Mhat, C, K = linearized(model, st)
+    n = Mhat.shape[0]
+    x0 = np.append(st.u[model.independent], st.q_rad)
+    H = _measurement_jacobian(model, x0)
+    Minv = np.linalg.inv(Mhat)
+    S = assemble(model.arrays, st.q_rad)[4]
+    b = np.zeros(n)                                   # eq. (23): where the motor torque enters
+    b[int(np.flatnonzero(model.independent == model.arrays.dof_a)[0])] = 1.0
+    b[-1] = S[model.arrays.dof_a]
+    Ac = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
+    Bc = np.concatenate([np.zeros(n), Minv @ b])
+    big = np.zeros((2 * n + 1, 2 * n + 1))
+    big[:2 * n, :2 * n] = Ac * T
+    big[:2 * n, 2 * n] = Bc * T
+    E = scipy.linalg.expm(big)                        # exact zero-order hold over T
+    A, B = E[:2 * n, :2 * n], E[:2 * n, 2 * n]
+    lp = lowpass_coefficients(signals.lowpass_rad_per_s, T, signals.lowpass_discretisation)
+    N = 2 * n + 2
+    Aa = np.zeros((N, N))
+    Aa[:2 * n, :2 * n] = A
+    Aa[:2 * n, 2 * n] = B                             # the disturbance adds to the torque
+    Aa[2 * n, 2 * n] = 1.0                            # random walk
+    c_alpha = H[0]
+    Aa[2 * n + 1, 2 * n + 1] = lp.a                   # the drive filter on alpha
+    Aa[2 * n + 1, :n] += lp.b1 * c_alpha
+    Aa[2 * n + 1, :2 * n] += lp.b0 * c_alpha @ A[:n, :]
+    Aa[2 * n + 1, 2 * n] += lp.b0 * c_alpha @ B[:n]
+    Ha = np.zeros((3, N))
+    Ha[0, 2 * n + 1] = 1.0
+    Ha[1:, :n] = H[1:]
+    sector = 2.0 * math.pi / signals.encoder_sectors_per_rev
+    lsb = np.array([signals.curvature_lsb_per_m(1), signals.curvature_lsb_per_m(3)])
+    R = np.diag([sector**2 / 12.0, *(np.array(settings.gauge_noise_per_m) ** 2 + lsb**2 / 12.0)])
+    Q = np.zeros((N, N))
+    Q[2 * n, 2 * n] = settings.torque_walk_nm_per_sqrt_s**2 * T
+    Q[:2 * n, :2 * n] += np.outer(B, B) * settings.torque_noise_nm**2
+    Bf = np.zeros((2 * n, n))
+    Bf[n:, :] = Minv * T
+    Q[:2 * n, :2 * n] += Bf @ Bf.T * settings.force_noise_n**2
+    P = scipy.linalg.solve_discrete_are(Aa.T, Ha.T, Q, R)
+    Sv = Ha @ P @ Ha.T + R
+    return P @ Ha.T @ np.linalg.inv(Sv), Sv
+
+
+def _measurement_jacobian(model, x0: np.ndarray, h: float = 1e-7) -> np.ndarray:
+    """d[alpha, C1, C3]/dx at ``x0`` by central differences of the sensor kernel."""
+    def sensors(x):
+        alpha, c, _ = measure_kernel(model.arrays, model.gauge_elements, model.gauge_rows,
+                                     model.points, x)
+        return np.array([alpha, c[0], c[2]])
+    H = np.zeros((3, x0.size))
+    for j in range(x0.size):
+        e = np.zeros(x0.size)
+        e[j] = h
+        H[:, j] = (sensors(x0 + e) - sensors(x0 - e)) / (2.0 * h)
+    return H

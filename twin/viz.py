@@ -1,0 +1,364 @@
+"""The meshcat view of the bending four-bar: live beside a running loop, and as an HTML replay.
+
+The scene (built by :func:`build_static_scene` and :func:`build_body` from the poses of
+:mod:`twin.viz_scene`): the twin's links as tubes coloured by the residual of an open divergence
+event, bearings at B and C, the ground with pivots A and D, the rig as a translucent ghost, a
+caption with the deflection magnification, and a camera framing the motion face on.
+
+:class:`LiveView` takes frames from the 2 ms loop without blocking it: :meth:`LiveView.push`
+only stores the newest frames, a worker thread draws at most :data:`MAX_RATE_HZ` times a second.
+:func:`export_html` writes a self-contained replay of a run (three.js inlined, no network),
+decimated to at most :data:`MAX_RATE_HZ` frames a second.  Both run their meshcat server on
+127.0.0.1 only (:mod:`twin.viz_server`).
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import meshcat.geometry as mg
+import numpy as np
+from meshcat.animation import Animation
+from meshcat.commands import SetAnimation
+from PIL import Image, ImageDraw, ImageFont
+
+from model_builder.errors import ArgumentError
+from model_builder.kinematics import LINK_NAMES
+from twin.viz_scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, TWIN, LinkageFrame,
+                            NodePose, SceneLayout, body_poses, colour_keys, decimate,
+                            ghost_matrix, joint_path, residual_rgb, root_matrix, segment_path)
+from twin.viz_server import REPLY_TIMEOUT_S, MeshcatServer
+
+MAX_RATE_HZ = 30.0
+_GHOST_RGB = (0.25, 0.25, 0.28)
+_GHOST_OPACITY = 0.35
+_BEARING_RGB = (0.50, 0.52, 0.56)
+_GROUND_RGB = (0.30, 0.30, 0.32)
+_LABEL_PX_PER_M = 2000.0
+_AXIS_Y_TO_Z = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0],
+                         [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+_LOG = logging.getLogger(__name__)
+
+
+def _material(rgb: Sequence[float], opacity: float = 1.0) -> mg.MeshPhongMaterial:
+    r, g, b = (int(round(255 * min(max(c, 0.0), 1.0))) for c in rgb)
+    return mg.MeshPhongMaterial(color=(r << 16) | (g << 8) | b, opacity=opacity,
+                                transparent=opacity < 1.0)
+
+
+def _translation(x: float, y: float, z: float) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def _label_png(text: str, height_px: int) -> tuple[bytes, float]:
+    """The caption rendered dark on the background colour: PNG bytes and width / height."""
+    font = ImageFont.load_default(size=int(height_px * 0.7))
+    left, top, right, bottom = font.getbbox(text)
+    img = Image.new("RGB", (right - left + height_px, height_px),
+                    tuple(int(round(255 * c)) for c in BACKGROUND_RGB))
+    ImageDraw.Draw(img).text((height_px // 2 - left, (height_px - (bottom - top)) // 2 - top),
+                             text, fill=(20, 20, 20), font=font)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue(), img.width / img.height
+
+
+def build_static_scene(vis, layout: SceneLayout) -> None:
+    """Camera, uniform background, the ground with pivots A and D, and the caption.
+
+    ``vis`` is a ``meshcat.Visualizer`` (from :meth:`MeshcatServer.visualizer`).
+    """
+    vis["/Grid"].set_property("visible", False)
+    vis["/Axes"].set_property("visible", False)
+    vis["/Background"].set_property("top_color", list(BACKGROUND_RGB))
+    vis["/Background"].set_property("bottom_color", list(BACKGROUND_RGB))
+    camera = vis["/Cameras/default/rotated/<object>"]
+    camera.set_property("fov", layout.fov_deg)
+    camera.set_property("position", [0.0, 0.0, layout.camera_distance_m])
+    vis[ROOT].set_transform(root_matrix(layout))
+    r, mid_z = layout.tube_radius_m, -layout.ghost_depth_m / 2.0
+    (xa, ya), (xd, yd) = layout.pivot_a_m, layout.pivot_d_m
+    ground = _material(_GROUND_RGB)
+    bar = NodePose(f"{ROOT}/ground/bar", ((xa + xd) / 2, (ya + yd) / 2, mid_z),
+                   math.atan2(ya - yd, xa - xd) - math.pi / 2, math.hypot(xa - xd, ya - yd))
+    vis[bar.path].set_object(mg.Cylinder(1.0, 0.6 * r), ground)
+    vis[bar.path].set_transform(bar.matrix())
+    shaft = 4.0 * r + layout.ghost_depth_m
+    for name, (x, y) in (("a", (xa, ya)), ("d", (xd, yd))):
+        vis[f"{ROOT}/ground/{name}"].set_object(mg.Cylinder(shaft, 1.8 * r), ground)
+        vis[f"{ROOT}/ground/{name}"].set_transform(_translation(x, y, mid_z) @ _AXIS_Y_TO_Z)
+        vis[f"{ROOT}/ground/{name}_base"].set_object(mg.Box([8.0 * r, 5.0 * r, shaft]), ground)
+        vis[f"{ROOT}/ground/{name}_base"].set_transform(_translation(x, y - 4.0 * r, mid_z))
+    height_m = 0.05 * layout.half_height_m
+    png, ratio = _label_png(layout.label_text, int(height_m * _LABEL_PX_PER_M))
+    width_m = height_m * ratio
+    label = vis[f"{ROOT}/label"]
+    label.set_object(mg.Box([width_m, height_m, 1e-4]),
+                     mg.MeshBasicMaterial(map=mg.ImageTexture(image=mg.PngImage(png))))
+    cx, cy = layout.center_m
+    label.set_transform(_translation(cx - layout.half_width_m + width_m / 2 + height_m / 2,
+                                     cy + layout.half_height_m - height_m, 0.0))
+
+
+def build_links(vis, layout: SceneLayout, body: str, n_points: Sequence[int],
+                rgb: Sequence[float] = NORMAL_RGB) -> None:
+    """(Re)create the tubes of a body's links for ``n_points`` per link.
+
+    The twin's tubes take colour ``rgb``; the rig's are the ghost.  Re-creating a tube keeps its
+    pose (the pose is on the tube's node, the mesh on its child) and replaces the server's copy,
+    where a ``color`` property would pile up for the life of the server.
+    """
+    mat = _material(_GHOST_RGB, _GHOST_OPACITY) if body == RIG else _material(rgb)
+    for name, k in zip(LINK_NAMES, n_points):
+        for j in range(k - 1):
+            vis[segment_path(body, name, j)].set_object(mg.Cylinder(1.0, layout.tube_radius_m),
+                                                        mat)
+
+
+def build_body(vis, layout: SceneLayout, body: str, n_points: Sequence[int],
+               rgb: Sequence[float] = NORMAL_RGB) -> None:
+    """All nodes of one body (``TWIN`` or ``RIG``): tubes (:func:`build_links`), bearings.
+
+    Deletes what the body had, so it can be rebuilt when the number of points changes.
+    """
+    vis[f"{ROOT}/{body}"].delete()
+    ghost = body == RIG
+    vis[f"{ROOT}/{body}"].set_transform(ghost_matrix(layout) if ghost else np.eye(4))
+    build_links(vis, layout, body, n_points, rgb)
+    bearing = _material(_GHOST_RGB, _GHOST_OPACITY) if ghost else _material(_BEARING_RGB)
+    r = layout.tube_radius_m
+    for joint in ("b", "c"):
+        housing = vis[f"{joint_path(body, joint)}/housing"]
+        housing.set_object(mg.Cylinder(3.0 * r, 2.0 * r), bearing)
+        housing.set_transform(_AXIS_Y_TO_Z)
+
+
+def draw_body(vis, layout: SceneLayout, frame: LinkageFrame, body: str) -> None:
+    """Pose every moving node of a body at ``frame``."""
+    for node in body_poses(frame, layout, body):
+        vis[node.path].set_transform(node.matrix())
+
+
+def add_body_tracks(anim: Animation, vis, layout: SceneLayout,
+                    frames: Sequence[LinkageFrame], body: str) -> None:
+    """Key ``frames[n]`` of one body at animation frame n: position / quaternion / scale of
+    every moving node and, for the twin, the tubes' colour where :func:`colour_keys` says."""
+    for n, frame in enumerate(frames):
+        with anim.at_frame(vis, n) as at:
+            for node in body_poses(frame, layout, body):
+                track = at[node.path]
+                track.set_property("position", "vector3", list(node.position_m))
+                track.set_property("quaternion", "quaternion", node.quaternion_xyzw())
+                track.set_property("scale", "vector3", [1.0, node.stretch, 1.0])
+    for n, rgb in colour_keys(frames) if body == TWIN else ():
+        with anim.at_frame(vis, n) as at:
+            for name, k in zip(LINK_NAMES, frames[n].n_points):
+                for j in range(k - 1):
+                    at[f"{segment_path(TWIN, name, j)}/<object>"].set_property(
+                        "material.color", "color", list(rgb))
+
+
+class _SetAnimationAfterScene(SetAnimation):
+    """meshcat's ``set_animation``, filed by the server under a node after the scene.
+
+    The server writes the static HTML in the order of its scene tree and files an animation at
+    the root, i.e. before every object: the page then binds the tracks to placeholders, and the
+    tracks on a mesh's material (the residual colour) are lost.  The viewer ignores the path.
+    """
+
+    def lower(self):
+        return {**super().lower(), "path": f"/meshcat/{ROOT}_animation"}
+
+
+def _check_rate(name: str, rate_hz: float) -> float:
+    if not 0 < rate_hz <= MAX_RATE_HZ:
+        raise ArgumentError(name, f"expected a rate in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz}")
+    return float(rate_hz)
+
+
+class LiveView:
+    """The live meshcat view of a running loop: the twin solid, the rig as a ghost.
+
+    Starts a :class:`~twin.viz_server.MeshcatServer` on loopback, draws the static scene and
+    prints the viewer's URL on stderr.  :meth:`push` only stores the newest frames; a worker
+    thread draws them, starting draws at least 1 / ``max_rate_hz`` apart.  The thread and the
+    server stop on every exit path of the ``with`` block.  When drawing fails (the server gone)
+    the thread stops and keeps the exception in :attr:`failure`; :meth:`push` goes on working.
+
+    Parameters
+    ----------
+    layout : SceneLayout
+        Framing and sizes, from :func:`twin.viz_scene.layout_for`.
+    max_rate_hz : float
+        Upper bound on draws per second, at most :data:`MAX_RATE_HZ`.
+    reply_timeout_s : float
+        How long a draw command may wait for the server before the view gives up (s).
+    """
+
+    def __init__(self, layout: SceneLayout, *, max_rate_hz: float = MAX_RATE_HZ,
+                 reply_timeout_s: float = REPLY_TIMEOUT_S) -> None:
+        self._layout = layout
+        self._period_s = 1.0 / _check_rate("max_rate_hz", max_rate_hz)
+        self._join_timeout_s = 2.0 * reply_timeout_s
+        self._lock = threading.Lock()
+        self._fresh = threading.Event()
+        self._closing = threading.Event()
+        self._drawn = threading.Condition()
+        self._pending: tuple[LinkageFrame, LinkageFrame | None, int] | None = None
+        self._seq = self._drawn_seq = self.n_draws = 0
+        self._built: dict[str, tuple[int, ...]] = {}
+        self._twin_rgb = NORMAL_RGB
+        self.failure: BaseException | None = None
+        self._server = MeshcatServer(reply_timeout_s=reply_timeout_s)
+        try:
+            self._vis = self._server.visualizer()
+            build_static_scene(self._vis, layout)
+            self._thread = threading.Thread(target=self._run, name="meshcat-live", daemon=True)
+            self._thread.start()
+        except BaseException:
+            self._server.close()
+            raise
+        print(f"meshcat live view: {self.url}", file=sys.stderr)
+
+    @property
+    def url(self) -> str:
+        """The viewer page, http://127.0.0.1:PORT/static/."""
+        return self._server.web_url
+
+    @property
+    def server_pid(self) -> int:
+        """Process id of the meshcat server."""
+        return self._server.pid
+
+    @property
+    def thread(self) -> threading.Thread:
+        """The drawing thread."""
+        return self._thread
+
+    def push(self, twin: LinkageFrame, rig: LinkageFrame | None = None) -> None:
+        """Offer the newest twin frame (and rig frame); returns at once, never draws."""
+        with self._lock:
+            self._seq += 1
+            self._pending = (twin, rig, self._seq)
+        self._fresh.set()
+
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until what was pushed so far is drawn; False on timeout or drawing failure."""
+        with self._lock:
+            target = self._seq
+        with self._drawn:
+            self._drawn.wait_for(lambda: self._drawn_seq >= target or self.failure is not None
+                                 or not self._thread.is_alive(), timeout_s)
+            return self._drawn_seq >= target
+
+    def _run(self) -> None:
+        next_draw_s = time.perf_counter()
+        try:
+            while True:
+                self._fresh.wait()
+                delay = next_draw_s - time.perf_counter()
+                if self._closing.is_set() or (delay > 0 and self._closing.wait(delay)):
+                    return
+                with self._lock:
+                    twin, rig, seq = self._pending
+                    self._fresh.clear()
+                next_draw_s = time.perf_counter() + self._period_s
+                self._draw(twin, rig)
+                with self._drawn:
+                    self.n_draws += 1
+                    self._drawn_seq = seq
+                    self._drawn.notify_all()
+        except Exception as exc:  # the view dies, the loop it watches goes on
+            self.failure = exc
+            _LOG.warning("meshcat live view stopped drawing: %s", exc)
+            with self._drawn:
+                self._drawn.notify_all()
+
+    def _draw(self, twin: LinkageFrame, rig: LinkageFrame | None) -> None:
+        """(Re)build a body when its points per link change or the twin's colour changes."""
+        for body, frame in ((TWIN, twin), (RIG, rig)):
+            if frame is None:
+                continue
+            rgb = residual_rgb(frame.residual) if body == TWIN else NORMAL_RGB
+            if self._built.get(body) != frame.n_points:
+                build_body(self._vis, self._layout, body, frame.n_points, rgb)
+                self._built[body] = frame.n_points
+            elif body == TWIN and rgb != self._twin_rgb:
+                build_links(self._vis, self._layout, body, frame.n_points, rgb)
+            if body == TWIN:
+                self._twin_rgb = rgb
+            draw_body(self._vis, self._layout, frame, body)
+
+    def close(self) -> None:
+        """Stop the drawing thread, then the server (idempotent)."""
+        self._closing.set()
+        self._fresh.set()
+        self._thread.join(timeout=self._join_timeout_s)
+        self._server.close()
+
+    def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneLayout, *,
+                rig_frames: Sequence[LinkageFrame] | None = None,
+                fps: float = MAX_RATE_HZ) -> Path:
+    """Write a self-contained meshcat replay of a run (three.js inlined, no network).
+
+    Parameters
+    ----------
+    frames : sequence of LinkageFrame
+        The twin, in time order, at any rate, all with the same points per link; shown at
+        ``fps`` (:func:`twin.viz_scene.decimate`).  The page shows the first frame, then plays.
+    path : str or Path
+        The HTML file to write.
+    layout : SceneLayout
+        Framing and sizes.
+    rig_frames : sequence of LinkageFrame, optional
+        The rig, one per twin frame, all with the same points per link, drawn as the ghost.
+    fps : float
+        Replay frame rate (Hz), at most :data:`MAX_RATE_HZ`.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    frames = list(frames)
+    fps = _check_rate("fps", fps)
+    if not frames or any(f.n_points != frames[0].n_points for f in frames):
+        raise ArgumentError("frames", "expected at least one frame, all with the same points "
+                                      "per link")
+    if rig_frames is not None and (len(rig_frames) != len(frames) or any(
+            f.n_points != rig_frames[0].n_points for f in rig_frames)):
+        raise ArgumentError("rig_frames", f"expected {len(frames)} frames (one per twin frame), "
+                                          f"all with the same points per link")
+    keep = decimate([f.t_s for f in frames], fps)
+    bodies = [(TWIN, [frames[i] for i in keep])]
+    if rig_frames is not None:
+        bodies.append((RIG, [rig_frames[i] for i in keep]))
+    with MeshcatServer() as server:
+        vis = server.visualizer()
+        build_static_scene(vis, layout)
+        anim = Animation(default_framerate=fps)
+        for body, shown in bodies:
+            build_body(vis, layout, body, shown[0].n_points, residual_rgb(shown[0].residual))
+            draw_body(vis, layout, shown[0], body)
+            add_body_tracks(anim, vis, layout, shown, body)
+        vis.window.send(_SetAnimationAfterScene(anim, play=True, repetitions=1))
+        html = vis.static_html()
+    out = Path(path)
+    out.write_text(html, encoding="utf-8")
+    return out
