@@ -30,7 +30,7 @@ test-all: $(STAMP) $(CHROMIUM)
 	$(BIN)/python -m pytest -q -m ''
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/erls_open_loop.py
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 $(BIN)/twin bench
 
 # Resolve the newest versions pyproject.toml allows in a scratch venv and pin them.
 lock:

@@ -1,21 +1,23 @@
 """Position control of section 4.3.1 of [Trevisani 2003]: the PID-like regulator and the gravity
 compensator, in encoder sectors like the paper's gains.
 
-Each part is a pure function or one small stateful class stepped once per sample.
+Each part is a pure function or one small stateful class stepped once per sample; the laws
+themselves are the compiled step functions of :mod:`controller.laws`.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from model_builder.errors import ArgumentError
-from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import LinkageSpec
 
 from controller.config import DERIVATIVE_DISCRETISATIONS, DERIVATIVE_LIMITS, INTEGRAL_READINGS
+from controller.laws import (clip, derivative_coefficients, derivative_step, gravity_parameters,
+                             gravity_torque, integral_step)
 
-
-def clip(x: float, limit: float) -> float:
-    """``x`` limited to [-limit, limit]."""
-    return -limit if x < -limit else limit if x > limit else x
+__all__ = ["DerivativeFilter", "SaturatedIntegral", "clip", "gravity_compensation_nm",
+           "position_error_sectors", "proportional_nm"]
 
 
 def position_error_sectors(reference_sectors: float, measured_sectors: float) -> float:
@@ -30,8 +32,10 @@ def proportional_nm(kp_nm_per_sector: float, error_sectors: float) -> float:
 
 def gravity_compensation_nm(spec: LinkageSpec, measured_alpha_rad: float) -> float:
     """Gravity compensator (section 4.3.1): the rigid kinetostatic torque (N m) that holds the
-    linkage at the measured crank angle (rad)."""
-    return gravity_torque_nm(spec, measured_alpha_rad)
+    linkage at the measured crank angle (rad); NaN where the linkage cannot close."""
+    params = np.zeros(13)
+    return float(gravity_torque(np.concatenate([params, gravity_parameters(spec)]),
+                                float(measured_alpha_rad)))
 
 
 class DerivativeFilter:
@@ -66,11 +70,8 @@ class DerivativeFilter:
                                 f"got {method!r}")
         if limit not in DERIVATIVE_LIMITS:
             raise ArgumentError("limit", f"expected one of {DERIVATIVE_LIMITS}, got {limit!r}")
-        T, tc = sampling_time_s, tc_s
-        if method == "tustin":
-            self._b, self._a = 2.0 / (T + 2.0 * tc), (2.0 * tc - T) / (T + 2.0 * tc)
-        else:
-            self._b, self._a = 1.0 / (T + tc), tc / (T + tc)
+        self._b, self._a = derivative_coefficients(tc_s, sampling_time_s, method)
+        self._state = np.zeros(2)
         self.bound = s1_sectors_per_s
         self.method = method
         self.limit = limit
@@ -78,16 +79,12 @@ class DerivativeFilter:
 
     def reset(self, error_sectors: float) -> None:
         """At rest with a constant error (zero rate)."""
-        self._e = error_sectors
-        self._y = 0.0
+        self._state[:] = (error_sectors, 0.0)
 
     def step(self, error_sectors: float) -> tuple[float, float]:
         """One sample: (unlimited, limited) filtered error rate in sectors/s."""
-        y = self._b * (error_sectors - self._e) + self._a * self._y
-        limited = clip(y, self.bound)
-        self._y = limited if self.limit == "state" else y
-        self._e = error_sectors
-        return y, limited
+        return derivative_step(self._b, self._a, self.bound, self.limit == "state",
+                               float(error_sectors), self._state)
 
 
 class SaturatedIntegral:
@@ -117,12 +114,16 @@ class SaturatedIntegral:
         self.s2 = s2_sectors
         self.s3 = s3_sectors
         self.reading = reading
-        self.reset()
+        self._state = np.zeros(1)
+
+    @property
+    def sum_sectors(self) -> float:
+        """The saturated sum of eq. (31) (sectors)."""
+        return float(self._state[0])
 
     def reset(self) -> None:
-        self.sum_sectors = 0.0
+        self._state[0] = 0.0
 
     def step(self, error_sectors: float) -> float:
         """Add one error sample; return M_i (N m)."""
-        self.sum_sectors = clip(self.sum_sectors + clip(error_sectors, self.s2), self.s3)
-        return self.gain * self.sum_sectors
+        return integral_step(self.gain, self.s2, self.s3, float(error_sectors), self._state)

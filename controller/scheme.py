@@ -4,15 +4,17 @@ torque per sample, every term reported.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from model_builder.errors import AssemblyError
 from model_builder.spec import LinkageSpec
 
 from controller.config import ControllerConfig
-from controller.position import (DerivativeFilter, SaturatedIntegral, clip,
-                                 gravity_compensation_nm, position_error_sectors,
-                                 proportional_nm)
-from controller.vibration import MovingAverageDetrender, vibration_torque_nm
+from controller.laws import (N_TERMS, controller_parameters, controller_reset, controller_state,
+                             controller_step)
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,9 @@ class TorqueTerms:
 class PaperController:
     """Position (PID-like + gravity compensation) and vibration control of section 4.3.
 
+    One compiled call per sample (:func:`controller.laws.controller_step`, the same function
+    the compiled simulation loop calls) over the arrays :attr:`parameters` and :attr:`state`.
+
     Parameters
     ----------
     config : ControllerConfig
@@ -71,21 +76,18 @@ class PaperController:
     def __init__(self, config: ControllerConfig, spec: LinkageSpec) -> None:
         self.config = config
         self.spec = spec
-        c = config
-        self.derivative = DerivativeFilter(c.tc_s, c.sampling_time_s, c.s1_sectors_per_s,
-                                           c.derivative_discretisation, c.derivative_limit)
-        self.integral = SaturatedIntegral(c.ki_nm_per_sector_s, c.sampling_time_s, c.s2_sectors,
-                                          c.s3_sectors, c.integral_reading)
-        self.detrend_c1 = MovingAverageDetrender(c.n_detrend_samples)
-        self.detrend_c3 = MovingAverageDetrender(c.n_detrend_samples)
+        self.parameters = controller_parameters(config, spec)
+        self.state = controller_state(config.n_detrend_samples)
+        self.terms = np.zeros(N_TERMS)
+        # Load the compiled step now, on a scratch state, not in the first sample of a run.
+        controller_step(self.parameters, self.state.copy(), 0.0, 0.0, 0.0, 0.0, 0.0,
+                        self.terms.copy())
 
     def reset(self, reference_sectors: float, measured_sectors: float, c1_per_m: float,
               c3_per_m: float) -> None:
         """Start at rest: constant error, empty integral, constant past curvatures."""
-        self.derivative.reset(position_error_sectors(reference_sectors, measured_sectors))
-        self.integral.reset()
-        self.detrend_c1.reset(c1_per_m)
-        self.detrend_c3.reset(c3_per_m)
+        controller_reset(self.parameters, self.state, float(reference_sectors),
+                         float(measured_sectors), float(c1_per_m), float(c3_per_m))
 
     def step(self, reference_sectors: float, measured_sectors: float, measured_alpha_rad: float,
              c1_per_m: float, c3_per_m: float) -> TorqueTerms:
@@ -100,19 +102,18 @@ class PaperController:
             it; the controller does not know the encoder's resolution).
         c1_per_m, c3_per_m : float
             Measured curvatures (1/m).
+
+        Raises
+        ------
+        AssemblyError
+            If the linkage cannot close at the measured angle (no gravity torque there).
         """
-        c = self.config
-        e = position_error_sectors(reference_sectors, measured_sectors)
-        rate, rate_limited = self.derivative.step(e)
-        m_p = proportional_nm(c.kp_nm_per_sector, e)
-        m_d = c.kd_nm_s_per_sector * rate_limited                       # eq. (25)
-        m_i = self.integral.step(e)
-        m_g = gravity_compensation_nm(self.spec, measured_alpha_rad)
-        cbar1 = self.detrend_c1.step(c1_per_m)
-        cbar3 = self.detrend_c3.step(c3_per_m)
-        m_c1 = vibration_torque_nm(c.kc1_nm2, c.vibration_sign_c1, cbar1)
-        m_c3 = vibration_torque_nm(c.kc3_nm2, c.vibration_sign_c3, cbar3)
-        total = m_p + m_d + m_i + m_g + m_c1 + m_c3
-        return TorqueTerms(reference_sectors, measured_sectors, e, rate, rate_limited,
-                           self.integral.sum_sectors, cbar1, cbar3, m_p, m_d, m_i, m_g, m_c1,
-                           m_c3, total, clip(total, c.torque_limit_nm))
+        total = controller_step(self.parameters, self.state, float(reference_sectors),
+                                float(measured_sectors), float(measured_alpha_rad),
+                                float(c1_per_m), float(c3_per_m), self.terms)
+        if math.isnan(total):
+            raise AssemblyError(f"the linkage cannot assemble at crank angle "
+                                f"{math.degrees(measured_alpha_rad):.3f} deg")
+        terms = self.terms.tolist()
+        terms[0], terms[1] = reference_sectors, measured_sectors
+        return TorqueTerms(*terms)

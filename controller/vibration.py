@@ -12,6 +12,8 @@ import numpy as np
 
 from model_builder.errors import ArgumentError
 
+from controller.laws import detrend_reset, detrend_step
+
 
 class MovingAverageDetrender:
     """Cbar_k = C_k - (1/n) sum_{j=k-n}^{k-1} C_j: a sample minus the mean of the n before it.
@@ -29,19 +31,16 @@ class MovingAverageDetrender:
         if n_samples < 1:
             raise ArgumentError("n_samples", f"expected an integer >= 1, got {n_samples!r}")
         self.n = int(n_samples)
+        self._window = np.zeros(self.n + 1)     # [next index, n samples]
         self.reset(0.0)
 
     def reset(self, curvature_per_m: float) -> None:
         """Fill the window with a constant past (1/m)."""
-        self._window = [float(curvature_per_m)] * self.n
-        self._next = 0
+        detrend_reset(self._window, float(curvature_per_m))
 
     def step(self, curvature_per_m: float) -> float:
         """Detrended value (1/m) of this sample; the sample then enters the window."""
-        detrended = curvature_per_m - sum(self._window) / self.n
-        self._window[self._next] = float(curvature_per_m)
-        self._next = (self._next + 1) % self.n
-        return detrended
+        return detrend_step(self._window, float(curvature_per_m))
 
 
 def detrend_previous_mean(curvature_per_m: np.ndarray, n_samples: int) -> np.ndarray:

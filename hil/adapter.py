@@ -153,9 +153,10 @@ class RigAdapter(SteppedPlant):
 
     Silence: without a valid frame for ``silence_s`` after the last one, ``advance`` returns the
     last measurement with :attr:`frame_is_fresh` false, records ``rig-silent`` and (control
-    mode) sends a DAC code 0 command; while silent it does so every ``tick_s``.  The first valid
-    frame after that records ``rig-resumed`` and is returned fresh.  The torque the loop asks for
-    while silent is not sent.
+    mode) sends the safe state, DAC code 0 with ``STOP`` (the drive disabled, its brake holding the
+    crank); while silent it does so every ``tick_s``.  The first valid frame after that records
+    ``rig-resumed`` and is returned fresh; the drive is enabled again as after a reset.  The
+    torque the loop asks for while silent is not sent.
     """
 
     name = "rig"
@@ -195,15 +196,23 @@ class RigAdapter(SteppedPlant):
         self._measurement: Measurement | None = None
         self._fresh = self._silent = self._answered = self._tripped = self._enabled = False
         self._enable_pending = self.mode == "control"
-        self._answer_sequence = -1
+        self._answer_sequence = self._stop_sequence = -1
         self._bits = CommandBits(0)
         self._sectors = 0
         self._first_clock_ns = self._reset_ns = self._arrival_ns = self._silent_tick_ns = 0
+        self._first_sequence = 0
 
     @property
     def frame(self) -> Frame | None:
         """The rig frame of the current measurement."""
         return self._frame
+
+    @property
+    def first_sequence(self) -> int:
+        """The sequence number of the reset's frame, where the host's time starts (a rig that
+        numbers its frames from its session's start, as the emulator does, then puts that
+        frame at ``first_sequence`` T of its own time)."""
+        return self._first_sequence
 
     @property
     def frame_is_fresh(self) -> bool:
@@ -265,7 +274,7 @@ class RigAdapter(SteppedPlant):
                               if observing else "expects commands (no OBSERVE_MODE): use "
                               "control mode"))
         self._reset_ns = self.link.arrival_ns
-        self._first_clock_ns = frame.clock_ns
+        self._first_clock_ns, self._first_sequence = frame.clock_ns, frame.sequence
         self._take(frame)
         return self._measurement, self.applied_torque_nm
 
@@ -320,13 +329,16 @@ class RigAdapter(SteppedPlant):
         silence_s = (now_ns - self._arrival_ns) / _NS
         if not self._silent:
             self._silent = True
-            action = ("zero torque commanded every tick" if self.mode == "control"
-                      else "listening")
+            action = ("zero torque and STOP (the drive's brake holds the crank) commanded "
+                      "every tick" if self.mode == "control" else "listening")
             self._event("rig-silent", silence_s, f"no valid frame from {self.link.rig.url} for "
                         f"{silence_s * 1e3:.1f} ms: {action}")
         self._fresh, self._silent_tick_ns = False, now_ns
         if self.mode == "control":
-            self.link.send_command(self._frame.sequence, 0)
+            stop = self.link.send_command(self._frame.sequence, 0, CommandBits.STOP)
+            if stop is not None:
+                self._stop_sequence = stop.sequence
+            self._enable_pending = True
 
     def _take(self, frame: Frame) -> None:
         """Make ``frame`` the current one: measurement, events, the bits of its answer."""
@@ -341,7 +353,7 @@ class RigAdapter(SteppedPlant):
             self._silent = False
             self._event("rig-resumed", silence_s, f"frames from {self.link.rig.url} again after "
                         f"{silence_s * 1e3:.1f} ms")
-        self._drive_state(frame.status)
+        self._drive_state(frame)
         decoded = decode_sensors(self.sensor_frame, self._sectors, self.signals)
         self._sectors = decoded.sectors
         self._measurement = Measurement((frame.clock_ns - self._first_clock_ns) / _NS,
@@ -349,24 +361,29 @@ class RigAdapter(SteppedPlant):
                                         decoded.c3_per_m)
         self._fresh, self._answered = True, False
 
-    def _drive_state(self, status: FrameStatus) -> None:
+    def _drive_state(self, frame: Frame) -> None:
         """Drive events, and the bits that go with the answer (control mode).
 
-        ENABLE (with CLEAR_TRIP) goes with every answer from the reset, or from a watchdog trip
-        (commands stopped arriving: the host or the link was away, and is back), until a frame
-        shows the drive enabled.  A drive disabled without a trip (a STOP, the rig's own
-        decision) is reported and left alone.
+        ENABLE (with CLEAR_TRIP) goes with every answer from the reset, from a watchdog trip
+        (commands stopped arriving: the host or the link was away, and is back) or from the
+        host's own STOP of a silence, until a frame shows the drive enabled by a command newer
+        than that STOP (an older frame may still show it enabled).  A drive disabled without a
+        trip (a STOP from elsewhere, the rig's own decision) is reported and left alone.
         """
+        status = frame.status
         tripped = FrameStatus.WATCHDOG_TRIPPED in status
         enabled = FrameStatus.DRIVE_ENABLED in status
         control = self.mode == "control"
+        since_stop = (self._stop_sequence < 0
+                      or 0 < (frame.command_sequence - self._stop_sequence) % 2**32 < 2**31)
         if tripped and not self._tripped:
             self._event("drive-tripped", math.nan, "the rig's drive watchdog tripped: "
                         + ("clearing it and enabling" if control else "observing"))
         elif self._enabled and not (enabled or tripped or self._enable_pending):
             self._event("drive-disabled", math.nan,
                         "the drive was disabled without a trip: not enabled again")
-        self._enable_pending = control and (tripped or (self._enable_pending and not enabled))
+        self._enable_pending = control and (
+            tripped or (self._enable_pending and not (enabled and since_stop)))
         self._tripped, self._enabled = tripped, enabled
         self._bits = (CommandBits.CLEAR_TRIP | CommandBits.ENABLE if self._enable_pending
                       else CommandBits(0))

@@ -2,7 +2,10 @@
 
 docs/protocol.md, section 10.  :class:`RigEmulator` binds one UDP socket and plays the rig's
 side of the timing contract (section 7) at the rig's T = 2 ms, on ``time.perf_counter_ns``
-deadlines t_k = t_0 + k T (never a sleep of T).  Each tick k:
+deadlines t_k = t_0 + k T (never a sleep of T).  The rig's clock starts, t_0, when the first host
+opens a session (a hello, section 7.1): rig time, ``duration_s`` and the times of faults count
+from there, so ``--fault X@3`` is 3 s into the host's run however long the emulator waited for
+it.  Each tick k:
 
 1. frame k goes out (clock t_k, sequence k, the cards' reading at t_k, the code the drive
    applied over the last tick and the command it came from, the status bits) to the host of the
@@ -10,14 +13,18 @@ deadlines t_k = t_0 + k T (never a sleep of T).  Each tick k:
 2. control mode: the emulator waits until t_k + 1 ms for the command answering frame k
    (:class:`~hil.emulator_intake.CommandIntake` checks every datagram); observe mode: it does
    not wait, and the commands received since the last tick act with their requests only;
-3. ``rig.tick`` plays [t_k, t_k+1] with that command (or none: the drive holds its code and its
-   watchdog counts), plus any late command that acts on arrival;
-4. until t_k+1 it keeps reading: commands that come now are late (counted, not applied).
+3. ``rig.tick`` plays [t_k, t_k+1] with the commands received since the last tick, the
+   on-time answer last (none: the drive holds its code and its watchdog counts);
+4. until t_k+1 it keeps reading: commands that come now are late (counted) and act at the next
+   tick, unless that tick's on-time answer supersedes them.
 
-A tick that ends after t_k+1 is an overrun (counted).  The clock is kept: frame k+1 still goes
-out, late, if no more than :data:`LATE_SEND_S` has passed since t_k+1 (the host can still answer
-it within the command window); otherwise the deadlines too far behind are skipped (their frames
-never exist: the host sees a gap) and counted as missed ticks.  Nothing on the wire makes
+A tick that ends after t_k+1 is an overrun (counted).  Frame k+1 still goes out, late, if no more
+than :data:`LATE_SEND_S` has passed since t_k+1 (the host can still answer it within the command
+window); if more has, the schedule *slips*: t_0 moves on so that frame k+1 leaves now, late by
+:data:`LATE_SEND_S`.  The clock the frames carry stays k T from the session's start: it is the
+plant's time (a real rig's physics does not wait for its computer, so the emulator's schedule
+waits for its physics instead).  The host sees consecutive frames, one of them late, never a gap
+the plant did not live through; the slips and the wall time they took are counted.  Nothing on the wire makes
 the emulator raise.  One thread, no threads started; :meth:`RigEmulator.close` closes the socket.
 """
 
@@ -37,7 +44,7 @@ from controller.references import TIME_EPS_S
 from model_builder.errors import PlantStateError, TwinError
 
 from hil.emulated_rig import EmulatedRig, RigSample
-from hil.emulator_intake import CommandIntake, acts_on_arrival, drive_requests
+from hil.emulator_intake import CommandIntake, drive_requests
 from hil.emulator_outbox import FrameOutbox
 from hil.endpoints import AuthKey, Endpoint, ProtocolConfigError, check_endpoint, parse_rig_url
 from hil.link import COMMAND_DEADLINE_S
@@ -48,6 +55,8 @@ LATE_SEND_S = 0.5e-3
 """After an overrun, a frame is still sent this late at most (s); later deadlines are skipped."""
 COMPUTE_WINDOW = 1 << 15
 """Ticks kept for the compute-time percentiles (a ring buffer: the last ~65 s)."""
+AWAIT_POLL_S = 0.05
+"""How often ``stop()`` is asked while the emulator waits for its first host (s)."""
 
 _NS = 1_000_000_000
 _MAX_BATCH = 256                 # datagrams read between two clock checks
@@ -66,18 +75,20 @@ class EmulatorSummary:
         the parent).
     mode, url : str
         ``"control"`` or ``"observe"``; where the emulator listened.
-    ticks, missed_ticks, overruns : int
-        Ticks played, deadlines skipped after overruns, ticks that ended after their slot.
+    ticks, overruns, slips : int
+        Ticks played, ticks that ended after their slot, overruns after which the clock slipped.
+    slipped_s : float
+        Wall time the rig's clock was held back by its slips (s).
     rig_time_s : float
-        The rig's clock at the end (s since the start): (ticks + missed_ticks) T.
+        The rig's clock at the end (s since the session's start): ticks T.
     compute_ms : dict
         ``p50``, ``p99``, ``max`` (ms) of rig.tick + frame encoding + its send, over the last
         ``n`` ticks.
     frames : dict
         :class:`~hil.emulator_outbox.OutboxCounters` as a dict.
     commands : dict
-        ``datagrams``, ``accepted``, ``on_time``, ``late``, ``acted_on_arrival`` (late ones
-        that acted, section 7.6), ``rejected`` by reason.
+        ``datagrams``, ``accepted``, ``on_time``, ``late`` (section 7, item 4), ``rejected``
+        by reason.
     sessions : list of dict
         Hosts taken as the peer: ``peer`` URL, rig time ``t_s``, ``restart``.
     faults : list of dict
@@ -90,8 +101,9 @@ class EmulatorSummary:
     mode: str
     url: str
     ticks: int
-    missed_ticks: int
     overruns: int
+    slips: int
+    slipped_s: float
     rig_time_s: float
     compute_ms: dict
     frames: dict
@@ -156,8 +168,8 @@ class RigEmulator:
         self.outbox = FrameOutbox(rig.faults, rig.seed if seed is None else int(seed),
                                   self._sendto)
         self._compute_ns: deque[int] = deque(maxlen=COMPUTE_WINDOW)
-        self._on_time = self._late = self._acted = 0
-        self._t0_ns = 0
+        self._on_time = self._late = 0
+        self._t0_ns = self._epoch_ns = 0     # the schedule's t_0 (moved by slips), the clock's
         self._ran = False
 
     @property
@@ -169,8 +181,9 @@ class RigEmulator:
 
     def run(self, *, duration_s: float | None = None,
             stop: Callable[[], str | None] = lambda: None) -> EmulatorSummary:
-        """Reset the rig and play ticks until ``duration_s`` of rig time or ``stop()`` gives a
-        reason (checked every tick); the summary of the run.
+        """Reset the rig, wait for the first host, then play ticks until ``duration_s`` of rig
+        time or ``stop()`` gives a reason (checked every tick, and every
+        :data:`AWAIT_POLL_S` while waiting); the summary of the run.
 
         A plant failure ends the run with status ``"failed"``; it does not raise.  An emulator
         runs once (its counts are the run's).
@@ -188,25 +201,25 @@ class RigEmulator:
         self._ran = True
         sample = self.rig.reset(self.alpha0_rad)
         status, message, stopped_by = "completed", "", "duration"
-        k = missed = overruns = 0
+        k = overruns = slips = slipped_ns = 0
         pending: list[Command] = []
-        self._t0_ns = t0 = time.perf_counter_ns()
+        reason = self._await_host(pending, stop)
+        self._t0_ns = self._epoch_ns = t0 = time.perf_counter_ns()
         datagram = self._frame(0, sample)
         while True:
-            reason = stop()
+            reason = reason or stop()
             if reason or (duration_s is not None
                           and k * self.rig.tick_s >= duration_s - TIME_EPS_S):
                 stopped_by = reason or "duration"
                 break
             t_k = t0 + k * self.tick_ns
             started = time.perf_counter_ns()
-            self.outbox.submit(datagram, self.intake.peer and self.intake.peer.sockaddr,
-                               k * self.rig.tick_s, t_k)
+            self.outbox.submit(datagram, self.intake.peer.sockaddr, k * self.rig.tick_s, t_k)
             self.outbox.flush(t_k)
             send_ns = time.perf_counter_ns() - started
-            if self.mode == "control" and self.intake.peer is not None:
+            if self.mode == "control":
                 self._serve(t_k + self._deadline_ns, pending, answering=k, sample=sample)
-            else:  # no answer expected: nobody to answer, or observe mode
+            else:  # observe mode: no answer expected
                 self._serve(time.perf_counter_ns(), pending, answering=None, sample=sample)
             started = time.perf_counter_ns()
             inputs = drive_requests(pending, enable=self.mode == "observe" and k == 0)
@@ -222,13 +235,36 @@ class RigEmulator:
             now = time.perf_counter_ns()
             if now > t0 + next_k * self.tick_ns:
                 overruns += 1
-                next_k = max(next_k, -(-(now - self._late_send_ns - t0) // self.tick_ns))
-                missed += next_k - k - 1
+                behind_ns = now - self._late_send_ns - (t0 + next_k * self.tick_ns)
+                if behind_ns > 0:
+                    slips, slipped_ns = slips + 1, slipped_ns + behind_ns
+                    self._t0_ns = t0 = t0 + behind_ns
             datagram = self._frame(next_k, sample)
             self._compute_ns.append(time.perf_counter_ns() - started + send_ns)
             self._serve(t0 + next_k * self.tick_ns, pending, answering=None, sample=sample)
             k = next_k
-        return self._summary(status, message, stopped_by, missed, overruns)
+        return self._summary(status, message, stopped_by, overruns, slips, slipped_ns / _NS)
+
+    def _await_host(self, pending: list[Command], stop: Callable[[], str | None]) -> str | None:
+        """Take datagrams until one opens a session (its command acts at tick 0), or until
+        ``stop()`` gives a reason, which is returned."""
+        while self.intake.peer is None:
+            reason = stop()
+            if reason:
+                return reason
+            select.select((self._sock,), (), (), AWAIT_POLL_S)
+            for _ in range(_MAX_BATCH):
+                try:
+                    n, sender = self._sock.recvfrom_into(self._buffer)
+                except BlockingIOError:
+                    break
+                except OSError:
+                    continue
+                command = self.intake.take(self._view[:n], sender, time.perf_counter_ns())
+                if command is not None:
+                    pending.append(command)
+                    break
+        return None
 
     def _serve(self, until_ns: int, pending: list[Command], *, answering: int | None,
                sample: RigSample) -> None:
@@ -270,10 +306,10 @@ class RigEmulator:
                 self._on_time += 1
                 pending.append(command)
                 return True
+            # Late (after the tick's deadline) or answering an older frame: it acts at the next
+            # tick all the same, as a DAC holds the newest code it was given (section 7, item 4).
             self._late += 1
-            if acts_on_arrival(command, sample.drive_enabled, sample.watchdog_tripped):
-                self._acted += 1
-                pending.append(command)
+            pending.append(command)
         return False
 
     def _frame(self, k: int, sample: RigSample) -> bytes:
@@ -294,7 +330,7 @@ class RigEmulator:
                 status |= bit
         onboard = self.rig.onboard
         reference = round(onboard.reference_sectors(sample.t_s)) if onboard is not None else 0
-        frame = Frame(k % 2**32, self._t0_ns + k * self.tick_ns, sample.frame.encoder_count,
+        frame = Frame(k % 2**32, self._epoch_ns + k * self.tick_ns, sample.frame.encoder_count,
                       sample.frame.adc_c1, sample.frame.adc_c3, sample.dac_code,
                       sample.command_seq % 2**32 if applied else 0, reference, status)
         return encode_frame(frame, self.key)
@@ -306,19 +342,19 @@ class RigEmulator:
             return False
         return True
 
-    def _summary(self, status: str, message: str, stopped_by: str, missed: int,
-                 overruns: int) -> EmulatorSummary:
+    def _summary(self, status: str, message: str, stopped_by: str, overruns: int, slips: int,
+                 slipped_s: float) -> EmulatorSummary:
         ms = np.array(self._compute_ns, dtype=float) * 1e-6
         p50, p99, top = np.percentile(ms, [50, 99, 100]) if ms.size else [math.nan] * 3
         intake, T = self.intake, self.rig.tick_s
         commands = {"datagrams": intake.n_datagrams, "accepted": intake.n_accepted,
                     "on_time": self._on_time, "late": self._late,
-                    "acted_on_arrival": self._acted, "rejected": dict(intake.rejected)}
+                    "rejected": dict(intake.rejected)}
         sessions = [{"peer": s.peer.url, "t_s": (s.t_ns - self._t0_ns) / _NS,
                      "restart": s.restart} for s in intake.sessions]
         return EmulatorSummary(
-            status, message, stopped_by, self.mode, self.local.url, self.rig.k, missed,
-            overruns, (self.rig.k + missed) * T,
+            status, message, stopped_by, self.mode, self.local.url, self.rig.k, overruns,
+            slips, slipped_s, self.rig.k * T,
             {"p50": float(p50), "p99": float(p99), "max": float(top), "n": int(ms.size)},
             vars(self.outbox.counters), commands, sessions, self._fault_report())
 

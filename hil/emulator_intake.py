@@ -10,8 +10,8 @@ datagram with its sender and arrival time (ns, any monotonic clock).
   for :data:`PEER_TIMEOUT_S`, and only if it is a hello or carries ``CLEAR_TRIP``
   (:func:`opens_session`).  The same rule lets a host that restarted on the same address, its
   sequence numbers back near 0, resynchronise the guard.
-- :func:`acts_on_arrival` and :func:`drive_requests`: what the drive does with commands that
-  are not the on-time answer of the current frame (section 7, items 4 and 6).
+- :func:`drive_requests`: one tick's input to the drive from the commands acting on it (the
+  late ones received since the last tick, then the on-time answer; section 7, items 3 and 4).
 """
 
 from __future__ import annotations
@@ -137,23 +137,6 @@ def _endpoint(sender: tuple) -> Endpoint:
     host, port = sender[0], sender[1]
     text = f"[{host}]" if ":" in host else host
     return parse_rig_url(f"udp://{text}:{port}", argument="peer")
-
-
-def acts_on_arrival(command: Command, drive_enabled: bool, tripped: bool) -> bool:
-    """Whether a command that is not on time still acts on the drive (docs/protocol.md, 7.6).
-
-    A DAC-code-0 command without ``ENABLE`` acts on arrival.  The emulated drive takes a command
-    only as a whole tick's input, which also feeds its watchdog; so such a command is passed on
-    when it changes the drive's state (``STOP`` of an enabled drive, ``CLEAR_TRIP`` of a tripped
-    one), where feeding the watchdog is moot because the drive ends up disabled.  A plain zero
-    to an enabled drive is held out: passing it would keep the watchdog from tripping while the
-    host is not answering frames (the drive would stay enabled, unbraked, at zero torque).
-    """
-    bits = command.command_bits
-    if command.dac_code != 0 or CommandBits.ENABLE in bits:
-        return False
-    return ((CommandBits.STOP in bits and drive_enabled)
-            or (CommandBits.CLEAR_TRIP in bits and tripped))
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,6 @@ class OutboxCounters:
     ----------
     sent, send_errors : int
         Handed to the OS, and refused by it.
-    no_peer : int
-        Not sent: no host had opened a session yet.
     silenced, lost : int
         Withheld by the ``silence`` fault, dropped by the ``packet-loss`` fault.
     delayed : int
@@ -47,7 +45,6 @@ class OutboxCounters:
 
     sent: int
     send_errors: int
-    no_peer: int
     silenced: int
     lost: int
     delayed: int
@@ -74,8 +71,7 @@ class FrameOutbox:
         self._rng = random.Random(seed)
         self._queue: deque[tuple[int, bytes, tuple]] = deque()
         self._delay_ns = (round(faults.delay.delay_s * 1e9) if faults.delay is not None else 0)
-        self._counts = dict.fromkeys(("sent", "send_errors", "no_peer", "silenced", "lost",
-                                      "delayed"), 0)
+        self._counts = dict.fromkeys(("sent", "send_errors", "silenced", "lost", "delayed"), 0)
         self._first_s: dict[str, float] = {}
 
     @property
@@ -97,12 +93,9 @@ class FrameOutbox:
         return any(f is not None and t_s >= f.at_s - _TIME_EPS_S
                    for f in (self.faults.silence, self.faults.packet_loss, self.faults.delay))
 
-    def submit(self, datagram: bytes, peer: tuple | None, t_s: float, t_ns: int) -> None:
+    def submit(self, datagram: bytes, peer: tuple, t_s: float, t_ns: int) -> None:
         """Offer the frame of the tick at rig time ``t_s`` (s), clock ``t_ns`` (ns), to
-        ``peer`` (a socket address, None before any session)."""
-        if peer is None:
-            self._counts["no_peer"] += 1
-            return
+        ``peer`` (a socket address)."""
         silence, loss, delay = self.faults.silence, self.faults.packet_loss, self.faults.delay
         if silence is not None and silence.at_s - _TIME_EPS_S <= t_s < silence.until_s - \
                 _TIME_EPS_S:

@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
+import numpy as np
+
 from model_builder.plant import Measurement
 
-from hil.signals import (SensorFrame, SignalConfig, encode_sensors, lowpass_coefficients,
-                         lowpass_step)
+from hil.signals import (D_IN, D_OUT, O_ADC1, O_ADC3, O_COUNT, SensorFrame, SignalConfig,
+                         cards_k, chain_parameters, drive_filter_k, lowpass_coefficients)
 
 
 class Sensors(Protocol):
@@ -44,27 +46,34 @@ class SimulatedSensors:
         self.cfg = cfg
         self.coefficients = lowpass_coefficients(cfg.lowpass_rad_per_s, sampling_time_s,
                                                  cfg.lowpass_discretisation)
-        self._alpha_in = math.nan
-        self._alpha_out = math.nan
+        self.parameters = chain_parameters(cfg, sampling_time_s)
+        # The drive filter's input and output (rad) and the unwrapped sectors (hil.signals D_*).
+        self.state = np.array([math.nan, math.nan, 0.0])
+        self._cards = np.zeros(8)
+        # Load the compiled chain now, on scratch arrays, not in the first sample of a run.
+        drive_filter_k(self.parameters, np.zeros(3), 0.0)
+        cards_k(self.parameters, 0.0, 0.0, 0.0, np.zeros(8))
 
     @property
     def drive_alpha_rad(self) -> float:
-        return self._alpha_out
+        return float(self.state[D_OUT])
 
     def reset(self, measurement: Measurement) -> SensorFrame:
         """The plant at rest: the filter settled on its angle."""
-        self._alpha_in = self._alpha_out = measurement.alpha_rad
-        return encode_sensors(self._alpha_out, measurement.c1_per_m, measurement.c3_per_m,
-                              self.cfg)
+        self.state[D_IN] = self.state[D_OUT] = measurement.alpha_rad
+        return self._frame(measurement)
 
     def read(self, measurement: Measurement) -> SensorFrame:
         """Advance the drive's filter to this sample and return what the cards read."""
         self._filter(measurement.alpha_rad)
-        return encode_sensors(self._alpha_out, measurement.c1_per_m, measurement.c3_per_m,
-                              self.cfg)
+        return self._frame(measurement)
 
     def _filter(self, alpha_rad: float) -> None:
         """One sampling interval of the drive's low-pass, its input ramping to ``alpha_rad``."""
-        self._alpha_out = lowpass_step(self.coefficients, self._alpha_out, self._alpha_in,
-                                       alpha_rad)
-        self._alpha_in = alpha_rad
+        drive_filter_k(self.parameters, self.state, float(alpha_rad))
+
+    def _frame(self, measurement: Measurement) -> SensorFrame:
+        out = self._cards
+        cards_k(self.parameters, self.state[D_OUT], float(measurement.c1_per_m),
+                float(measurement.c3_per_m), out)
+        return SensorFrame(int(out[O_COUNT]), int(out[O_ADC1]), int(out[O_ADC3]))

@@ -15,7 +15,10 @@ What crosses the wire is what the rig's cards see:
   full-scale curvature per channel.
 - **DAC**: 12-bit bipolar code -> +-10 V -> drive torque, +-10 V <-> +-11 N m.
 
-Pure functions and one frozen configuration; every encode has its decode.
+Pure functions and one frozen configuration; every encode has its decode.  The arithmetic of
+each conversion is a compiled function on plain numbers (``*_k``), called by the functions on a
+:class:`SignalConfig` here and, through :func:`sense_k` and :func:`actuate_k`, by the compiled
+simulation loop: the chain exists once.
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+import numpy as np
+
 from model_builder.errors import ArgumentError, SpecError
+from model_builder.jit import njit
 from model_builder.tables import TableReader, read_toml
 
 LOWPASS_DISCRETISATIONS = ("foh", "zoh", "tustin", "none")
@@ -152,14 +158,35 @@ def sectors_to_rad(sectors: float, cfg: SignalConfig) -> float:
     return sectors * (2.0 * math.pi) / cfg.encoder_sectors_per_rev
 
 
+@njit
+def encoder_sectors_k(alpha_rad, sectors_per_rev):
+    """Whole encoder sectors of a crank angle (rad): rounded half to even, like ``round``."""
+    return round(alpha_rad * sectors_per_rev / (2.0 * math.pi))
+
+
+@njit
+def encoder_count_k(sectors, counter_at_start, span):
+    """The wrapping counter (0 .. span - 1) of an unwrapped sector count."""
+    return (sectors + counter_at_start) % span
+
+
+@njit
+def unwrap_count_k(count, previous_sectors, counter_at_start, span):
+    """Unwrapped sectors from a counter value, the shortest way from the previous ones."""
+    delta = (count - encoder_count_k(previous_sectors, counter_at_start, span)) % span
+    if delta >= span // 2:
+        delta -= span
+    return previous_sectors + delta
+
+
 def encoder_sectors(alpha_rad: float, cfg: SignalConfig) -> int:
     """Whole encoder sectors of a crank angle (the angle rounded to the nearest sector)."""
-    return round(rad_to_sectors(alpha_rad, cfg))
+    return int(encoder_sectors_k(float(alpha_rad), cfg.encoder_sectors_per_rev))
 
 
 def encoder_count(sectors: int, cfg: SignalConfig) -> int:
     """The wrapping counter's value (0 .. 2^bits - 1) for an unwrapped sector count."""
-    return (sectors + cfg.counter_at_start) % 2**cfg.counter_bits
+    return int(encoder_count_k(int(sectors), cfg.counter_at_start, 2**cfg.counter_bits))
 
 
 def unwrap_count(count: int, previous_sectors: int, cfg: SignalConfig) -> int:
@@ -168,11 +195,8 @@ def unwrap_count(count: int, previous_sectors: int, cfg: SignalConfig) -> int:
     Correct while the crank moves less than half the counter's range (2^23 sectors = 512 rev)
     between two samples.
     """
-    span = 2**cfg.counter_bits
-    delta = (count - encoder_count(previous_sectors, cfg)) % span
-    if delta >= span // 2:
-        delta -= span
-    return previous_sectors + delta
+    return int(unwrap_count_k(int(count), int(previous_sectors), cfg.counter_at_start,
+                              2**cfg.counter_bits))
 
 
 # --- drive low-pass ----------------------------------------------------------------------------
@@ -208,47 +232,90 @@ def lowpass_coefficients(cutoff_rad_per_s: float, sampling_time_s: float, method
     raise ArgumentError("method", f"expected one of {LOWPASS_DISCRETISATIONS}, got {method!r}")
 
 
+@njit
+def lowpass_k(a, b0, b1, y_prev, x_prev, x):
+    """y_k = a y_{k-1} + b0 x_k + b1 x_{k-1}."""
+    return a * y_prev + b0 * x + b1 * x_prev
+
+
 def lowpass_step(c: LowpassCoefficients, y_prev: float, x_prev: float, x: float) -> float:
     """One sample of the discretised low-pass."""
-    return c.a * y_prev + c.b0 * x + c.b1 * x_prev
+    return float(lowpass_k(c.a, c.b0, c.b1, float(y_prev), float(x_prev), float(x)))
 
 
 # --- ADC and DAC ---------------------------------------------------------------------------------
 
-def _to_code(value: float, full_scale: float, bits: int) -> int:
+@njit
+def to_code_k(value, full_scale, bits):
+    """Bipolar two's-complement code of ``value`` on a +-``full_scale`` converter, clipped."""
     half = 2 ** (bits - 1)
     code = round(value / full_scale * half)
     return max(-half, min(half - 1, code))
 
 
+@njit
+def code_to_value_k(code, full_scale, bits):
+    """The value (same unit as ``full_scale``) of a bipolar code."""
+    return code * full_scale / 2 ** (bits - 1)
+
+
+@njit
+def curvature_to_adc_k(curvature_per_m, full_scale_per_m, adc_full_scale_v, adc_bits):
+    """ADC code of a curvature (1/m) on a channel of full scale ``full_scale_per_m``."""
+    return to_code_k(curvature_per_m / full_scale_per_m * adc_full_scale_v, adc_full_scale_v,
+                     adc_bits)
+
+
+@njit
+def adc_to_curvature_k(code, full_scale_per_m, adc_full_scale_v, adc_bits):
+    """Curvature (1/m) of an ADC code."""
+    return code_to_value_k(code, adc_full_scale_v, adc_bits) / adc_full_scale_v \
+        * full_scale_per_m
+
+
+@njit
+def torque_to_dac_k(torque_nm, dac_full_scale_nm, dac_full_scale_v, dac_bits):
+    """DAC code commanding a torque (N m)."""
+    return to_code_k(torque_nm / dac_full_scale_nm * dac_full_scale_v, dac_full_scale_v,
+                     dac_bits)
+
+
+@njit
+def dac_to_torque_k(code, dac_full_scale_nm, dac_full_scale_v, dac_bits):
+    """Torque (N m) the drive delivers for a DAC code (constant volts-to-torque ratio)."""
+    return code_to_value_k(code, dac_full_scale_v, dac_bits) / dac_full_scale_v \
+        * dac_full_scale_nm
+
+
 def volts_to_adc(volts: float, cfg: SignalConfig) -> int:
     """12-bit bipolar ADC code of a voltage (clipped at the rails)."""
-    return _to_code(volts, cfg.adc_full_scale_v, cfg.adc_bits)
+    return int(to_code_k(float(volts), cfg.adc_full_scale_v, cfg.adc_bits))
 
 
 def adc_to_volts(code: int, cfg: SignalConfig) -> float:
-    return code * cfg.adc_full_scale_v / 2 ** (cfg.adc_bits - 1)
+    return float(code_to_value_k(int(code), cfg.adc_full_scale_v, cfg.adc_bits))
 
 
 def curvature_to_adc(curvature_per_m: float, channel: int, cfg: SignalConfig) -> int:
     """ADC code of a curvature (1/m) on strain-gauge channel 1 or 3."""
-    return volts_to_adc(curvature_per_m / cfg.full_scale_per_m(channel) * cfg.adc_full_scale_v,
-                        cfg)
+    return int(curvature_to_adc_k(float(curvature_per_m), cfg.full_scale_per_m(channel),
+                                  cfg.adc_full_scale_v, cfg.adc_bits))
 
 
 def adc_to_curvature(code: int, channel: int, cfg: SignalConfig) -> float:
     """Curvature (1/m) of an ADC code on channel 1 or 3."""
-    return adc_to_volts(code, cfg) / cfg.adc_full_scale_v * cfg.full_scale_per_m(channel)
+    return float(adc_to_curvature_k(int(code), cfg.full_scale_per_m(channel),
+                                    cfg.adc_full_scale_v, cfg.adc_bits))
 
 
 def torque_to_dac(torque_nm: float, cfg: SignalConfig) -> int:
     """DAC code commanding a torque (N m), +-10 V <-> +-11 N m, clipped at the rails."""
-    return _to_code(torque_nm / cfg.dac_full_scale_nm * cfg.dac_full_scale_v,
-                    cfg.dac_full_scale_v, cfg.dac_bits)
+    return int(torque_to_dac_k(float(torque_nm), cfg.dac_full_scale_nm, cfg.dac_full_scale_v,
+                               cfg.dac_bits))
 
 
 def dac_to_volts(code: int, cfg: SignalConfig) -> float:
-    return code * cfg.dac_full_scale_v / 2 ** (cfg.dac_bits - 1)
+    return float(code_to_value_k(int(code), cfg.dac_full_scale_v, cfg.dac_bits))
 
 
 def volts_to_torque(volts: float, cfg: SignalConfig) -> float:
@@ -258,7 +325,8 @@ def volts_to_torque(volts: float, cfg: SignalConfig) -> float:
 
 def dac_to_torque(code: int, cfg: SignalConfig) -> float:
     """Torque (N m) that a DAC code makes the drive deliver."""
-    return volts_to_torque(dac_to_volts(code, cfg), cfg)
+    return float(dac_to_torque_k(int(code), cfg.dac_full_scale_nm, cfg.dac_full_scale_v,
+                                 cfg.dac_bits))
 
 
 # --- frames --------------------------------------------------------------------------------------
@@ -296,3 +364,73 @@ def decode_sensors(frame: SensorFrame, previous_sectors: int, cfg: SignalConfig
     return DecodedSensors(sectors, sectors_to_rad(sectors, cfg),
                           adc_to_curvature(frame.adc_c1, 1, cfg),
                           adc_to_curvature(frame.adc_c3, 3, cfg))
+
+
+# --- the whole chain, compiled ------------------------------------------------------------------
+
+(C_SPR, C_START, C_SPAN, C_LP_A, C_LP_B0, C_LP_B1, C_ADC_BITS, C_ADC_V, C_C1_FS, C_C3_FS,
+ C_DAC_BITS, C_DAC_V, C_DAC_NM) = range(13)
+# State of the simulated chain: the drive filter's input and output (rad), the unwrapped sectors.
+D_IN, D_OUT, D_SECTORS = range(3)
+# Slots of one sensed sample: drive angle (rad), counter, ADC codes, sectors, alpha (rad), C1, C3.
+(O_DRIVE, O_COUNT, O_ADC1, O_ADC3, O_SECTORS, O_ALPHA, O_C1, O_C3) = range(8)
+
+
+def chain_parameters(cfg: SignalConfig, sampling_time_s: float) -> np.ndarray:
+    """The chain's parameter array (``C_*`` slots) with the drive low-pass sampled at T."""
+    lp = lowpass_coefficients(cfg.lowpass_rad_per_s, sampling_time_s, cfg.lowpass_discretisation)
+    return np.array([cfg.encoder_sectors_per_rev, cfg.counter_at_start, 2**cfg.counter_bits,
+                     lp.a, lp.b0, lp.b1, cfg.adc_bits, cfg.adc_full_scale_v,
+                     cfg.c1_full_scale_per_m, cfg.c3_full_scale_per_m, cfg.dac_bits,
+                     cfg.dac_full_scale_v, cfg.dac_full_scale_nm], dtype=float)
+
+
+@njit
+def cards_k(cp, drive_alpha_rad, c1, c3, out):
+    """What the cards read for the drive's angle and two curvatures: out[O_COUNT:O_ADC3 + 1]."""
+    start, span = int(cp[C_START]), int(cp[C_SPAN])
+    out[O_DRIVE] = drive_alpha_rad
+    out[O_COUNT] = encoder_count_k(encoder_sectors_k(drive_alpha_rad, cp[C_SPR]), start, span)
+    bits = int(cp[C_ADC_BITS])
+    out[O_ADC1] = curvature_to_adc_k(c1, cp[C_C1_FS], cp[C_ADC_V], bits)
+    out[O_ADC3] = curvature_to_adc_k(c3, cp[C_C3_FS], cp[C_ADC_V], bits)
+
+
+@njit
+def decode_k(cp, count, adc1, adc3, previous_sectors, out):
+    """Controller-side decoding of a frame into out[O_SECTORS:O_C3 + 1]."""
+    sectors = unwrap_count_k(count, previous_sectors, int(cp[C_START]), int(cp[C_SPAN]))
+    bits = int(cp[C_ADC_BITS])
+    out[O_SECTORS] = sectors
+    out[O_ALPHA] = sectors * (2.0 * math.pi) / cp[C_SPR]
+    out[O_C1] = adc_to_curvature_k(adc1, cp[C_C1_FS], cp[C_ADC_V], bits)
+    out[O_C3] = adc_to_curvature_k(adc3, cp[C_C3_FS], cp[C_ADC_V], bits)
+    return sectors
+
+
+@njit
+def drive_filter_k(cp, ds, alpha_rad):
+    """One interval of the drive's low-pass, its input ramping to ``alpha_rad``; the output."""
+    ds[D_OUT] = lowpass_k(cp[C_LP_A], cp[C_LP_B0], cp[C_LP_B1], ds[D_OUT], ds[D_IN], alpha_rad)
+    ds[D_IN] = alpha_rad
+    return ds[D_OUT]
+
+
+@njit
+def sense_k(cp, ds, alpha_rad, c1, c3, out):
+    """A simulated plant's sample through the whole chain: drive filter, cards, decoding.
+
+    ``ds`` is the chain's state (``D_*``); fills every ``O_*`` slot of ``out``.
+    """
+    drive = drive_filter_k(cp, ds, alpha_rad)
+    cards_k(cp, drive, c1, c3, out)
+    ds[D_SECTORS] = decode_k(cp, int(out[O_COUNT]), int(out[O_ADC1]), int(out[O_ADC3]),
+                             int(ds[D_SECTORS]), out)
+
+
+@njit
+def actuate_k(cp, torque_nm):
+    """(DAC code, delivered torque N m) of a commanded torque."""
+    bits = int(cp[C_DAC_BITS])
+    code = torque_to_dac_k(torque_nm, cp[C_DAC_NM], cp[C_DAC_V], bits)
+    return code, dac_to_torque_k(code, cp[C_DAC_NM], cp[C_DAC_V], bits)

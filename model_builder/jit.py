@@ -4,7 +4,8 @@ numba's ``cache=True`` keys a function's cached machine code on its own file onl
 function that calls a compiled function of *another* file keeps running the old callee after
 that file is edited (measured here: stale results, no error).  This module therefore puts the
 whole cache in a directory named by a hash of every source file that defines compiled code
-(any module of the package that imports :data:`njit` from here), and of the versions of Python,
+(any module of the project's packages -- :data:`PACKAGES`, wherever compiled code calls compiled
+code across them -- that imports :data:`njit` from here), and of the versions of Python,
 numba, llvmlite and numpy.  Editing any compiled source, or upgrading, selects a fresh directory.
 
 Every compiled module imports ``from model_builder.jit import njit`` *before* it defines a
@@ -27,13 +28,17 @@ import numba
 import numpy as np
 
 PACKAGE_DIR = Path(__file__).resolve().parent
+ROOT_DIR = PACKAGE_DIR.parent
+PACKAGES = ("model_builder", "controller", "hil", "twin", "validation")
+"""The project's packages, searched for compiled sources (the compiled loop of ``twin`` calls
+the compiled laws of ``controller`` and the signal chain of ``hil``)."""
 _MARKER = "from model_builder.jit import njit"
 _KEEP = 6
 
 
 def compiled_sources() -> list[Path]:
-    """The package's source files that define compiled code (they import :data:`njit`)."""
-    return sorted(p for p in PACKAGE_DIR.rglob("*.py")
+    """The project's source files that define compiled code (they import :data:`njit`)."""
+    return sorted(p for package in PACKAGES for p in (ROOT_DIR / package).rglob("*.py")
                   if p.name != "jit.py" and _MARKER in p.read_text(encoding="utf-8"))
 
 
@@ -43,7 +48,7 @@ def source_hash() -> str:
     for part in (sys.version, numba.__version__, llvmlite.__version__, np.__version__):
         h.update(part.encode())
     for path in compiled_sources():
-        h.update(str(path.relative_to(PACKAGE_DIR)).encode())
+        h.update(str(path.relative_to(ROOT_DIR)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 

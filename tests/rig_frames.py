@@ -51,10 +51,15 @@ def record(duration_s: float, faults: tuple[str, ...] = (), seed: int = 2003
     return frames
 
 
-def watch(frames: list[RecordedFrame]) -> list[Event]:
-    """The lockstep twin and the monitor over recorded frames, as ``twin run`` runs them."""
+def watched(frames: list[RecordedFrame]) -> LockstepWatch:
+    """The lockstep twin and the monitor after recorded frames, as ``twin run`` runs them."""
     lockstep = LockstepWatch(CONFIG)
     lockstep.start(frames[0].sensed, frames[0].applied_torque_nm)
     for f in frames[1:]:
         lockstep.frame(f.sensed, f.applied_torque_nm, f.drive_enabled, f.t_s)
-    return lockstep.events
+    return lockstep
+
+
+def watch(frames: list[RecordedFrame]) -> list[Event]:
+    """The events of :func:`watched`."""
+    return watched(frames).events

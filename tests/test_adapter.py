@@ -15,6 +15,7 @@ import threading
 import time
 import zlib
 from collections import Counter, deque
+from dataclasses import replace
 
 import pytest
 
@@ -533,6 +534,8 @@ class ScriptedLink:
         newest = None
         while self._arrivals and self._arrivals[0][0] <= max(self.now_ns, deadline_ns):
             self.arrival_ns, newest = self._arrivals.popleft()
+            # the rig names the newest command it had as the one its code came from
+            newest = replace(newest, command_sequence=max(len(self.sent) - 1, 0))
             if self.arrival_ns > self.now_ns:
                 self.now_ns = self.arrival_ns
                 break
@@ -592,7 +595,7 @@ def test_watchdog_timing_on_a_virtual_clock(mode):
         by_frame.setdefault(sequence, []).append((t_ns, code, bits))
     zeros = by_frame[19][1:]
     assert [t - last_ns for t, _, _ in zeros] == [10_000_000 + i * T_NS for i in range(21)]
-    assert all(code == 0 and bits == C(0) for _, code, bits in zeros)
+    assert all(code == 0 and bits == C.STOP for _, code, bits in zeros)     # the safe state
     answer = {s: v[0] for s, v in by_frame.items()}
     assert answer[0][2] == C.ENABLE | C.CLEAR_TRIP and answer[1][2] == C(0)
     assert answer[45][2] == C.ENABLE | C.CLEAR_TRIP and answer[46][2] == C(0)
@@ -617,7 +620,7 @@ def test_watchdog_over_udp_zero_torque_then_resume():
     assert (False, 99) in seen                                   # advance came back while silent
     sent_ns = {f.sequence: t for t, f in rig.sent}
     down = [c for _, c, up in rig.commands if not up]
-    assert down and all(c.frame_sequence == 99 and c.dac_code == 0 and c.command_bits == C(0)
+    assert down and all(c.frame_sequence == 99 and c.dac_code == 0 and c.command_bits == C.STOP
                         for c in down)
     assert sent_ns[99] + 10_000_000 <= down[0].clock_ns < sent_ns[125]
     assert all(b.clock_ns - a.clock_ns >= 0.9 * T_NS for a, b in zip(down, down[1:]))

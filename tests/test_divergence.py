@@ -6,7 +6,9 @@ import math
 
 import pytest
 
-from tests.rig_frames import record, watch
+from hil.rig_profile import load_rig_profile
+from hil.signals import adc_to_curvature
+from tests.rig_frames import CONFIG, record, watch, watched
 
 FAULT_AT_S = 3.0          # at rest near alpha = 0, 0.9 s after the step back at 2.1 s
 DEADLINE_S = {"sensor": 0.2, "actuator": 0.5, "stiffness": 1.0, "load": 1.0}
@@ -45,3 +47,23 @@ def test_the_estimates_are_the_faults():
 def test_the_default_profile_raises_nothing():
     """10 s of the back-and-forth reference on the default profile: no event."""
     assert watch(record(10.0)) == []
+
+
+@pytest.mark.parametrize("fault, channel, size", [
+    ("gauge-bias=C3:+0.02", "c3_per_m", 0.02), ("encoder-glitch=100", "alpha", 100.0)])
+def test_a_sensor_offset_is_confirmed_and_nothing_more_is_raised(fault, channel, size):
+    """The spike's one-frame offset is corrected by the median over the next classify_s: the
+    twin then takes out the fault's size, to the gauge's noise on that median (1.25 sigma /
+    sqrt(n) for a median of n, four of them) and half an ADC step, or exactly a miscount; the
+    2.5 s after raise nothing more."""
+    lockstep = watched(record(FAULT_AT_S + 2.5, (f"{fault}@{FAULT_AT_S}",)))
+    assert [e.cause for e in lockstep.events] == ["sensor"]
+    total = lockstep.twin.sensor_offsets[channel]
+    if channel == "alpha":
+        assert total == size
+        return
+    n = round(CONFIG.monitor.classify_s / CONFIG.sampling_time_s)
+    sigma = load_rig_profile().gauge_noise_per_m[1]
+    lsb = adc_to_curvature(1, 3, CONFIG.signals) - adc_to_curvature(0, 3, CONFIG.signals)
+    assert total == pytest.approx(size, abs=4 * 1.25 * sigma / math.sqrt(n) + abs(lsb) / 2)
+    assert any("corrected" in note for note in lockstep.accommodations)

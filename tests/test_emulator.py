@@ -27,7 +27,7 @@ from hil.adapter import RigAdapter
 from hil.emulated_rig import EmulatedRig
 from controller.references import BackAndForth
 from hil.emulator import RigEmulator
-from hil.emulator_intake import (PEER_TIMEOUT_S, CommandIntake, acts_on_arrival,
+from hil.emulator_intake import (PEER_TIMEOUT_S, CommandIntake,
                                  drive_requests, opens_session)
 from hil.emulator_outbox import FrameOutbox
 from hil.endpoints import AuthKey
@@ -156,7 +156,7 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
         summary, _ = finish(proc)
     # 500 Hz on the wall clock; the rig's clock exactly T per sequence number
     assert len(frames) / wall_s == pytest.approx(500.0, rel=0.1), (
-        len(frames), wall_s, adapter.events[:4], summary["missed_ticks"])
+        len(frames), wall_s, adapter.events[:4], summary["slips"])
     assert all(b.clock_ns - a.clock_ns == (b.sequence - a.sequence) * T_NS
                for a, b in zip(frames, frames[1:]))
     assert all(S.EMULATOR in f.status and S.FAULT_INJECTED not in f.status for f in frames)
@@ -178,7 +178,7 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
     assert summary["commands"]["accepted"] == len(link.commands) + link.counters.hellos
     assert [s["peer"] for s in summary["sessions"]] == [host_url]
     assert summary["status"] == "completed" and summary["stopped_by"] == "duration"
-    assert summary["ticks"] + summary["missed_ticks"] == 1000
+    assert summary["ticks"] == 1000 and summary["rig_time_s"] == pytest.approx(2.0)
     assert summary["compute_ms"]["n"] == summary["ticks"]
 
 
@@ -224,28 +224,30 @@ def test_packet_loss_and_delay_as_the_host_sees_them():
         summary, _ = finish(proc)
     n = counters.received + counters.missing
     lost = counters.missing / n
-    # binomial: 10 % of ~700 frames has a standard deviation of 1.1 %; 4 of them, plus any
-    # ticks the emulator missed after an overrun (also gaps to the host)
-    assert lost == pytest.approx(0.10, abs=4 * math.sqrt(0.1 * 0.9 / n)
-                                 + summary["missed_ticks"] / n)
+    # binomial: 10 % of ~700 frames has a standard deviation of 1.1 %; 4 of them (the
+    # emulator's clock slips after an overrun instead of skipping frames: no other gaps)
+    assert lost == pytest.approx(0.10, abs=4 * math.sqrt(0.1 * 0.9 / n))
     frames = summary["frames"]
     assert frames["lost"] / (frames["lost"] + frames["sent"]) == pytest.approx(
         0.10, abs=4 * math.sqrt(0.1 * 0.9 / frames["sent"]))
     before = sorted(v for t, v in offsets.items() if t < onset_s - 0.05)
     after = sorted(v for t, v in offsets.items() if t >= onset_s + 0.05)
     delay_ms = (after[len(after) // 2] - before[len(before) // 2]) * 1e-6
-    assert delay_ms == pytest.approx(3.0, abs=0.5)   # medians: scheduling jitter ~0.1-0.3 ms
+    # medians: scheduling jitter ~0.1-0.3 ms; a slip of the rig's clock moves the epoch
+    assert delay_ms == pytest.approx(3.0, abs=0.5 + summary["slipped_s"] * 1e3)
     acted = {f["fault"]: f["acted_s"] for f in summary["faults"]}
     assert onset_s <= acted[f"delay=3ms@{onset_s}"] < onset_s + 10 * T
 
 
-def test_silence_the_host_commands_zero_and_the_rig_resumes():
+def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
+    frames = {}
     with emulator("--fault", "silence@0.5", "--duration", "30") as (proc, url), \
             RecordingLink(url) as link:
         adapter = RigAdapter(link, SIGNALS)
         adapter.reset(0.0)
         while adapter.frame.sequence * T < 1.2:
             adapter.advance(HOLD_NM, T)
+            frames[adapter.frame.sequence] = adapter.frame
         t0 = time.monotonic()
         summary, err = finish(proc, signum=signal.SIGINT, timeout_s=STOP_BOUND_S)
         stop_s = time.monotonic() - t0
@@ -257,20 +259,22 @@ def test_silence_the_host_commands_zero_and_the_rig_resumes():
     resumed = next(e for e in adapter.events if e.kind == "rig-resumed"
                    and first <= e.frame_sequence <= first + 3)
     assert resumed.silence_s == pytest.approx(0.5, abs=0.05)
-    # the host commanded zero torque, answering its last frame, until the rig resumed
-    zeros = [c for c in link.commands if c.frame_sequence == silent.frame_sequence][1:]
-    assert len(zeros) >= 0.4 / T and all(c.dac_code == 0 and c.command_bits == C(0)
-                                         for c in zeros)
-    # those are late (they answer an old frame): the drive tripped, the host enabled it again
-    assert ("drive-tripped", resumed.frame_sequence) in [(e.kind, e.frame_sequence)
-                                                         for e in adapter.events]
+    # the safe state within the drive's 20 ms: zero torque and STOP, answering the last frame,
+    # every tick until the rig resumed
+    assert silent.silence_s <= 0.020
+    stops = [c for c in link.commands if c.frame_sequence == silent.frame_sequence][1:]
+    assert len(stops) >= 0.4 / T and all(c.dac_code == 0 and c.command_bits == C.STOP
+                                         for c in stops)
+    # the rig still heard them (late, acting a tick later): its drive, enabled before, was
+    # disabled by them, braked, its watchdog fed, so not tripped; the host then enabled it again
+    back = frames[resumed.frame_sequence]
+    assert S.DRIVE_ENABLED not in back.status and S.WATCHDOG_TRIPPED not in back.status
+    assert not {"drive-tripped", "drive-disabled"} & {e.kind for e in adapter.events}
     after = [c for c in link.commands if c.frame_sequence >= resumed.frame_sequence]
     assert after[0].command_bits == C.ENABLE | C.CLEAR_TRIP
     assert S.DRIVE_ENABLED in adapter.frame.status
-    # the rig withheld 250 frames and still received the zero commands (late: not applied)
-    assert summary["frames"]["silenced"] <= 250 <= (summary["frames"]["silenced"]
-                                                   + summary["missed_ticks"])
-    assert summary["commands"]["late"] >= len(zeros) - 5
+    assert summary["frames"]["silenced"] == 250
+    assert summary["commands"]["late"] >= len(stops) - 5
     assert summary["stopped_by"] == "SIGINT" and stop_s < STOP_BOUND_S
     [silence] = summary["faults"]
     assert (silence["at_s"], silence["until_s"]) == (0.5, 1.0)
@@ -292,21 +296,21 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
         t0 = time.monotonic()
         summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=STOP_BOUND_S)
         stop_s = time.monotonic() - t0
-    missed = summary["missed_ticks"]
     assert counters.sent == 0 and counters.hellos >= 1            # the host only listened
+    # the rig enables its drive itself at tick 0: frame 0 is read before, every later one after
+    assert S.DRIVE_ENABLED not in frames[0].status
     for f in frames:
-        assert S.OBSERVE_MODE in f.status and S.DRIVE_ENABLED in f.status
+        assert S.OBSERVE_MODE in f.status and (S.DRIVE_ENABLED in f.status or f.sequence == 0)
         assert S.COMMAND_APPLIED not in f.status and f.command_sequence == 0
-        # the reference at the frame's time (either side of a switch within the ticks the
-        # emulator may have missed: its plant time then lags the clock)
+        # the reference at the frame's time; a physical fault from the tick starting at 0.3 s,
+        # so from frame 151 (the rig's clock is its plant's time)
         t_s = f.sequence * T
-        assert f.reference_sectors in {round(rad_to_sectors(REFERENCE(t), SIGNALS))
-                                       for t in (t_s - missed * T, t_s)}
-        # a physical fault acts in the plant's time: the tick starting at 0.3 s, frame 151 on
-        if t_s < fault_s + T or t_s > fault_s + (missed + 1) * T:
-            assert (S.FAULT_INJECTED in f.status) == (t_s > fault_s + T / 2)
+        assert f.reference_sectors == round(rad_to_sectors(REFERENCE(t_s), SIGNALS))
+        assert (S.FAULT_INJECTED in f.status) == (t_s > fault_s + T / 2)
     # the rig's own controller: before the step, the gravity holding torque, then the step's
-    before = [f for f in frames if f.sequence * T < REFERENCE.first_step_s]
+    # (from frame 2: frame 1 reports tick 0, when the drive was enabled and had no code yet)
+    before = [f for f in frames if 2 <= f.sequence and f.sequence * T < REFERENCE.first_step_s]
+    assert [f.dac_code for f in frames[:2]] == [0, 0]
     assert before and all(abs(dac_to_torque(f.dac_code, SIGNALS) - HOLD_NM)
                           <= rest_torque_tolerance_nm() for f in before)
     assert len({f.dac_code for f in frames}) > 10
@@ -385,17 +389,25 @@ def test_the_emulator_exits_when_its_parent_dies(stdout, tmp_path):
         parent.communicate()
 
 
-def test_an_emulator_in_process_runs_once_and_stops_when_asked():
+def test_an_emulator_in_process_starts_its_clock_with_its_host_runs_once_and_stops():
     rig = EmulatedRig(CONFIGURATION.linkage, load_rig_profile(), SIGNALS)
     with RigEmulator(rig) as emu:
         assert emu.local.is_loopback and emu.local.port != 0
+        # no host: it waits, its clock not started, until asked to stop
+        asked = iter([None] * 3 + ["asked"])
+        waited = emu.run(duration_s=0.05, stop=lambda: next(asked))
+        assert (waited.stopped_by, waited.ticks, waited.rig_time_s) == ("asked", 0, 0.0)
+        assert waited.sessions == []
+    with RigEmulator(rig) as emu, RigLink(emu.local.url) as link:
+        link.send_hello()            # queued on the emulator's socket: the session opens
+        t0 = time.monotonic()
         summary = emu.run(duration_s=0.05)
-        assert summary.ticks + summary.missed_ticks == 25 == round(summary.rig_time_s / T)
-        assert summary.frames["no_peer"] == summary.ticks and summary.sessions == []
+        assert time.monotonic() - t0 < 1.0
+        assert summary.ticks == 25 == round(summary.rig_time_s / T)
+        assert summary.frames["sent"] == summary.ticks and len(summary.sessions) == 1
+        assert summary.sessions[0]["t_s"] <= 0.0
         with pytest.raises(PlantStateError, match="has run already"):
             emu.run()
-    with RigEmulator(rig) as emu:
-        assert emu.run(stop=lambda: "asked").stopped_by == "asked"
     closed = RigEmulator(rig)
     closed.close()
     with pytest.raises(PlantStateError, match="is closed"):
@@ -460,15 +472,10 @@ def _cmd(sequence, code=0, bits=C(0)):
     return Command(sequence, sequence, 0, code, bits)
 
 
-def test_what_acts_on_arrival_and_how_one_ticks_commands_merge():
+def test_which_commands_open_a_session_and_how_one_ticks_commands_merge():
     assert opens_session(_cmd(0)) and opens_session(_cmd(4, 100, C.ENABLE | C.CLEAR_TRIP))
     assert not opens_session(Command(1, 1, 3, 0, C(0)))
     stop, clear = _cmd(1, 0, C.STOP), _cmd(2, 0, C.CLEAR_TRIP)
-    assert acts_on_arrival(stop, drive_enabled=True, tripped=False)
-    assert acts_on_arrival(clear, drive_enabled=False, tripped=True)
-    assert not acts_on_arrival(_cmd(3), drive_enabled=True, tripped=False)      # plain zero
-    assert not acts_on_arrival(_cmd(3, 5, C.STOP), drive_enabled=True, tripped=False)
-    assert not acts_on_arrival(_cmd(3, 0, C.ENABLE), drive_enabled=False, tripped=False)
     assert drive_requests([]) is None
     merged = drive_requests([stop, clear, _cmd(3, 700, C.ENABLE)])
     assert (merged.dac_code, merged.command_seq, merged.enable, merged.stop,
@@ -498,8 +505,7 @@ def test_silence_withholds_its_window_and_delay_holds_frames_back():
     outbox.flush(19 * T_NS + 3 * MS)
     assert [d[0] for d in sent][-2:] == [18, 19] and outbox.next_due_ns is None
     assert not outbox.fault_started(0.0) and outbox.fault_started(0.004)
-    outbox.submit(b"x", None, 0.1, 0)
-    assert outbox.counters.no_peer == 1 and outbox.first_acted_s("silence") == 0.004
+    assert outbox.first_acted_s("silence") == 0.004
 
 
 def test_packet_loss_is_seeded():

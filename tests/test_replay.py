@@ -23,6 +23,7 @@ import pytest
 from PIL import Image
 
 from chromium import WINDOW_PX, screenshot
+from cli_process import REPO, twin_command
 from model_builder.kinematics import pose
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from rig_frames import CONFIG, record, watch
@@ -31,26 +32,11 @@ from twin.log_reader import read_log
 from twin.replay import LoggedFrame, match_events, rerun
 from twin.viz_scene import BACKGROUND_RGB, layout_for
 
-REPO = Path(__file__).resolve().parents[1]
 T_S = CONFIG.sampling_time_s
 PER_TICK_STEP_TOPICS = ("/rig/measurement", "/plant/measurement", "/controller/command")
 SPEC = load_spec()
 LAYOUT = layout_for(SPEC.geometry, SPEC.alpha_range_rad)
 BACKGROUND = np.round(255 * np.array(BACKGROUND_RGB))
-
-
-def twin_command(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """``python -m twin.cli ARGV`` in its own process group, killed whole on a timeout."""
-    proc = subprocess.Popen([sys.executable, "-m", "twin.cli", *argv], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-    except BaseException:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        raise
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def replay(capsys, *argv: str, expect: int = 0) -> tuple[dict, str]:

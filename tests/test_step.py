@@ -17,7 +17,7 @@ from twin.cli import main
 from twin.loop import ControlLoop, ticks_for
 from twin.configuration import load_configuration
 from twin.experiments import PAPER_STEP, record_columns, run_step
-from validation.metrics import (curvature_decay_s, detrended_rms, first_crossing_s,
+from twin.metrics import (curvature_decay_s, detrended_rms, first_crossing_s,
                                 settling_instant_s, step_features, step_run_features)
 from validation.paper import MOTOR_TORQUE_LIMIT_NM, SAMPLING_TIME_S, TABLE4_NUMERICAL
 

@@ -27,6 +27,10 @@ and on a log of frames.
   the link's stiffness.  A torque disturbance with the other channels consistent: the actuator.
   A torque disturbance together with a crank-angle or C1 shift: a load (mass) change.  A
   frequency shift: the stiffness of that link.
+* **Confirmation** of a sensor spike: its offset is the one frame's residual, taken into the twin
+  at once; over the ``classify_s`` after it, the median of that channel's residual (what the
+  one-frame estimate missed: the gauge's noise on that frame, or all of it for a glitch that
+  went away) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
 
 An event is ``{"t", "channel", "kind", "magnitude", "cause", ...}``; ``t`` is when the monitor
 knew (s from the run's start).
@@ -55,6 +59,19 @@ LEARN_EXCITATIONS = 3
 # stiffness change (-5 % in frequency) from; the crank's stiffness shows in C1's static shift.
 TRACKED_GAUGES = ("C3",)
 LINK_OF_GAUGE = {"C1": "crank", "C3": "follower"}
+
+
+@dataclass(frozen=True)
+class OffsetCorrection:
+    """A change to a sensor offset already taken into the twin, after its confirmation window.
+
+    ``delta`` is in the channel's unit (whole sectors for alpha, 1/m for the gauges); ``t`` is
+    when the monitor knew (s from the run's start).
+    """
+
+    t: float
+    channel: str
+    delta: float
 
 
 @dataclass(frozen=True)
@@ -166,6 +183,8 @@ class DivergenceMonitor:
         self._torque_since: float | None = None
         self._alarm: dict | None = None
         self._held_until = dict.fromkeys(RESIDUALS, -math.inf)
+        self._confirming: dict[str, tuple[float, list[float]]] = {}
+        self.corrections: list[OffsetCorrection] = []
         self._off_nominal: set[tuple[str, float]] = set()
         self._ratios: dict[tuple[str, float], list[float]] = {}
         self._recent_ratios: dict[tuple[str, float], deque[float]] = {}
@@ -188,6 +207,7 @@ class DivergenceMonitor:
         if np.isnan(self.learned.sigma).all():
             self._finish_learning()
         r = raw - self.learned.baseline
+        self._confirm(t, r)
         sigma = self._sigma()
         events: list[Event] = []
         events += self._spikes(t, r, r[:3] / sigma[:3])
@@ -262,9 +282,25 @@ class DivergenceMonitor:
                               {"offset": float(r[j])},
                               f"{name} jumped by {r[j]:+.4g} ({z[j]:+.0f} sigma) in one frame")
                 self._held_until[name] = t + self.settings.classify_s
+                self._confirming[name] = (t + self.settings.classify_s, [])
                 self._alarm = None
                 return [event]
         return []
+
+    def _confirm(self, t: float, r: np.ndarray) -> None:
+        """Gather each spiked channel's residual after its spike; at the window's end, the
+        median is the correction of the offset taken in (whole sectors for the encoder)."""
+        for name in list(self._confirming):
+            until, values = self._confirming[name]
+            values.append(float(r[CHANNELS.index(name)]))
+            if t < until:
+                continue
+            del self._confirming[name]
+            delta = float(np.median(values))
+            if name == "alpha":
+                delta = float(round(delta))
+            if delta:
+                self.corrections.append(OffsetCorrection(t, name, delta))
 
     def _shifts(self, t: float, z: np.ndarray) -> None:
         for j, name in enumerate(CHANNELS):

@@ -28,6 +28,7 @@ from hil.sensors import Sensors
 from model_builder.engines import make_plant
 from model_builder.errors import TwinError
 from model_builder.plant import Plant
+from twin import fast_loop
 from twin.configuration import Configuration
 from twin.loop import ControlLoop, TickRecord, ticks_for
 
@@ -253,11 +254,13 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
              mesh: tuple[int, int, int] | None = None, vibration_control: bool = True,
              experiment: StepExperiment = PAPER_STEP, plant: Plant | None = None,
              sensors: Sensors | None = None, sink: Callable[[TickRecord], None] | None = None,
-             stop: Stop = never) -> StepRun:
+             stop: Stop = never, compiled: bool = True) -> StepRun:
     """Run the step experiment on a fresh plant of ``engine`` (or on ``plant``).
 
     ``vibration_control=False`` zeroes Kc1 and Kc3 (the paper's comparison case); ``sensors``
-    replaces the simulated signal chain on the plant.
+    replaces the simulated signal chain on the plant.  An ERLS plant on the simulated chain
+    without a ``sink`` runs in the compiled loop (:mod:`twin.fast_loop`, the same ticks) unless
+    ``compiled`` is false; ``wall_time_s`` is then the compiled loop's.
     """
     warm_up(configuration)
     gains = configuration.controller
@@ -268,10 +271,17 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
     loop = ControlLoop(plant, PaperController(gains, configuration.linkage),
                        configuration.signals, reference, sensors=sensors, sink=sink)
     loop.reset(reference.initial_rad)
+    n_ticks = ticks_for(experiment.duration_s, gains.sampling_time_s)
+    if compiled and sink is None and fast_loop.compilable(loop):
+        t0 = time.perf_counter()
+        rows, status, message = fast_loop.run(loop, n_ticks, stop)
+        wall = time.perf_counter() - t0
+        return StepRun(plant.name, vibration_control, experiment, fast_loop.records(rows),
+                       gains.n_detrend_samples, wall, status, message)
     records: list[TickRecord] = []
     status, message = "completed", ""
     t0 = time.perf_counter()
-    for _ in range(ticks_for(experiment.duration_s, gains.sampling_time_s)):
+    for _ in range(n_ticks):
         if stop():
             status = "interrupted"
             break
@@ -306,5 +316,7 @@ def warm_up(configuration: Configuration) -> float:
                        configuration.signals, PAPER_STEP.reference())
     loop.reset(0.0)
     loop.tick()
+    loop.reset(0.0)
+    fast_loop.run(loop, 2)
     _WARM.add("erls")
     return time.perf_counter() - t0

@@ -116,7 +116,8 @@ class LockstepTwin:
         self.settings = settings
         self.schedule = schedule if schedule is not None else gain_schedule(
             spec, signals, sampling_time_s, settings)
-        self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s)
+        self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
+                               link_points=False)
         self.lowpass = lowpass_coefficients(signals.lowpass_rad_per_s, sampling_time_s,
                                             signals.lowpass_discretisation)
         self.n = self.plant.model.n_dof
@@ -150,9 +151,7 @@ class LockstepTwin:
         causes change nothing here (the monitor re-arms at the new level instead).
         """
         if event.cause == "sensor" and "offset" in event.estimate:
-            j = CHANNELS.index(event.channel)
-            scale = 1.0 / rad_to_sectors(1.0, self.signals) if j == 0 else 1.0
-            self._offset[j] += event.estimate["offset"] * scale
+            self._add_offset(event.channel, event.estimate["offset"])
             return f"{event.channel} offset {event.estimate['offset']:+.4g} taken out"
         if event.cause == "actuator" and "torque_gain" in event.estimate:
             gain = event.estimate["torque_gain"]
@@ -160,6 +159,26 @@ class LockstepTwin:
             self._d -= event.magnitude
             return f"drive gain x{gain:.3f} taken in"
         return ""
+
+    @property
+    def sensor_offsets(self) -> dict[str, float]:
+        """The sensor offsets taken out so far: alpha in encoder sectors, C1 and C3 in 1/m."""
+        to_sectors = rad_to_sectors(1.0, self.signals)
+        return {"alpha": float(self._offset[0] * to_sectors), "c1_per_m": float(self._offset[1]),
+                "c3_per_m": float(self._offset[2])}
+
+    def correct_offset(self, correction) -> str:
+        """Add a monitor's :class:`~twin.divergence.OffsetCorrection` to the offset of its
+        channel taken out so far; returns what changed."""
+        total = self._add_offset(correction.channel, correction.delta)
+        return f"{correction.channel} offset corrected by {correction.delta:+.4g} to {total:+.4g}"
+
+    def _add_offset(self, channel: str, offset: float) -> float:
+        """Subtract ``offset`` (sectors for alpha, 1/m) more from ``channel``; the total."""
+        j = CHANNELS.index(channel)
+        scale = 1.0 / rad_to_sectors(1.0, self.signals) if j == 0 else 1.0
+        self._offset[j] += offset * scale
+        return self._offset[j] / scale
 
     def reset(self, measured: DecodedSensors, applied_torque_nm: float, t_s: float = 0.0
               ) -> TwinTick:
@@ -172,7 +191,8 @@ class LockstepTwin:
         self._d = applied_torque_nm - self.plant.holding_torque_nm if applied_torque_nm else 0.0
         self._alpha_f = self._alpha_prev = m.alpha_rad
         self._t = t_s
-        return self._tick(measured, (m.alpha_rad, m.c1_per_m, m.c3_per_m), m, applied_torque_nm,
+        return self._tick(measured, (m.alpha_rad, m.c1_per_m, m.c3_per_m),
+                          (m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m), applied_torque_nm,
                           np.zeros(3), self.schedule.at(measured.alpha_rad), tracking=False)
 
     def step(self, measured: DecodedSensors, applied_torque_nm: float, drive_enabled: bool,
@@ -193,31 +213,28 @@ class LockstepTwin:
         torque = applied_torque_nm * self._torque_gain + self._d
         try:
             for _ in range(n_ticks - 1):
-                self._alpha_prev, self._alpha_f = self._filtered(self.plant.advance(torque,
-                                                                                     self.T))
-            m = self.plant.advance(torque, self.T)
+                alpha = float(self.plant.advance_signals(torque, self.T)[0])
+                self._alpha_f = lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev, alpha)
+                self._alpha_prev = alpha
+            signals = self.plant.advance_signals(torque, self.T)   # alpha, C1, C2, C3
         except TwinError as exc:
             self.n_reinit += 1
             self.messages.append(f"t = {self._t:.3f} s: {exc}")
             tick = self.reset(measured, applied_torque_nm, self._t)
             return tick
-        alpha_f = lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev, m.alpha_rad)
-        predicted = (alpha_f, m.c1_per_m, m.c3_per_m)
+        alpha, c1, c2, c3 = (float(v) for v in signals)
+        alpha_f = lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev, alpha)
+        predicted = (alpha_f, c1, c3)
         nu = np.array([measured.alpha_rad, measured.c1_per_m, measured.c3_per_m]) - predicted
         scheduled = self.schedule.at(measured.alpha_rad)
         dz = scheduled[0] @ nu
         n = self.n
-        x, v = self.plant.state
-        self.plant.set_state(x + dz[:n], v + dz[n:2 * n])
+        self.plant.add_to_state(dz[:n], dz[n:2 * n])
         self._d += dz[2 * n]
         self._alpha_f = alpha_f + dz[2 * n + 1]
         self._alpha_prev = self.plant.alpha_rad
-        return self._tick(measured, predicted, m, applied_torque_nm, nu, scheduled, tracking=True)
-
-    def _filtered(self, m) -> tuple[float, float]:
-        """(alpha, drive-filtered alpha) after an uncorrected tick ending at measurement ``m``."""
-        return m.alpha_rad, lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev,
-                                         m.alpha_rad)
+        return self._tick(measured, predicted, (alpha, c1, c2, c3), applied_torque_nm, nu,
+                          scheduled, tracking=True)
 
     def _compensated(self, measured: DecodedSensors) -> DecodedSensors:
         """The frame with the known sensor offsets taken out."""
@@ -229,8 +246,10 @@ class LockstepTwin:
                               measured.c1_per_m - self._offset[1],
                               measured.c3_per_m - self._offset[2])
 
-    def _tick(self, measured: DecodedSensors, predicted, m, applied: float, nu: np.ndarray,
-              scheduled, tracking: bool) -> TwinTick:
+    def _tick(self, measured: DecodedSensors, predicted, twin_signals, applied: float,
+              nu: np.ndarray, scheduled, tracking: bool) -> TwinTick:
+        """The frame's :class:`TwinTick`; ``twin_signals`` are the twin's alpha (rad), C1, C2,
+        C3 (1/m) before the correction."""
         _, cov, freqs = scheduled
         cfg = self.signals
         to_sectors = rad_to_sectors(1.0, cfg)
@@ -242,6 +261,6 @@ class LockstepTwin:
         return TwinTick(self._t, tuple(float(p) for p in predicted), float(predicted_sectors),
                         (float(nu[0] * to_sectors), float(nu[1]), float(nu[2])), residual,
                         (float(std[0] * to_sectors), float(std[1]), float(std[2])),
-                        float(self._d), float(applied), float(m.alpha_rad), float(m.c1_per_m),
-                        float(m.c2_per_m), float(m.c3_per_m), tuple(float(f) for f in freqs),
+                        float(self._d), float(applied), *(float(v) for v in twin_signals),
+                        tuple(float(f) for f in freqs),
                         tracking)

@@ -30,6 +30,7 @@ from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torqu
 from model_builder.errors import PlantStateError, TwinError
 from model_builder.plant import Measurement, Plant
 
+
 @dataclass(frozen=True, eq=False)
 class TickRecord:
     """Everything one tick saw and did.
@@ -155,6 +156,21 @@ class ControlLoop:
         self._measurement = m
         self.k = 0
         self.status, self.message = "running", ""
+
+    @property
+    def sectors(self) -> int:
+        """The unwrapped encoder sectors of the last decoded frame."""
+        return self._sectors
+
+    @property
+    def measurement(self) -> Measurement | None:
+        """The plant's signals at the current tick (before the sensor chain)."""
+        return self._measurement
+
+    def adopt(self, k: int, sectors: int, measurement: Measurement) -> None:
+        """Continue from tick ``k`` after a compiled run of the same loop
+        (:mod:`twin.fast_loop`) advanced its plant, sensors and controller in place."""
+        self.k, self._sectors, self._measurement = k, sectors, measurement
 
     def tick(self) -> TickRecord:
         """One sample: sense, decode, control, actuate, hold for T.

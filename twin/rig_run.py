@@ -95,7 +95,8 @@ class LockstepWatch:
     What the live run (:func:`run_lockstep`) and its offline rerun (:mod:`twin.replay`) both do
     per frame, so that the two raise the same events on the same frames: the twin predicts the
     frame and is corrected by it, the monitor reads the twin's residuals, and the twin takes in
-    every sensor offset or drive gain the monitor diagnoses before the next frame.
+    every sensor offset or drive gain the monitor diagnoses, and every correction of an offset
+    it confirms, before the next frame.
 
     Parameters
     ----------
@@ -120,6 +121,7 @@ class LockstepWatch:
         self.monitor = DivergenceMonitor(configuration.monitor, T)
         self.events: list[Event] = []
         self.accommodations: list[str] = []
+        self._n_corrections = 0
 
     def start(self, first: DecodedSensors, applied_torque_nm: float) -> TwinTick:
         """Put the twin at rest at the first frame's crank angle (the frame of the reset)."""
@@ -138,6 +140,11 @@ class LockstepWatch:
             note = self.twin.accommodate(event)
             if note:
                 self.accommodations.append(f"t = {event.t:.3f} s: {note}")
+        while len(self.monitor.corrections) > self._n_corrections:
+            correction = self.monitor.corrections[self._n_corrections]
+            self._n_corrections += 1
+            self.accommodations.append(f"t = {correction.t:.3f} s: "
+                                       + self.twin.correct_offset(correction))
         self.events += events
         return tick, events
 
@@ -176,17 +183,17 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
         tick, events = watch.frame(sensed, adapter.applied_torque_nm, enabled, t)
         for event in events if on_event is not None else ():
             on_event(event)
-        compute_us = (time.perf_counter() - start) * 1e6
         record = state["record"]
         ref = (reference(t) if control else sectors_to_rad(frame.reference_sectors, signals))
+        if sink is not None:
+            sink(FrameRecord(t, ref, frame, sensed, adapter.applied_torque_nm, tick, record,
+                             watch.twin))
+        compute_us = (time.perf_counter() - start) * 1e6      # twin, monitor, log and view
         rows.append((t, ref, sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m,
                      adapter.applied_torque_nm, record.torque_nm if record else math.nan,
                      tick.twin_alpha_rad, tick.twin_c1_per_m, tick.twin_c3_per_m,
                      *tick.residual, tick.torque_disturbance_nm, float(tick.tracking),
                      compute_us))
-        if sink is not None:
-            sink(FrameRecord(t, ref, frame, sensed, adapter.applied_torque_nm, tick, record,
-                             watch.twin))
         if progress is not None and t >= state["next_note"]:
             progress(t)
             state["next_note"] = t + 1.0

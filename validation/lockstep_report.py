@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from twin.rig_run import RigRun
-from validation.metrics import response_features
+from twin.metrics import response_features
 from validation.paper import table4_rows
 
 STEP_WINDOW_S = (0.0, 2.1)       # the first +45 deg step, until the reference goes back
@@ -50,7 +50,7 @@ def residual_rms(run: RigRun, learn_s: float) -> dict[str, float]:
 
 
 def compute_ms(run: RigRun, host_compute_us: tuple[float, float]) -> dict[str, float]:
-    """Per-frame compute (ms): controller + twin + monitor, p50 and p99.
+    """Per-frame compute (ms): twin + monitor + the log and view feeds, p50 and p99.
 
     ``host_compute_us`` is the adapter's frame-arrival-to-command time (p50, p99) in control
     mode (it holds the controller and the twin of the previous frame's tail), NaN in observe mode.

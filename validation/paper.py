@@ -51,7 +51,7 @@ def table4_verdict(features) -> dict[str, dict]:
 def table4_rows(features: dict) -> list[tuple[str, float, float | None, float | None]]:
     """(feature name with unit, this run, Table 4 numerical, Table 4 experimental).
 
-    ``features`` maps the names of :class:`~validation.metrics.StepResponseFeatures` to values.
+    ``features`` maps the names of :class:`~twin.metrics.StepResponseFeatures` to values.
     """
     num, exp = TABLE4_NUMERICAL, TABLE4_EXPERIMENTAL
     f = features

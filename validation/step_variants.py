@@ -20,7 +20,7 @@ from model_builder.plant import Measurement, Plant
 from model_builder.spec import LinkageSpec
 from twin.configuration import Configuration
 from twin.experiments import StepRun, run_step
-from validation.metrics import StepResponseFeatures, step_run_features
+from twin.metrics import StepResponseFeatures, step_run_features
 
 Setup = tuple[LinkageSpec, ControllerConfig, SignalConfig]
 

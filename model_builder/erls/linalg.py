@@ -34,10 +34,9 @@ def lu_factor(A):
 
 
 @njit
-def lu_solve(LU, piv, b):
-    """Solve A x = b from :func:`lu_factor`'s output."""
-    n = b.size
-    x = b.copy()
+def lu_solve_into(LU, piv, x):
+    """Solve A x = b in place (``x`` holds b on entry) from :func:`lu_factor`'s output."""
+    n = x.size
     for k in range(n):
         p = piv[k]
         if p != k:
@@ -49,7 +48,6 @@ def lu_solve(LU, piv, b):
         for j in range(i + 1, n):
             x[i] -= LU[i, j] * x[j]
         x[i] /= LU[i, i]
-    return x
 
 
 @njit
@@ -77,9 +75,8 @@ def band_factor(A, m, bw):
 
 
 @njit
-def band_solve(LU, m, bw, b):
-    """Solve with the leading block factorised by :func:`band_factor`."""
-    x = b.copy()
+def band_solve_into(LU, m, bw, x):
+    """Solve in place (``x[:m]`` holds b on entry) with the block of :func:`band_factor`."""
     for i in range(m):
         for j in range(max(0, i - bw), i):
             x[i] -= LU[i, j] * x[j]
@@ -87,37 +84,46 @@ def band_solve(LU, m, bw, b):
         for j in range(i + 1, min(i + bw + 1, m)):
             x[i] -= LU[i, j] * x[j]
         x[i] /= LU[i, i]
-    return x
 
 
 @njit
-def factor_bordered(J, bw):
+def factor_bordered(J, LU, z, bw):
     """Factorise the iteration matrix J = [[A, b], [c^T, d]] (A banded, the q border dense).
 
-    Returns ``(LU, piv, z, schur, banded)``: with ``banded``, LU holds the band factors of A,
-    z = A^-1 b and schur = d - c.z; otherwise LU, piv are a dense pivoted factorisation of J.
+    ``LU`` and ``z`` are preallocated (n, n) and (n,).  Returns ``(schur, piv)``: when ``piv``
+    is empty, LU holds the band factors of A, z[:m] = A^-1 b and schur = d - c.z; otherwise
+    LU, piv are a dense pivoted factorisation of J (J is zero outside its band and border).
     """
     n = J.shape[0]
     m = n - 1
-    LU = J.copy()
+    for i in range(m):
+        for j in range(max(0, i - bw), min(m, i + bw + 1)):
+            LU[i, j] = J[i, j]
     if band_factor(LU, m, bw):
-        z = band_solve(LU, m, bw, J[:m, m].copy())
-        schur = J[m, m] - J[m, :m] @ z
+        for i in range(m):
+            z[i] = J[i, m]
+        band_solve_into(LU, m, bw, z)
+        schur = J[m, m]
+        for i in range(m):
+            schur -= J[m, i] * z[i]
         if abs(schur) > 1e-12 * abs(J[m, m]):
-            return LU, np.empty(0, dtype=np.int64), z, schur, True
-    LU = J.copy()
-    return LU, lu_factor(LU), np.empty(0), 0.0, False
+            return schur, np.empty(0, dtype=np.int64)
+    LU[:, :] = J
+    return 0.0, lu_factor(LU)
 
 
 @njit
-def solve_bordered(J, LU, piv, z, schur, banded, bw, r):
-    """Solve J x = r with the output of :func:`factor_bordered` (J is the unfactorised matrix)."""
-    if not banded:
-        return lu_solve(LU, piv, r)
+def solve_bordered(J, LU, z, schur, piv, bw, r):
+    """Solve J x = r in place (``r`` becomes x) with the output of :func:`factor_bordered`."""
+    if piv.size > 0:
+        lu_solve_into(LU, piv, r)
+        return
     m = r.size - 1
-    y = band_solve(LU, m, bw, r[:m].copy())
-    xq = (r[m] - J[m, :m] @ y) / schur
-    x = np.empty(m + 1)
-    x[:m] = y - z * xq
-    x[m] = xq
-    return x
+    band_solve_into(LU, m, bw, r)
+    xq = r[m]
+    for i in range(m):
+        xq -= J[m, i] * r[i]
+    xq /= schur
+    for i in range(m):
+        r[i] -= z[i] * xq
+    r[m] = xq

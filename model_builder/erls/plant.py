@@ -6,11 +6,13 @@ import math
 
 import numpy as np
 
-from model_builder.erls.integrator import (DEFAULT_RHO_INF, INITIAL_RATE, gen_alpha_coefficients,
-                                           tick)
+from model_builder.erls.integrator import DEFAULT_RHO_INF, INITIAL_RATE, gen_alpha_coefficients
 from model_builder.erls.mesh import ErlsModel, build_erls, pack_state
+from model_builder.erls.packed import pack, work_arrays
 from model_builder.erls.statics import energies, measure, static_equilibrium
-from model_builder.errors import ArgumentError, AssemblyError, PlantStateError
+from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
+                                        plant_tick)
+from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
 from model_builder.kinematics import dx_c_dq
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
@@ -34,6 +36,10 @@ class ErlsPlant(SteppedPlant):
         Newton tolerance on the displacement correction (m or rad).
     max_iter : int
         Newton iterations per step before the step is declared failed.
+    link_points : bool
+        Whether :meth:`advance` returns the deformed link points (for drawing) in its
+        :class:`Measurement`; without them a tick builds no arrays (:meth:`measure` always
+        has them).
 
     Attributes
     ----------
@@ -47,7 +53,7 @@ class ErlsPlant(SteppedPlant):
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
                  max_step_s: float = DEFAULT_STEP_S, rho_inf: float = DEFAULT_RHO_INF,
-                 tol: float = 1e-10, max_iter: int = 8) -> None:
+                 tol: float = 1e-10, max_iter: int = 8, link_points: bool = True) -> None:
         super().__init__()
         if not (math.isfinite(max_step_s) and max_step_s > 0.0):
             raise ArgumentError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
@@ -56,10 +62,14 @@ class ErlsPlant(SteppedPlant):
         self.coefficients = gen_alpha_coefficients(rho_inf)
         self.tol = float(tol)
         self.max_iter = int(max_iter)
+        self.link_points = bool(link_points)
         self.n_iterations = 0
-        self._rate = INITIAL_RATE
-        n = self.model.n_dof
-        self._x, self._v, self._acc, self._xdd = (np.zeros(n) for _ in range(4))
+        self.packed = pack(self.model, self.coefficients, self.tol, self.max_iter)
+        # The integrator's state rows x = [u_in, q], its rate, the algorithmic and the true
+        # accelerations; the scratch of a step; the result of the last tick (A_* slots).
+        self._st = np.zeros((4, self.model.n_dof))
+        self._work, self._jl = work_arrays(self.model)
+        self._out = np.zeros(8)
         self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
 
     @property
@@ -68,36 +78,99 @@ class ErlsPlant(SteppedPlant):
 
     def _reset_impl(self, alpha0_rad: float) -> tuple[Measurement, float]:
         st = static_equilibrium(self.model, alpha0_rad)
-        self._x = pack_state(self.model, st.q_rad, st.u)
-        self._v, self._acc, self._xdd = (np.zeros_like(self._x) for _ in range(3))
-        self._rate = INITIAL_RATE
+        self._st[:] = 0.0
+        self._st[0] = pack_state(self.model, st.q_rad, st.u)
+        self._out[A_RATE] = INITIAL_RATE
         self.n_iterations = 0
-        alpha, c, points = measure(self.model, self._x)
+        alpha, c, points = measure(self.model, self._st[0])
         return Measurement(0.0, alpha, float(c[0]), float(c[1]), float(c[2]), points), \
             st.torque_nm
 
     def _advance_impl(self, torque_nm: float, dt_s: float
                       ) -> tuple[Measurement | None, int, float, str]:
-        n_sub = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
-        h = dt_s / n_sub
-        md = self.model
-        (self._x, self._v, self._acc, self._xdd, n_done, n_iter, self._rate, ok, alpha, c,
-         xy) = tick(md.arrays, md.gauge_elements, md.gauge_rows, md.points, self._x, self._v,
-                    self._acc, self._xdd, torque_nm, h, n_sub, self.coefficients, self.tol,
-                    self.max_iter, self._rate)
-        self.n_iterations += n_iter
+        n_done, h, ok = self._integrate(torque_nm, dt_s)
         if not ok:
-            t_fail = self.t_s + n_done * h
-            return None, n_done, n_done * h, (
-                f"Newton did not converge in {self.max_iter} iterations at t = {t_fail:.6f} s "
+            return None, n_done, n_done * h, self._failure(n_done, h)
+        out = self._out
+        points = (tuple(measure(self.model, self._st[0])[2]) if self.link_points else ())
+        return (Measurement(self.t_s + dt_s, float(out[A_ALPHA]), float(out[A_ALPHA + 1]),
+                            float(out[A_ALPHA + 2]), float(out[A_C3]), points), n_done, dt_s, "")
+
+    def advance_signals(self, torque_nm: float, dt_s: float) -> np.ndarray:
+        """:meth:`advance` without building a :class:`Measurement`: the fast path of an observer.
+
+        Returns a read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` at the end of the
+        interval, overwritten by the next tick.  Same checks, status and counters as
+        :meth:`advance`.
+
+        Raises
+        ------
+        PlantStateError, ArgumentError, SolverError
+            As :meth:`advance`.
+        """
+        if self.status != "running":
+            raise PlantStateError(f"erls plant is {self.status}: "
+                                  f"{self.message or 'reset it first'}")
+        if not math.isfinite(torque_nm):
+            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
+        n_done, h, ok = self._integrate(torque_nm, dt_s)
+        self.n_steps += n_done
+        if not ok:
+            self.t_s += n_done * h
+            self.status, self.message = "failed", self._failure(n_done, h)
+            raise SolverError(self.message)
+        self.t_s += dt_s
+        return self.signals
+
+    @property
+    def signals(self) -> np.ndarray:
+        """Read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` after the last tick."""
+        view = self._out[A_ALPHA:A_C3 + 1]
+        view.flags.writeable = False
+        return view
+
+    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[int, float, bool]:
+        """The compiled tick: ``(steps done, step size, success)``."""
+        out = self._out
+        plant_tick(self.packed[0], self.packed[1], self._st, self._work, self._jl, out,
+                   torque_nm, dt_s, self.max_step_s)
+        self.n_iterations += int(out[A_ITER])
+        n_sub = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
+        return int(out[A_DONE]), dt_s / n_sub, out[A_OK] == 1.0
+
+    def kernel_arrays(self) -> tuple:
+        """``(floats, ints, state, work, jl, out, max_step_s)``: what a compiled loop hands
+        :func:`~model_builder.erls.stepper.plant_tick` to advance this plant in place (then
+        :meth:`account` and, on a failed tick, :meth:`fail`)."""
+        return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
+
+    def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:
+        """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by."""
+        for _ in range(n_ticks):
+            self.t_s += dt_s
+        self.n_steps += n_steps
+        self.n_iterations += n_iterations
+
+    def fail(self, n_done: int, dt_s: float) -> str:
+        """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
+        returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
+        h = dt_s / max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
+        message = self._failure(n_done, h)
+        self.n_steps += n_done
+        self.t_s += n_done * h
+        self.status, self.message = "failed", message
+        return message
+
+    def _failure(self, n_done: int, h: float) -> str:
+        t_fail = self.t_s + n_done * h
+        return (f"Newton did not converge in {self.max_iter} iterations at t = {t_fail:.6f} s "
                 f"(step {h:.2e} s){self._singularity_note()}")
-        m = Measurement(self.t_s + dt_s, float(alpha), float(c[0]), float(c[1]), float(c[2]),
-                        tuple(xy[sl] for sl in md.link_slices))
-        return m, n_done, dt_s, ""
 
     def _singularity_note(self) -> str:
         """Why a step may fail: the ERLS definition or the linkage near a singular pose."""
-        q = float(self._x[-1])
+        q = float(self._st[0, -1])
         try:
             rate = dx_c_dq(self.spec.geometry, q)
         except AssemblyError:
@@ -110,7 +183,7 @@ class ErlsPlant(SteppedPlant):
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of ``x = [u_in, q]`` (m, rad) and its rate, the observer's view of the plant."""
-        return self._x.copy(), self._v.copy()
+        return self._st[0].copy(), self._st[1].copy()
 
     def set_state(self, x: np.ndarray, v: np.ndarray) -> None:
         """Move the running plant to the state ``(x, v)`` (an observer's small correction).
@@ -122,20 +195,30 @@ class ErlsPlant(SteppedPlant):
             raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
         x = np.asarray(x, dtype=float)
         v = np.asarray(v, dtype=float)
-        if x.shape != self._x.shape or v.shape != self._v.shape:
-            raise ArgumentError("x, v", f"expected shape {self._x.shape}, got {x.shape}, {v.shape}")
-        self._x, self._v = x.copy(), v.copy()
+        shape = self._st[0].shape
+        if x.shape != shape or v.shape != shape:
+            raise ArgumentError("x, v", f"expected shape {shape}, got {x.shape}, {v.shape}")
+        self._st[0] = x
+        self._st[1] = v
+
+    def add_to_state(self, dx: np.ndarray, dv: np.ndarray) -> None:
+        """``set_state(x + dx, v + dv)`` in place, without copies (an observer's correction)."""
+        if self.status != "running":
+            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        self._st[0] += dx
+        self._st[1] += dv
 
     @property
     def alpha_rad(self) -> float:
         """The measured crank angle alpha = q + phi_A of the current state (rad)."""
-        return float(self._x[-1] + self._x[self._a_in])
+        x = self._st[0]
+        return float(x[-1] + x[self._a_in])
 
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""
-        alpha, c, points = measure(self.model, self._x)
+        alpha, c, points = measure(self.model, self._st[0])
         return Measurement(self.t_s, alpha, float(c[0]), float(c[1]), float(c[2]), points)
 
     def energies(self) -> tuple[float, float, float]:
         """Kinetic, gravity, strain energy (J) of the current state (see statics.energies)."""
-        return energies(self.model, self._x, self._v)
+        return energies(self.model, self._st[0], self._st[1])

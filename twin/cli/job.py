@@ -4,6 +4,8 @@
 2. An open loop: 1.5 s of rocking under the holding torque + 0.2 N m at 2 Hz, the elastic
    frequencies measured from the response (they must agree with the modes).
 3. The paper's step experiment with and without vibration control against Table 4 (Figs. 5-8).
+4. The twin in lockstep with the built-in rig emulator (a separate process on loopback) for a
+   few seconds of the back-and-forth reference: no divergence on the default rig profile.
 """
 
 from __future__ import annotations
@@ -15,16 +17,19 @@ from pathlib import Path
 from model_builder.erls import ErlsPlant, build_erls, modes
 from twin.cli.checks import load_checked
 from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
+from twin.cli.run import Session, lockstep_session
+from twin.cli.run import format_summary as format_lockstep
 from twin.cli.step import step_summary
 from twin.experiments import OPEN_LOOP_COLUMNS, RockingTorque, open_loop, run_step, warm_up
 from twin.outputs import CsvStream, OutputDir, write_dict_rows
-from validation.metrics import step_run_features
+from twin.metrics import step_run_features
 from validation.paper import (TABLE2_NUMERICAL_HZ, TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL,
                               table4_verdict)
 from validation.spectra import response_frequencies
 from validation.step_figures import step_figures
 
 OPEN_LOOP_S = 1.5
+LOCKSTEP_S = 6.0
 # The linearised modes at one pose against Table 2's means over the motion (DESIGN.md: "only to
 # about a percent"), and the response frequencies against the modes (the integrator's period
 # error at 0.25 ms is 0.11 % on the crank mode; spectral resolution ~0.1 %).
@@ -37,8 +42,9 @@ def add_parser(sub) -> None:
         "job", formatter_class=HelpFormatter,
         help="the main job of `make run`: modes, open loop, the paper's step experiment",
         description=__doc__.split("\n", 1)[1].strip() + "\n\nWrites DIR/summary.json (every "
-        "figure and the verdict), DIR/open_loop.csv and DIR/step/ (CSVs and Figs. 5-8). Exit "
-        "status 1 when a check fails.")
+        "figure and the verdict), DIR/open_loop.csv, DIR/step/ (CSVs and Figs. 5-8) and "
+        "DIR/lockstep/ (run.mcap, frames.csv, events.json of the lockstep run). Exit status 1 "
+        "when a check fails.")
     add_common(p, model=False, out="output directory")
     p.set_defaults(func=run, out=Path("runs/latest"))
 
@@ -70,7 +76,7 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     summary["compile_time_s"] = warm_up(configuration)
     checks: dict[str, bool] = {}
 
-    console.note("[1/3] modes of the ERLS model at alpha = 0")
+    console.note("[1/4] modes of the ERLS model at alpha = 0")
     model = build_erls(spec)
     free, locked = modes(model, 0.0, "free"), modes(model, 0.0, "locked")
     links = free.link_frequencies()
@@ -79,7 +85,7 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     summary["modes"] = {"free": free.as_json(6), "locked": locked.as_json(6),
                         "table2_numerical_hz": TABLE2_NUMERICAL_HZ, "table2_rel_diff": table2}
 
-    console.note(f"[2/3] open loop: holding torque + 0.2 N m at 2 Hz for {OPEN_LOOP_S:g} s")
+    console.note(f"[2/4] open loop: holding torque + 0.2 N m at 2 Hz for {OPEN_LOOP_S:g} s")
     rocking = RockingTorque(0.2, 2.0, free.rigid_rate_1_per_s)
     with CsvStream(out.path / "open_loop.csv", OPEN_LOOP_COLUMNS) as csv_stream:
         ol = open_loop(ErlsPlant(spec), rocking, OPEN_LOOP_S, configuration.sampling_time_s,
@@ -95,7 +101,7 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     checks["response_frequencies_vs_modes"] = all(
         abs(f / links[name] - 1.0) <= RESPONSE_TOLERANCE for name, f in measured.items())
 
-    console.note("[3/3] step experiment (+45 deg at 0.1 s), with and without vibration control")
+    console.note("[3/4] step experiment (+45 deg at 0.1 s), with and without vibration control")
     runs = [run_step(configuration, vibration_control=v, stop=stop) for v in (True, False)]
     step_dir = out.path / "step"
     step_dir.mkdir()
@@ -113,6 +119,18 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     verdict = table4_verdict(step_run_features(runs[0]))
     summary["step"]["table4_verdict"] = verdict
     checks["step_vs_table4"] = all(c["passed"] for c in verdict.values())
+
+    console.note(f"[4/4] the twin in lockstep with the rig emulator for {LOCKSTEP_S:g} s")
+    lock_dir = out.path / "lockstep"
+    lock_dir.mkdir()
+    lockstep = lockstep_session(configuration, Session(spec=Path(spec.source),
+                                                       duration_s=LOCKSTEP_S),
+                                console, stop, lock_dir)
+    summary["lockstep"] = lockstep
+    if lockstep["status"] != "completed":
+        summary["status"] = lockstep["status"]
+        return summary
+    checks["lockstep_no_divergence"] = not lockstep["divergence_events"]
     summary["checks"] = checks
     summary["passed"] = all(checks.values())
     return summary
@@ -152,6 +170,8 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  {peak:<41}"
                      f"{st['with_vibration_control'].get('peak_torque_nm', math.nan):>12.3f}"
                      f"{st['without_vibration_control'].get('peak_torque_nm', math.nan):>10.3f}")
+    if "lockstep" in summary:
+        lines.append(format_lockstep(summary["lockstep"]))
     if "checks" in summary:
         lines.append("Verdict: " + ", ".join(f"{k} {'pass' if v else 'FAIL'}"
                                              for k, v in summary["checks"].items()))

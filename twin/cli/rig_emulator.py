@@ -32,8 +32,9 @@ MAX_DURATION_S = 1e6
 DESCRIPTION = """\
 The prototype of [Trevisani 2003] played by its Exudyn model (never the ERLS) behind the rig wire
 protocol, paced by the wall clock at 500 Hz: one frame per 2 ms tick to the host that opened the
-session (a hello, docs/protocol.md section 7.1), commands answered within 1 ms applied, later ones
-counted.
+session (a hello, docs/protocol.md section 7.1); a command answered within 1 ms acts on its tick,
+a later one (counted late) on the next.  The rig's clock starts when the first host opens a
+session: rig time, --duration and fault times count from there.
 
 stdout: one line 'ready udp://IP:PORT' once bound (start it with --port 0 and read the port),
 then, with --json, the summary as one JSON object on one line; without --json the summary goes
@@ -45,7 +46,7 @@ Modes: control (the rig obeys the host's DAC codes) and observe (the rig runs th
 controller itself on the reference: +45 deg at 0.1 s, then back and forth every 2 s; the frames
 carry the reference in encoder sectors and the rig's own DAC codes).
 
-Faults (--fault, repeatable or comma-separated; times in s of rig time): the physical faults of
+Faults (--fault, repeatable or comma-separated; times in s of rig time, from the session's start): the physical faults of
 hil/faults.py act in the plant; network faults act on the frames sent: packet-loss=P%,
 delay=D ms|s, silence[=D ms|s]@T (no frame for D, default 0.5 s; commands still received)."""
 
@@ -166,13 +167,14 @@ def format_summary(summary: EmulatorSummary) -> str:
     lines = [
         f"rig emulator on {s.url} ({s.mode} mode): {s.status}, stopped by {s.stopped_by} at "
         f"{s.rig_time_s:.3f} s of rig time",
-        f"  ticks {s.ticks}, missed {s.missed_ticks}, overruns {s.overruns}; compute "
+        f"  ticks {s.ticks}, overruns {s.overruns}, clock slips {s.slips} "
+        f"({s.slipped_s * 1e3:.1f} ms); compute "
         f"(rig.tick + send) p50 {ms['p50']:.3f} ms, p99 {ms['p99']:.3f} ms, max "
         f"{ms['max']:.3f} ms over {ms['n']} ticks",
-        f"  frames sent {f['sent']}, before any host {f['no_peer']}, silenced {f['silenced']}, "
+        f"  frames sent {f['sent']}, silenced {f['silenced']}, "
         f"lost {f['lost']}, delayed {f['delayed']}, send errors {f['send_errors']}",
         f"  commands: {c['datagrams']} datagrams, {c['accepted']} accepted (on time "
-        f"{c['on_time']}, late {c['late']}, acted on arrival {c['acted_on_arrival']}); "
+        f"{c['on_time']}, late {c['late']}); "
         f"rejected: {rejected}",
     ]
     for session in s.sessions:

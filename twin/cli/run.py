@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 from hil.adapter import RigAdapter
@@ -65,67 +66,36 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class Session:
+    """What a lockstep session runs against and for how long (the options of ``twin run``)."""
+
+    spec: Path
+    rig: str | None = None
+    mode: str = "control"
+    duration_s: float = DEFAULT_DURATION_S
+    faults: tuple[str, ...] = ()
+    profile: Path | None = None
+    seed: int | None = None
+    key_file: Path | None = None
+    view: bool = False
+    html: Path | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Session:
+        return cls(args.spec, args.rig, args.mode, args.duration, tuple(args.fault),
+                   args.profile, args.seed, args.key_file, args.view, args.html)
+
+
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
-    key = load_key(args.key_file) if args.key_file is not None else None
-    if args.rig is not None:
-        rig = parse_rig_url(args.rig)
-        if args.fault or args.profile or args.seed is not None:
-            raise ArgumentError("--rig", "--fault, --profile and --seed are for the built-in "
-                                f"emulator; the rig at {args.rig} has its own")
-    else:
-        parse_faults(args.fault)
     out = OutputDir(args.out) if args.out is not None else None
     try:
-        with stop_on_sigint() as stop, contextlib.ExitStack() as stack:
-            emulator = None
-            if args.rig is None:
-                console.note("starting the rig emulator (Exudyn, a separate process)")
-                emulator = stack.enter_context(EmulatorProcess(
-                    args.spec, mode=args.mode, faults=args.fault, profile=args.profile,
-                    seed=args.seed, key_file=args.key_file))
-                rig = parse_rig_url(emulator.url)
-            link = stack.enter_context(RigLink(rig, key=key))
-            logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration,
-                                                    profile_text=_profile_text(args),
-                                                    real_time=True))
-                      if out is not None else None)
-            feed = (stack.enter_context(ViewFeed(configuration.linkage, live=args.view,
-                                                 html=args.html))
-                    if args.view or args.html else None)
-
-            def sink(rec) -> None:
-                if logger is not None:
-                    logger.lockstep_frame(rec)
-                if feed is not None:
-                    feed.update(rec.t_s, rec.twin.plant, rec.sensed.alpha_rad)
-            adapter = RigAdapter(link, configuration.signals, mode=args.mode,
-                                 tick_s=configuration.sampling_time_s)
-            console.note(f"{args.mode} mode with {rig.url} for {args.duration:g} s")
-            def on_event(event):
-                console.note(f"event: {event.summary}")
-                if logger is not None:
-                    logger.event(event)
-                if feed is not None:
-                    feed.event(event.t)
-
-            result = run_lockstep(configuration, adapter, duration_s=args.duration,
-                                  sink=sink if logger or feed else None,
-                                  on_event=on_event, stop=stop,
-                                  progress=lambda t: console.note(f"  t = {t:.0f} s"))
-            timing, counters = adapter.timing, link.counters
-            if emulator is not None:
-                emulator.stop()
-            if feed is not None and args.html is not None:
-                console.note(f"wrote {feed.close()}")
-            summary = lockstep_summary(configuration, result, timing, counters,
-                                       emulator.summary if emulator else {})
+        with stop_on_sigint() as stop:
+            summary = lockstep_session(configuration, Session.from_args(args), console, stop,
+                                       out.path if out is not None else None)
         if out is not None:
-            write_dict_rows(out.path / "frames.csv",
-                            [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])
-            (out.path / "events.json").write_text(
-                json.dumps(summary["divergence_events"], indent=1))
             summary["out"] = str(out.finish(summary))
     except BaseException:
         if out is not None and not out.finished:
@@ -135,24 +105,90 @@ def run(args: argparse.Namespace) -> int:
         console.emit_json(summary)
     else:
         print(format_summary(summary))
-    return exit_code(result.status)
+    return exit_code(summary["status"])
 
 
-def _profile_text(args: argparse.Namespace) -> str:
+def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
+                     out_dir: Path | None = None) -> dict:
+    """Run one lockstep session (starting the emulator unless a rig is given); its summary.
+
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.
+    """
+    key = load_key(session.key_file) if session.key_file is not None else None
+    if session.rig is not None:
+        rig = parse_rig_url(session.rig)
+        if session.faults or session.profile or session.seed is not None:
+            raise ArgumentError("--rig", "--fault, --profile and --seed are for the built-in "
+                                f"emulator; the rig at {session.rig} has its own")
+    else:
+        parse_faults(list(session.faults))
+    with contextlib.ExitStack() as stack:
+        emulator = None
+        if session.rig is None:
+            console.note("starting the rig emulator (Exudyn, a separate process)")
+            emulator = stack.enter_context(EmulatorProcess(
+                session.spec, mode=session.mode, faults=session.faults,
+                profile=session.profile, seed=session.seed, key_file=session.key_file))
+            rig = parse_rig_url(emulator.url)
+        link = stack.enter_context(RigLink(rig, key=key))
+        logger = (stack.enter_context(RunLogger(out_dir / "run.mcap", configuration,
+                                                profile_text=_profile_text(session),
+                                                real_time=True))
+                  if out_dir is not None else None)
+        feed = (stack.enter_context(ViewFeed(configuration.linkage, live=session.view,
+                                             html=session.html))
+                if session.view or session.html else None)
+
+        def sink(rec) -> None:
+            if logger is not None:
+                logger.lockstep_frame(rec)
+            if feed is not None:
+                feed.update(rec.t_s, rec.twin.plant, rec.sensed.alpha_rad)
+
+        def on_event(event) -> None:
+            console.note(f"event: {event.summary}")
+            if logger is not None:
+                logger.event(event)
+            if feed is not None:
+                feed.event(event.t)
+
+        adapter = RigAdapter(link, configuration.signals, mode=session.mode,
+                             tick_s=configuration.sampling_time_s)
+        console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
+        result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
+                              sink=sink if logger or feed else None, on_event=on_event,
+                              stop=stop, progress=lambda t: console.note(f"  t = {t:.0f} s"))
+        timing, counters = adapter.timing, link.counters
+        if emulator is not None:
+            emulator.stop()
+        if feed is not None and session.html is not None:
+            console.note(f"wrote {feed.close()}")
+        summary = lockstep_summary(configuration, result, timing, counters,
+                                   emulator.summary if emulator else {}, adapter.first_sequence)
+    if out_dir is not None and len(result.rows):
+        write_dict_rows(out_dir / "frames.csv",
+                        [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])
+        (out_dir / "events.json").write_text(json.dumps(summary["divergence_events"], indent=1))
+    return summary
+
+
+def _profile_text(session: Session) -> str:
     """The rig profile the emulator runs on (its text, for the log's metadata)."""
-    if args.rig is not None:
+    if session.rig is not None:
         return ""
-    return Path(args.profile or DEFAULT_PROFILE_PATH).read_text(encoding="utf-8")
+    return Path(session.profile or DEFAULT_PROFILE_PATH).read_text(encoding="utf-8")
 
 
 def lockstep_summary(configuration: Configuration, result: RigRun, timing, counters,
-                     emulator: dict) -> dict:
-    """The ``twin run --json`` object."""
+                     emulator: dict, first_sequence: int = 0) -> dict:
+    """The ``twin run --json`` object; ``first_sequence`` is the rig's number of the frame the
+    run's time starts at."""
     n_detrend = configuration.controller.n_detrend_samples
     learn_s = result.monitor.settings.learn_s if result.monitor else 1.0
     frames = {"received": counters.received, "dropped": dict(counters.dropped),
               "n_dropped": counters.n_dropped, "gaps": counters.gaps,
-              "missing": counters.missing, "late": timing.late_commands}
+              "missing": counters.missing, "late": timing.late_commands,
+              "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
@@ -160,6 +196,7 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
         "frames": frames,
         "tick_compute_ms": compute_ms(result, (timing.compute_p50_us, timing.compute_p99_us)),
         "late_commands": timing.late_commands,
+        "commands_sent": timing.n_commands,
         "commands_not_applied": timing.commands_not_applied,
         "residual_rms": residual_rms(result, learn_s),
         "rig_step": step_features_of(result, "rig", n_detrend),
@@ -193,7 +230,7 @@ def format_summary(s: dict) -> str:
     lines.append(f"frames: received {f['received']}, dropped {f['n_dropped']} ({dropped}), "
                  f"missing {f['missing']}, late commands {s['late_commands']}")
     c = s["tick_compute_ms"]
-    lines.append(f"tick compute (twin + monitor): p50 {c['p50']:.3f} ms, p99 {c['p99']:.3f} ms; "
+    lines.append(f"tick compute (twin + monitor + log/view): p50 {c['p50']:.3f} ms, p99 {c['p99']:.3f} ms; "
                  f"frame to command: p50 {_ms(c['host_command_p50'])}, "
                  f"p99 {_ms(c['host_command_p99'])}")
     events = s["divergence_events"]

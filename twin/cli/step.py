@@ -17,7 +17,7 @@ from twin.experiments import StepRun, run_step, warm_up
 from twin.outputs import OutputDir, write_dict_rows
 from twin.run_log import RunLogger
 from twin.view_feed import ViewFeed
-from validation.metrics import step_run_features
+from twin.metrics import step_run_features
 from validation.paper import table4_rows, table4_verdict
 from validation.step_figures import step_figures
 

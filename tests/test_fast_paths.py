@@ -1,0 +1,163 @@
+"""The fast paths compute what the reference formulas compute.
+
+* the element-by-element ERLS residual and iteration matrix equal eq. (23) from the assembled
+  dense matrices (``kernels.system``) and their analytic velocity Jacobian;
+* the compiled simulation loop gives the same ticks as the Python :class:`ControlLoop`;
+* the compiled laws behind the controller and the signal chain are those of the classes;
+* the plant's fast observer API is the checked door without the Measurement.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.laws import (controller_parameters, controller_reset, controller_state,
+                             controller_step)
+from controller.scheme import PaperController
+from hil.signals import (O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_SECTORS,
+                         chain_parameters, decode_sensors, encode_sensors, lowpass_coefficients,
+                         lowpass_step, sense_k)
+from model_builder.erls import ErlsPlant, build_erls, pack_state, static_equilibrium
+from model_builder.erls.integrator import gen_alpha_coefficients
+from model_builder.erls.kernels import system
+from model_builder.erls.packed import pack, unpack, work_arrays
+from model_builder.erls.stepper import W_R, evaluate
+from model_builder.errors import PlantStateError
+from twin import fast_loop
+from twin.configuration import load_configuration
+from twin.experiments import StepExperiment, run_step
+
+CFG = load_configuration()
+SPEC = CFG.linkage
+
+
+def _moving_state(model, seed):
+    """A state off equilibrium: static deflection plus random elastic motion, q rotating."""
+    rng = np.random.default_rng(seed)
+    st = static_equilibrium(model, math.radians(10.0))
+    n = model.n_dof
+    x = pack_state(model, st.q_rad, st.u) + np.append(1e-4 * rng.standard_normal(n - 1), 0.0)
+    v = np.append(1e-2 * rng.standard_normal(n - 1), 2.0)
+    xdd = np.append(rng.standard_normal(n - 1), -5.0)
+    return x, v, xdd
+
+
+@pytest.mark.parametrize("mesh", [(1, 2, 2), (2, 3, 3), (3, 1, 4)])
+def test_element_residual_is_eq23_of_the_assembled_matrices(mesh):
+    model = build_erls(SPEC, mesh)
+    x, v, xdd = _moving_state(model, 1)
+    Mhat, F = system(model.arrays, x, v, 0.7)[:2]
+    w, JL = work_arrays(model)
+    floats, ints = pack(model, gen_alpha_coefficients(0.9), 1e-10, 8)
+    evaluate(unpack(floats, ints), w, JL[0], x, v, xdd, 0.7, False, 0.0, 0.0)
+    expected = F - Mhat @ xdd
+    assert np.max(np.abs(w[W_R] - expected)) < 1e-11 * np.max(np.abs(F))
+
+
+@pytest.mark.parametrize("mesh", [(1, 2, 2), (2, 3, 3)])
+def test_iteration_matrix_is_the_derivative_of_the_residual(mesh):
+    """J = Mhat + gp dR/dx' + bp dR/dx (q-dependence of the matrices left out): compared with
+    central differences of the residual in which x and x' move with the accelerations."""
+    model = build_erls(SPEC, mesh)
+    x, v, xdd = _moving_state(model, 2)
+    n = model.n_dof
+    w, JL = work_arrays(model)
+    p = unpack(*pack(model, gen_alpha_coefficients(0.9), 1e-10, 8))
+    gp, bp = 1e-4, 2e-8
+    evaluate(p, w, JL[0], x, v, xdd, 0.3, True, gp, bp)
+    J = JL[0].copy()
+
+    def residual(da):
+        # x, x' move with the accelerations; the matrices' own q-dependence is frozen.
+        xx, vv = x + bp * da, v + gp * da
+        xx[-1] = x[-1]
+        evaluate(p, w, JL[1], xx, vv, xdd + da, 0.3, False, gp, bp)
+        return w[W_R].copy()
+
+    eps = 1e-3
+    fd = np.column_stack([(residual(eps * e) - residual(-eps * e)) / (2 * eps)
+                          for e in np.eye(n)])
+    assert np.max(np.abs(-fd[:, :-1] - J[:, :-1])) < 1e-6 * np.max(np.abs(J))
+
+
+@pytest.mark.parametrize("vibration_control", [True, False])
+def test_compiled_loop_gives_the_python_loops_ticks(vibration_control):
+    short = StepExperiment(duration_s=0.4)
+    runs = [run_step(CFG, plant=ErlsPlant(SPEC, (1, 2, 2)), experiment=short,
+                     vibration_control=vibration_control, compiled=c) for c in (True, False)]
+    fast, slow = (r.columns() for r in runs)
+    assert runs[0].status == runs[1].status == "completed"
+    assert list(fast) == list(slow) == list(fast_loop.COLUMNS)
+    for key in fast:
+        assert np.array_equal(fast[key], slow[key]), key
+
+
+def test_compiled_run_continues_where_the_python_loop_stands():
+    """Plant counters, time and the loop's tick count come out as after Python ticks."""
+    plants = [ErlsPlant(SPEC, (1, 2, 2)) for _ in range(2)]
+    runs = [run_step(CFG, plant=pl, experiment=StepExperiment(duration_s=0.1), compiled=c)
+            for pl, c in zip(plants, (True, False))]
+    assert plants[0].t_s == plants[1].t_s
+    assert plants[0].n_steps == plants[1].n_steps
+    assert plants[0].n_iterations == plants[1].n_iterations
+    assert len(runs[0].records) == len(runs[1].records) == 51
+
+
+def test_controller_law_is_the_scheme():
+    ctrl = PaperController(CFG.controller, SPEC)
+    params = controller_parameters(CFG.controller, SPEC)
+    state = controller_state(CFG.controller.n_detrend_samples)
+    ctrl.reset(0.0, 3.0, 1e-3, -2e-3)
+    controller_reset(params, state, 0.0, 3.0, 1e-3, -2e-3)
+    rng = np.random.default_rng(3)
+    out = np.zeros(16)
+    for k in range(80):
+        meas = 2048.0 * math.sin(0.05 * k) + rng.integers(-3, 4)
+        c1, c3 = 1e-3 * rng.standard_normal(2)
+        terms = ctrl.step(2048.0, meas, meas * 2 * math.pi / 16384, c1, c3)
+        controller_step(params, state, 2048.0, meas, meas * 2 * math.pi / 16384, c1, c3, out)
+        assert list(vars(terms).values()) == out.tolist()
+
+
+def test_signal_chain_kernel_is_the_python_chain():
+    cfg = CFG.signals
+    cp = chain_parameters(cfg, CFG.sampling_time_s)
+    coefficients = lowpass_coefficients(cfg.lowpass_rad_per_s, CFG.sampling_time_s,
+                                        cfg.lowpass_discretisation)
+    ds = np.array([0.3, 0.3, 0.0])
+    previous = decode_sensors(encode_sensors(0.3, 0.0, 0.0, cfg), 0, cfg).sectors
+    ds[2] = previous
+    out = np.zeros(8)
+    rng = np.random.default_rng(4)
+    for alpha in 0.3 + np.cumsum(0.01 * rng.standard_normal(50)):
+        c1, c3 = 0.02 * rng.standard_normal(2)
+        lp = lowpass_step(coefficients, ds[1], ds[0], alpha)
+        sense_k(cp, ds, alpha, c1, c3, out)
+        frame = encode_sensors(lp, c1, c3, cfg)
+        decoded = decode_sensors(frame, previous, cfg)
+        previous = decoded.sectors
+        assert (out[O_COUNT], out[O_ADC1], out[O_ADC3]) == (frame.encoder_count, frame.adc_c1,
+                                                            frame.adc_c3)
+        assert (out[O_SECTORS], out[O_ALPHA], out[O_C1], out[O_C3]) == (
+            decoded.sectors, decoded.alpha_rad, decoded.c1_per_m, decoded.c3_per_m)
+
+
+def test_advance_signals_is_advance_without_the_measurement():
+    a, b = ErlsPlant(SPEC, (1, 2, 2)), ErlsPlant(SPEC, (1, 2, 2), link_points=False)
+    with pytest.raises(PlantStateError):
+        b.advance_signals(1.0, 2e-3)
+    a.reset(0.0)
+    b.reset(0.0)
+    hold = a.holding_torque_nm
+    for k in range(20):
+        m = a.advance(hold + 0.1 * k, 2e-3)
+        s = b.advance_signals(hold + 0.1 * k, 2e-3)
+        assert (m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m) == tuple(s)
+    assert (a.t_s, a.n_steps) == (b.t_s, b.n_steps)
+    assert len(m.link_points_m) == 3
+    dx = np.full(a.model.n_dof, 1e-7)
+    x, v = a.state
+    a.set_state(x + dx, v - dx)
+    b.add_to_state(dx, -dx)
+    assert np.array_equal(a.state[0], b.state[0]) and np.array_equal(a.state[1], b.state[1])

@@ -1,0 +1,246 @@
+"""``twin bench``: the ERLS twin against Exudyn on the same closed-loop work at equal accuracy.
+
+In one run, one thread:
+
+1. **Step per engine and mesh.**  The first three response frequencies of a 1.5 s rocking run
+   (:func:`validation.spectra.response_frequencies`, as ``benchmarks/erls_open_loop.py``
+   measures them) at each candidate step against a converged step (1/16 ms); the largest step
+   within 0.5 % on all three is the engine's step on that mesh.  Table 4 features of the
+   closed-loop step there against the engine's reference step (ERLS 0.25 ms, Exudyn 0.125 ms).
+2. **Speed.**  The paper's closed-loop step (1.5 s) at that step, best of a few runs: the ERLS
+   in the compiled loop (:mod:`twin.fast_loop`), Exudyn in the Python loop with its faster
+   linear solver of the run (dense or sparse LU, modified Newton, one thread).  Ratios of the
+   two engines on the same mesh.
+3. **Cost against elements per link** (k, k, k), k = 1..16, at the 2,3,3 ERLS step.
+4. **Lockstep tick**: controller + ``LockstepTwin.step`` + ``DivergenceMonitor.update`` on
+   frames of a simulated step run; a histogram of the tick compute time.
+5. **Memory** (peak Python allocations of a compiled run, the process's peak RSS) and the JIT
+   compile time, reported apart from every timed figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import resource
+import time
+import tracemalloc
+import warnings
+
+import numpy as np
+
+from controller.scheme import PaperController
+from model_builder.erls import ErlsPlant, build_erls, modes
+from model_builder.exudyn_model import ExudynPlant
+from twin.cli.checks import load_checked
+from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
+from twin.divergence import DivergenceMonitor
+from twin.experiments import RockingTorque, open_loop, run_step, warm_up
+from twin.lockstep import LockstepTwin
+from twin.metrics import step_run_features
+from validation.spectra import response_frequencies
+
+MESHES = ((1, 2, 2), (2, 3, 3))
+CANDIDATE_STEPS_S = (1e-3, 2e-3 / 3, 5e-4, 4e-4, 2e-3 / 6, 2.5e-4)
+CONVERGED_STEP_S = 6.25e-5
+REFERENCE_STEP_S = {"erls": 2.5e-4, "exudyn": 1.25e-4}
+FREQUENCY_TOLERANCE = 5e-3
+FEATURES = ("overshoot_pct", "settling_time_s", "rise_time_s", "response_time_s")
+ELEMENTS_PER_LINK = (1, 2, 4, 8, 16)
+HISTOGRAM_US = (0, 25, 50, 75, 100, 150, 200, 300, 500, 1000)
+
+
+class TunedExudynPlant(ExudynPlant):
+    """:class:`ExudynPlant` with a chosen linear solver (Exudyn's own settings, nothing else)."""
+
+    def __init__(self, spec, mesh, *, max_step_s: float, solver: str) -> None:
+        self.solver = solver
+        super().__init__(spec, mesh, max_step_s=max_step_s)
+
+    def _dynamic_settings(self):
+        import exudyn as exu
+        settings = super()._dynamic_settings()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            settings.linearSolverType = getattr(exu.LinearSolverType, self.solver)
+        settings.parallel.numberOfThreads = 1
+        return settings
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", formatter_class=HelpFormatter,
+                       help="speed of the ERLS twin against Exudyn at equal accuracy",
+                       description=__doc__.split("\n\n", 1)[1])
+    add_common(p, model=False)
+    p.add_argument("--quick", action="store_true",
+                   help="fewer repeats and candidate steps (a smoke run, figures noisier)")
+    p.set_defaults(func=run)
+
+
+def make_plant(engine: str, spec, mesh, step_s: float, solver: str = "EXUdense"):
+    if engine == "erls":
+        return ErlsPlant(spec, mesh, max_step_s=step_s, link_points=False)
+    return TunedExudynPlant(spec, mesh, max_step_s=step_s, solver=solver)
+
+
+def frequencies(engine, configuration, mesh, step_s, torque, linear) -> np.ndarray | None:
+    """First three response frequencies (Hz) of the rocking run, None if it failed."""
+    plant = make_plant(engine, configuration.linkage, mesh, step_s)
+    r = open_loop(plant, torque, 1.5, configuration.sampling_time_s)
+    if r.status != "completed":
+        return None
+    return np.array(list(response_frequencies(r.t_s, r.signals[:, 1:4], linear).values()))
+
+
+def chosen_step(engine, configuration, mesh, candidates, console) -> dict:
+    """The largest candidate step whose frequencies are within tolerance of the converged ones."""
+    linear = modes(build_erls(configuration.linkage, mesh), 0.0)
+    torque = RockingTorque(0.2, 2.0, linear.rigid_rate_1_per_s)
+    ref = frequencies(engine, configuration, mesh, CONVERGED_STEP_S, torque, linear)
+    errors = {}
+    for h in candidates:
+        f = frequencies(engine, configuration, mesh, h, torque, linear)
+        errors[h] = math.inf if f is None else float(np.max(np.abs(f / ref - 1.0)))
+        console.note(f"{engine} {mesh}: step {h * 1e3:.4f} ms, largest frequency error "
+                     f"{100 * errors[h]:.3f} %")
+    ok = [h for h in candidates if errors[h] < FREQUENCY_TOLERANCE]
+    step = max(ok) if ok else CONVERGED_STEP_S
+    return {"step_s": step, "frequency_error": errors.get(step, 0.0),
+            "converged_frequencies_hz": ref.tolist(),
+            "frequency_errors": {f"{h:.6g}": e for h, e in errors.items()}}
+
+
+def step_run(engine, configuration, mesh, step_s, solver="EXUdense"):
+    plant = make_plant(engine, configuration.linkage, mesh, step_s, solver)
+    return run_step(configuration, plant=plant)
+
+
+def features_change(engine, configuration, mesh, step_s, solver) -> dict:
+    """Largest relative change of the Table 4 features from the reference step to ``step_s``."""
+    at = vars(step_run_features(step_run(engine, configuration, mesh, step_s, solver)))
+    ref = vars(step_run_features(step_run(engine, configuration, mesh,
+                                          REFERENCE_STEP_S[engine], solver)))
+    return {k: at[k] / ref[k] - 1.0 for k in FEATURES}
+
+
+def best_wall_s(engine, configuration, mesh, step_s, repeats, solver="EXUdense") -> float:
+    walls = []
+    for _ in range(repeats):
+        r = step_run(engine, configuration, mesh, step_s, solver)
+        if r.status != "completed":
+            raise RuntimeError(f"{engine} {mesh} at {step_s:g} s: {r.message}")
+        walls.append(r.wall_time_s)
+    return min(walls)
+
+
+def lockstep_ticks_us(configuration, n_frames: int) -> np.ndarray:
+    """Compute time (us) of controller + lockstep twin + monitor per frame of a step run."""
+    frames = run_step(configuration, engine="erls", compiled=False).records[:n_frames]
+    T = configuration.sampling_time_s
+    twin = LockstepTwin(configuration.linkage, configuration.signals, T, configuration.observer)
+    monitor = DivergenceMonitor(configuration.monitor, T)
+    controller = PaperController(configuration.controller, configuration.linkage)
+    first = frames[0]
+    twin.warm_up(first.sensed, first.torque_nm)
+    twin.reset(first.sensed, first.torque_nm)
+    controller.reset(first.terms.reference_sectors, first.sensed.sectors,
+                     first.sensed.c1_per_m, first.sensed.c3_per_m)
+    out = []
+    for prev, rec in zip(frames, frames[1:]):
+        s = rec.sensed
+        t0 = time.perf_counter()
+        controller.step(rec.terms.reference_sectors, s.sectors, s.alpha_rad, s.c1_per_m,
+                        s.c3_per_m)
+        tick = twin.step(s, prev.torque_nm, True)
+        monitor.update(tick, s.c1_per_m, s.c3_per_m)
+        out.append(time.perf_counter() - t0)
+    return 1e6 * np.array(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    console = Console(args)
+    configuration = load_checked(args, console)
+    compile_s = warm_up(configuration)
+    repeats = 2 if args.quick else 5
+    candidates = (1e-3, 5e-4, 2.5e-4) if args.quick else CANDIDATE_STEPS_S
+    duration = 1.5
+    result: dict = {"compile_time_s": compile_s, "simulated_s": duration, "meshes": {},
+                    "erls_x_realtime": {}, "exudyn_x_realtime": {}, "erls_over_exudyn": {}}
+    for mesh in MESHES:
+        key = ",".join(map(str, mesh))
+        entry = {}
+        for engine in ("erls", "exudyn"):
+            entry[engine] = chosen_step(engine, configuration, mesh, candidates, console)
+        walls = {s: best_wall_s("exudyn", configuration, mesh, entry["exudyn"]["step_s"], 1, s)
+                 for s in ("EXUdense", "EigenSparse")}
+        solver = min(walls, key=walls.get)
+        entry["exudyn"]["linear_solver"] = solver
+        for engine in ("erls", "exudyn"):
+            e = entry[engine]
+            e["feature_change"] = features_change(engine, configuration, mesh, e["step_s"],
+                                                  solver)
+            e["wall_s"] = best_wall_s(engine, configuration, mesh, e["step_s"],
+                                      repeats if engine == "erls" else max(2, repeats // 2),
+                                      solver)
+            e["x_realtime"] = duration / e["wall_s"]
+            console.note(f"{engine} {key}: step {e['step_s'] * 1e3:.4f} ms, "
+                         f"{e['x_realtime']:.1f}x real time")
+        result["meshes"][key] = entry
+        result["erls_x_realtime"][key] = entry["erls"]["x_realtime"]
+        result["exudyn_x_realtime"][key] = entry["exudyn"]["x_realtime"]
+        result["erls_over_exudyn"][key] = entry["exudyn"]["wall_s"] / entry["erls"]["wall_s"]
+    h = result["meshes"]["2,3,3"]["erls"]["step_s"]
+    scaling = {}
+    for k in ELEMENTS_PER_LINK:
+        wall = best_wall_s("erls", configuration, (k, k, k), h, max(2, repeats // 2))
+        scaling[str(k)] = {"us_per_tick": 1e6 * wall / round(duration / 2e-3 + 1),
+                           "x_realtime": duration / wall}
+    result["cost_by_elements_per_link"] = {"step_s": h, "by_k": scaling}
+    ticks = lockstep_ticks_us(configuration, 400 if args.quick else 751)
+    counts, _ = np.histogram(ticks, bins=[*HISTOGRAM_US, math.inf])
+    result["tick_us"] = {"p50": float(np.percentile(ticks, 50)),
+                         "p99": float(np.percentile(ticks, 99)), "max": float(ticks.max()),
+                         "histogram_us": {f"{lo}-{hi}": int(c) for lo, hi, c in
+                                          zip(HISTOGRAM_US, [*HISTOGRAM_US[1:], "inf"], counts)}}
+    tracemalloc.start()
+    step_run("erls", configuration, (2, 3, 3), h)
+    result["memory"] = {"compiled_run_peak_python_mib": tracemalloc.get_traced_memory()[1] / 2**20,
+                        "process_peak_rss_mib":
+                            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    tracemalloc.stop()
+    if args.json:
+        console.emit_json(result)
+    else:
+        print(bench_table(result))
+    return EXIT_OK
+
+
+def bench_table(result: dict) -> str:
+    """The human summary of :func:`run`'s result."""
+    lines = [f"closed-loop step ({result['simulated_s']:g} s), each engine at its largest step "
+             f"with the first three frequencies within 0.5 % of the converged step",
+             f"{'mesh':<7}{'engine':<8}{'step ms':>9}{'freq err %':>11}{'Table 4 d%':>11}"
+             f"{'x real time':>12}"]
+    for key, entry in result["meshes"].items():
+        for engine in ("erls", "exudyn"):
+            e = entry[engine]
+            change = max(abs(v) for v in e["feature_change"].values())
+            lines.append(f"{key:<7}{engine:<8}{e['step_s'] * 1e3:>9.4f}"
+                         f"{100 * e['frequency_error']:>11.3f}{100 * change:>11.3f}"
+                         f"{e['x_realtime']:>12.1f}")
+        lines.append(f"{'':<7}ERLS / Exudyn at equal accuracy: "
+                     f"{result['erls_over_exudyn'][key]:.1f}x")
+    lines.append("ERLS cost by elements per link (k,k,k): " + ", ".join(
+        f"{k}: {v['us_per_tick']:.0f} us/tick" for k, v in
+        result["cost_by_elements_per_link"]["by_k"].items()))
+    t = result["tick_us"]
+    lines.append(f"lockstep tick (controller + twin + monitor): p50 {t['p50']:.0f} us, "
+                 f"p99 {t['p99']:.0f} us, max {t['max']:.0f} us")
+    mem = result["memory"]
+    lines.append(f"memory: compiled run {mem['compiled_run_peak_python_mib']:.1f} MiB Python "
+                 f"peak, process peak RSS {mem['process_peak_rss_mib']:.0f} MiB; JIT compile "
+                 f"{result['compile_time_s']:.1f} s (not in any figure)")
+    return "\n".join(lines)
