@@ -28,9 +28,11 @@ class RecordedFrame:
     drive_enabled: bool
 
 
-def record(duration_s: float, faults: tuple[str, ...] = (), seed: int = 2003
-           ) -> list[RecordedFrame]:
-    """Run the emulated rig in control mode under the paper's controller for ``duration_s``."""
+def record(duration_s: float, faults: tuple[str, ...] = (), seed: int = 2003,
+           stopped: tuple[float, float] | None = None) -> list[RecordedFrame]:
+    """Run the emulated rig in control mode under the paper's controller for ``duration_s``;
+    ``stopped = (t0, t1)``: the host commands STOP from t0 (the drive's brake holds the crank)
+    and enables the drive again at t1, as after a silence of the rig."""
     spec, signals, T = CONFIG.linkage, CONFIG.signals, CONFIG.sampling_time_s
     rig = EmulatedRig(spec, load_rig_profile(), signals, faults=parse_faults(list(faults)),
                       seed=seed)
@@ -43,8 +45,11 @@ def record(duration_s: float, faults: tuple[str, ...] = (), seed: int = 2003
     for k in range(round(duration_s / T)):
         terms = controller.step(rad_to_sectors(reference(k * T), signals), sensed.sectors,
                                 sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m)
-        sample = rig.tick(torque_to_dac(terms.total_nm, signals), k, enable=k == 0,
-                          clear_trip=k == 0)
+        t = k * T
+        halted = stopped is not None and stopped[0] <= t < stopped[1]
+        restart = stopped is not None and abs(t - stopped[1]) < T / 2
+        sample = rig.tick(0 if halted else torque_to_dac(terms.total_nm, signals), k,
+                          enable=k == 0 or restart, stop=halted, clear_trip=k == 0 or restart)
         sensed = decode_sensors(sample.frame, sensed.sectors, signals)
         frames.append(RecordedFrame(sample.t_s, sensed, dac_to_torque(sample.dac_code, signals),
                                     sample.drive_enabled))

@@ -67,3 +67,14 @@ def test_a_sensor_offset_is_confirmed_and_nothing_more_is_raised(fault, channel,
     lsb = adc_to_curvature(1, 3, CONFIG.signals) - adc_to_curvature(0, 3, CONFIG.signals)
     assert total == pytest.approx(size, abs=4 * 1.25 * sigma / math.sqrt(n) + abs(lsb) / 2)
     assert any("corrected" in note for note in lockstep.accommodations)
+
+
+@pytest.mark.parametrize("stopped", [(2.15, 2.2), (4.2, 4.5), (6.25, 6.5)],
+                         ids=["mid-motion", "ringing", "settling"])
+def test_a_braked_stop_and_restart_of_the_drive_raises_nothing(stopped):
+    """The host's safe state after a silence (STOP: the brake holds the crank, 50 ms after a
+    reversal while it moves fast, or as the links ring; then the drive is enabled again) is not
+    a change of the rig: the twin re-initialises while the drive is off, the detectors hold while
+    it converges again, and the ringing after the re-enabling jump is not judged against the
+    closed-loop ringing of the steps."""
+    assert watch(record(9.0, stopped=stopped)) == []

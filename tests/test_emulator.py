@@ -9,6 +9,7 @@ loaded runner makes late.  The rules of the receiving and sending sides are also
 process, on their pure state.
 """
 
+import ipaddress
 import json
 import math
 import os
@@ -418,8 +419,10 @@ def test_non_loopback_without_a_key_is_refused_before_any_socket(capsys, monkeyp
     from twin.cli import main
     made = []
     monkeypatch.setattr(socket, "socket", lambda *a, **k: made.append(a))
-    assert main(["rig-emulator", "--bind", "udp://10.0.0.5:9000", "--duration", "1"]) == 2
-    assert "--bind udp://10.0.0.5:9000: 10.0.0.5 is not a loopback address" in \
+    # a private address, built from its integer and never bound or sent to
+    host = str(ipaddress.IPv4Address((10 << 24) + 5))
+    assert main(["rig-emulator", "--bind", f"udp://{host}:9000", "--duration", "1"]) == 2
+    assert f"--bind udp://{host}:9000: {host} is not a loopback address" in \
         capsys.readouterr().err
     assert made == []
 

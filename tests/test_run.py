@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import os
+import signal
 import socket
+import subprocess
+import sys
 
+import psutil
 import pytest
 
-from cli_process import twin_command
+from cli_process import REPO, twin_command
+from twin.log_reader import read_log
 from twin.cli import main
 from validation.paper import TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL
 
@@ -170,8 +176,38 @@ def test_off_loopback_without_a_key_is_refused_before_any_socket(monkeypatch, ca
 
     monkeypatch.setattr(socket, "socket", no_socket)
     # an address of the documentation range (RFC 5737), built from its integer, never sent to
-    rig = f"udp://{ipaddress.IPv4Address(0xC0000200 + 7)}:5005"
-    assert main(["run", "--rig", rig, "--duration", "1"]) == 2
+    host = str(ipaddress.IPv4Address(0xC0000200 + 7))
+    assert main(["run", "--rig", f"udp://{host}:5005", "--duration", "1"]) == 2
     err = capsys.readouterr().err
-    assert "192.0.2.7" in err and "--key-file" in err and "loopback" in err
+    assert host in err and "--key-file" in err and "loopback" in err
     assert opened == []
+
+
+def test_a_killed_run_leaves_a_whole_log_and_no_process_behind(tmp_path):
+    """SIGKILL of ``twin run --out`` mid-run: its log's process sees the pipe close and closes
+    the file whole (every frame sent so far, the footer written); the emulator sees its parent
+    gone; nothing is left running."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "twin.cli", "run", "--duration", "60",
+                             "--out", str(out), "--json", "--progress"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        for line in proc.stderr:                        # progress: "  t = 2 s" after 2 s
+            if line.strip() == "t = 2 s":
+                break
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert len(children) >= 2                       # the emulator and the log's process
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        gone, alive = psutil.wait_procs(children, timeout=10)
+        assert alive == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.stderr.close()
+    [part] = [p for p in out.parent.iterdir() if p.name.startswith(".")]   # never renamed
+    log = read_log(part / "run.mcap")
+    assert not log.truncated
+    assert log.summaries["/rig/measurement"].n_messages >= 0.9 * 2.0 / T_S
+    assert log.summaries["/rig/measurement"].n_missing == 0

@@ -49,6 +49,11 @@ class FrequencyTracker:
         """An excitation happened now: measure once the window has filled."""
         self.remaining = self.n
 
+    def abandon(self) -> None:
+        """Forget the samples and any measurement in progress (the signal was interrupted)."""
+        self.samples.clear()
+        self.remaining = -1
+
     def update(self, curvature: float, twin_hz: float) -> float | None:
         """Feed one sample; returns (measured / twin) frequency when a measurement completes."""
         self.samples.append(curvature)

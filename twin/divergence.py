@@ -52,6 +52,12 @@ from twin.lockstep import CHANNELS, TwinTick
 RESIDUALS = (*CHANNELS, "torque")
 # Excitations (torque jumps) whose vibration frequencies set each gauge's nominal ratio.
 LEARN_EXCITATIONS = 3
+# After the twin stops tracking (the drive disabled and braked, or the twin re-initialised), the
+# rig restarts from a braked, ringing state and the twin from rest, and the re-enabling torque
+# jump rings the links unlike the closed-loop steps the frequency ratios were learned on: for
+# this long (s; the trackers' 0.3 s window, the step's ~0.2 s curvature decay) the detectors
+# hold and no excitation counts, while the observer converges.
+RETRACK_SETTLE_S = 0.5
 # Gauges whose vibration frequency is tracked.  Measured on the emulator over 60 s runs: the
 # follower's closed-loop ringing after each step repeats to 0.5 % (ratio 0.873-0.881 to the
 # twin's mode), the crank's scatters by +-3.5 % (0.83-0.89: damped by Kc1 within a cycle or two
@@ -190,15 +196,24 @@ class DivergenceMonitor:
         self._recent_ratios: dict[tuple[str, float], deque[float]] = {}
         self._excitation_sign = 0.0
         self._t0: float | None = None
+        self._settle_until = -math.inf
+        self._tracked = False
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
         """One frame; returns the events raised on it."""
         if self._t0 is None:
             self._t0 = tick.t_s
         t = tick.t_s - self._t0
-        self._excite(tick.applied_torque_nm)
+        self._excite(tick.applied_torque_nm, counts=t >= self._settle_until)
         raw = np.array([*tick.residual, tick.torque_disturbance_nm])
         if not tick.tracking:
+            if self._tracked:                  # not the drive's first enabling at the start
+                for tracker in self._trackers.values():
+                    tracker.abandon()
+                self._settle_until = t + RETRACK_SETTLE_S
+            return []
+        self._tracked = True
+        if t < self._settle_until:
             return []
         if t < self.settings.learn_s:
             self._learning.append(np.array([*raw, self._excitation, tick.applied_torque_nm]))
@@ -226,12 +241,14 @@ class DivergenceMonitor:
 
     # --- noise levels ---------------------------------------------------------------------
 
-    def _excite(self, torque_nm: float) -> None:
+    def _excite(self, torque_nm: float, counts: bool = True) -> None:
+        """Update the excitation memory; a torque jump starts the trackers' measurement
+        when it ``counts``."""
         decay = math.exp(-self.tick_s / self.settings.excitation_memory_s)
         jump = 0.0 if math.isnan(self._last_torque) else abs(torque_nm - self._last_torque)
         quiet_before = self._excitation < 0.2
         self._excitation = max(jump, self._excitation * decay)
-        if jump > 0.2:
+        if jump > 0.2 and counts:
             if quiet_before:            # the first jump of an excitation gives its direction
                 self._excitation_sign = math.copysign(1.0, torque_nm - self._last_torque)
             for tracker in self._trackers.values():

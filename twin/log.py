@@ -2,7 +2,9 @@
 
 The 2 ms control tick only enqueues (:meth:`McapLog.write`, a few microseconds under a lock); a
 thread encodes the messages as JSON, adds them to zstd-compressed MCAP chunks and flushes the file
-on a timer, so a chunk flush (milliseconds) never lands in the tick.
+on a timer, so a chunk flush (milliseconds) never lands in the tick.  A message may also be handed
+over unbuilt, as a function of immutable data that the writer thread calls: then building its
+dictionary does not land in the tick either.
 
 Queue policy.  Every topic is declared up front with a priority class: ``measurement`` messages
 are never dropped by the policy, ``scene`` messages may be.  When ``queue_capacity`` messages are
@@ -34,7 +36,7 @@ import json
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from typing import Any, BinaryIO
@@ -187,8 +189,8 @@ class McapLog:
         self._thread.start()
         atexit.register(self.close)
 
-    def write(self, topic: str, message: Mapping[str, Any], log_time_ns: int,
-              publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, message: Mapping[str, Any] | Callable[[], Mapping[str, Any]],
+              log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Enqueue one message; never waits on the disk (unless ``max_backlog`` is set).
 
         A log made with ``max_backlog`` (for a simulation that runs faster than the disk, never
@@ -199,9 +201,11 @@ class McapLog:
         ----------
         topic : str
             A declared topic.
-        message : mapping
-            The message (JSON-encodable; numpy values allowed, NaN logged as null).  The log
-            keeps a reference until it is written: do not mutate it afterwards.
+        message : mapping or callable
+            The message (JSON-encodable; numpy values allowed, NaN logged as null), or a
+            function of no arguments that returns it, called on the writer thread (it must read
+            only data that no longer changes).  The log keeps a reference until it is written:
+            do not mutate it afterwards.
         log_time_ns, publish_time_ns : int
             Epoch nanoseconds (see :class:`~twin.log_schemas.RunClock`); publish time defaults
             to the log time.
@@ -333,6 +337,8 @@ class McapLog:
                 if chan is None:
                     self._writer.add_metadata(*message)
                 else:
+                    if callable(message):
+                        message = message()
                     self._writer.add_message(chan.channel_id, log_time=int(log_ns),
                                              data=encode_json(message),
                                              publish_time=int(publish_ns),

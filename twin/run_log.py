@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import sys
 from dataclasses import asdict, fields
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from controller.scheme import TorqueTerms
 from hil.protocol import FrameStatus
+from model_builder.erls.statics import measure
 from model_builder.kinematics import pose
 from model_builder.spec import LinkageSpec
 from twin import package_version
@@ -45,7 +47,6 @@ from twin.log import SCENE, McapLog, Topic
 from twin.log_schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
                               log_event, record_schema, scene_update)
 from twin.loop import TickRecord
-from twin.rig_run import FrameRecord
 
 SCENE_RATE_HZ = 30.0
 # Messages a simulation may have queued before it waits for the writer (~10 ms of writing).
@@ -132,7 +133,9 @@ class RunLogger:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _write(self, topic: str, message: dict, t_s: float) -> None:
+    def _write(self, topic: str, message, t_s: float) -> None:
+        """Enqueue a message, or the function of immutable data that builds it (called on the
+        log's writer thread, so the loop does not pay for the dictionary)."""
         t_ns = self.clock.t_ns(t_s)
         self.log.write(topic, message, t_ns, t_ns)
 
@@ -140,19 +143,10 @@ class RunLogger:
 
     def tick_record(self, rec: TickRecord) -> None:
         """One tick of the shared loop on a simulated plant (``twin step``)."""
-        f, s = rec.frame, rec.sensed
-        self._write("/rig/measurement", {
-            "t_s": rec.t_s, "seq": rec.k, "rig_clock_ns": round(rec.t_s * 1e9),
-            "encoder_count": f.encoder_count, "adc_c1": f.adc_c1, "adc_c3": f.adc_c3,
-            "dac_code": rec.dac_code, "command_seq": rec.k, "status": 1, "drive_enabled": 1,
-            "sensed_sectors": s.sectors, "alpha_rad": s.alpha_rad, "c1_per_m": s.c1_per_m,
-            "c3_per_m": s.c3_per_m, "applied_torque_nm": rec.torque_nm,
-            "reference_rad": rec.reference_rad}, rec.t_s)
-        p = rec.plant
-        self._write("/plant/measurement", {
-            "t_s": rec.t_s, "alpha_rad": p.alpha_rad, "c1_per_m": p.c1_per_m,
-            "c2_per_m": p.c2_per_m, "c3_per_m": p.c3_per_m, "torque_nm": rec.torque_nm}, rec.t_s)
+        self._write("/rig/measurement", partial(_simulated_rig_message, rec), rec.t_s)
+        self._write("/plant/measurement", partial(_plant_message, rec), rec.t_s)
         self.command(rec.t_s, rec.terms, rec.dac_code, rec.torque_nm)
+        p = rec.plant
         self.scene(rec.t_s, p.alpha_rad, lambda: p.link_points_m)
 
     def open_loop_row(self, row: tuple[float, ...]) -> None:
@@ -163,50 +157,20 @@ class RunLogger:
                                            "torque_nm": torque}, t)
         self.scene(t, alpha)
 
-    def lockstep_frame(self, rec: FrameRecord) -> None:
-        """One fresh frame of ``twin run``: the frame, the twin's tick, the command, the scene."""
-        self.rig_frame(rec.t_s, rec.frame, rec.sensed, rec.applied_torque_nm, rec.reference_rad)
-        self.twin_tick(rec.t_s, rec.tick)
-        if rec.command is not None:
-            c = rec.command
-            self.command(rec.t_s, c.terms, c.dac_code, c.torque_nm)
-        self.scene(rec.t_s, rec.sensed.alpha_rad, lambda: rec.twin.plant.measure().link_points_m)
-
     def command(self, t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: float) -> None:
-        self._write("/controller/command", {"t_s": t_s, **asdict(terms), "dac_code": dac_code,
-                                            "torque_nm": torque_nm}, t_s)
+        self._write("/controller/command",
+                    partial(_command_message, t_s, terms, dac_code, torque_nm), t_s)
 
     def rig_frame(self, t_s: float, frame, sensed, applied_torque_nm: float,
                   reference_rad: float) -> None:
         """A frame received from the rig (``twin run``)."""
-        self._write("/rig/measurement", {
-            "t_s": t_s, "seq": frame.sequence, "rig_clock_ns": frame.clock_ns,
-            "encoder_count": frame.encoder_count, "adc_c1": frame.adc_c1,
-            "adc_c3": frame.adc_c3, "dac_code": frame.dac_code,
-            "command_seq": frame.command_sequence, "status": int(frame.status),
-            "drive_enabled": int(FrameStatus.DRIVE_ENABLED in frame.status),
-            "sensed_sectors": sensed.sectors, "alpha_rad": sensed.alpha_rad,
-            "c1_per_m": sensed.c1_per_m, "c3_per_m": sensed.c3_per_m,
-            "applied_torque_nm": applied_torque_nm, "reference_rad": reference_rad}, t_s)
+        self._write("/rig/measurement", partial(_rig_message, t_s, frame, sensed,
+                                                applied_torque_nm, reference_rad), t_s)
 
     def twin_tick(self, t_s: float, tick: TwinTick) -> None:
         """The twin's prediction and residuals of the frame at ``t_s``."""
-        self._write("/twin/prediction", {
-            "t_s": t_s, "predicted_sectors": tick.predicted_sectors,
-            "predicted_alpha_rad": tick.predicted[0], "predicted_c1_per_m": tick.predicted[1],
-            "predicted_c3_per_m": tick.predicted[2], "twin_alpha_rad": tick.twin_alpha_rad,
-            "twin_c1_per_m": tick.twin_c1_per_m, "twin_c2_per_m": tick.twin_c2_per_m,
-            "twin_c3_per_m": tick.twin_c3_per_m,
-            "torque_disturbance_nm": tick.torque_disturbance_nm,
-            "crank_hz": tick.link_frequencies_hz[0], "coupler_hz": tick.link_frequencies_hz[1],
-            "follower_hz": tick.link_frequencies_hz[2], "tracking": int(tick.tracking)}, t_s)
-        r, nu, sd = tick.residual, tick.innovation, tick.innovation_std
-        self._write("/twin/residual", {
-            "t_s": t_s, "residual_alpha_sectors": r[0], "residual_c1_per_m": r[1],
-            "residual_c3_per_m": r[2], "innovation_alpha_sectors": nu[0],
-            "innovation_c1_per_m": nu[1], "innovation_c3_per_m": nu[2],
-            "std_alpha_sectors": sd[0], "std_c1_per_m": sd[1], "std_c3_per_m": sd[2],
-            "torque_disturbance_nm": tick.torque_disturbance_nm}, t_s)
+        self._write("/twin/prediction", partial(_prediction_message, t_s, tick), t_s)
+        self._write("/twin/residual", partial(_residual_message, t_s, tick), t_s)
 
     def event(self, event: Event) -> None:
         message = log_event(event.as_dict(), self.clock, level=LogLevel.WARNING,
@@ -216,14 +180,80 @@ class RunLogger:
 
     def scene(self, t_s: float, rig_alpha_rad: float, twin_links=None) -> None:
         """The rig's rigid pose at its measured angle and (``twin_links()``: per-link points,
-        m) the twin's deformed links, at most 30 Hz (the points are asked for only then)."""
+        m) the twin's deformed links, at most 30 Hz; built on the writer thread, so
+        ``twin_links`` must read only data that no longer changes."""
         if t_s < self._next_scene_s:
             return
         self._next_scene_s = t_s + 1.0 / SCENE_RATE_HZ
-        p = pose(self.spec.geometry, rig_alpha_rad)
-        rig_links = tuple(np.array(ends) for ends in ((p.a_m, p.b_m), (p.b_m, p.c_m),
-                                                      (p.d_m, p.c_m)))
-        bodies = [SceneBody("rig", rig_links, RIG_COLOUR, 0.003)]
-        if twin_links is not None:
-            bodies.append(SceneBody("twin", tuple(twin_links()), TWIN_COLOUR))
-        self._write("/linkage/scene", scene_update(bodies, self.clock.t_ns(t_s)), t_s)
+        self._write("/linkage/scene", partial(_scene_message, self.spec, self.clock, t_s,
+                                              rig_alpha_rad, twin_links), t_s)
+
+
+# --- the messages, built on the log's writer thread ----------------------------------------------
+
+def _simulated_rig_message(rec: TickRecord) -> dict:
+    f, s = rec.frame, rec.sensed
+    return {"t_s": rec.t_s, "seq": rec.k, "rig_clock_ns": round(rec.t_s * 1e9),
+            "encoder_count": f.encoder_count, "adc_c1": f.adc_c1, "adc_c3": f.adc_c3,
+            "dac_code": rec.dac_code, "command_seq": rec.k, "status": 1, "drive_enabled": 1,
+            "sensed_sectors": s.sectors, "alpha_rad": s.alpha_rad, "c1_per_m": s.c1_per_m,
+            "c3_per_m": s.c3_per_m, "applied_torque_nm": rec.torque_nm,
+            "reference_rad": rec.reference_rad}
+
+
+def _plant_message(rec: TickRecord) -> dict:
+    p = rec.plant
+    return {"t_s": rec.t_s, "alpha_rad": p.alpha_rad, "c1_per_m": p.c1_per_m,
+            "c2_per_m": p.c2_per_m, "c3_per_m": p.c3_per_m, "torque_nm": rec.torque_nm}
+
+
+def _command_message(t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: float) -> dict:
+    return {"t_s": t_s, **asdict(terms), "dac_code": dac_code, "torque_nm": torque_nm}
+
+
+def _rig_message(t_s: float, frame, sensed, applied_torque_nm: float,
+                 reference_rad: float) -> dict:
+    return {"t_s": t_s, "seq": frame.sequence, "rig_clock_ns": frame.clock_ns,
+            "encoder_count": frame.encoder_count, "adc_c1": frame.adc_c1,
+            "adc_c3": frame.adc_c3, "dac_code": frame.dac_code,
+            "command_seq": frame.command_sequence, "status": int(frame.status),
+            "drive_enabled": int(FrameStatus.DRIVE_ENABLED in frame.status),
+            "sensed_sectors": sensed.sectors, "alpha_rad": sensed.alpha_rad,
+            "c1_per_m": sensed.c1_per_m, "c3_per_m": sensed.c3_per_m,
+            "applied_torque_nm": applied_torque_nm, "reference_rad": reference_rad}
+
+
+def _prediction_message(t_s: float, tick: TwinTick) -> dict:
+    return {"t_s": t_s, "predicted_sectors": tick.predicted_sectors,
+            "predicted_alpha_rad": tick.predicted[0], "predicted_c1_per_m": tick.predicted[1],
+            "predicted_c3_per_m": tick.predicted[2], "twin_alpha_rad": tick.twin_alpha_rad,
+            "twin_c1_per_m": tick.twin_c1_per_m, "twin_c2_per_m": tick.twin_c2_per_m,
+            "twin_c3_per_m": tick.twin_c3_per_m,
+            "torque_disturbance_nm": tick.torque_disturbance_nm,
+            "crank_hz": tick.link_frequencies_hz[0], "coupler_hz": tick.link_frequencies_hz[1],
+            "follower_hz": tick.link_frequencies_hz[2], "tracking": int(tick.tracking)}
+
+
+def _residual_message(t_s: float, tick: TwinTick) -> dict:
+    r, nu, sd = tick.residual, tick.innovation, tick.innovation_std
+    return {"t_s": t_s, "residual_alpha_sectors": r[0], "residual_c1_per_m": r[1],
+            "residual_c3_per_m": r[2], "innovation_alpha_sectors": nu[0],
+            "innovation_c1_per_m": nu[1], "innovation_c3_per_m": nu[2],
+            "std_alpha_sectors": sd[0], "std_c1_per_m": sd[1], "std_c3_per_m": sd[2],
+            "torque_disturbance_nm": tick.torque_disturbance_nm}
+
+
+def link_points(model, x: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The deformed points (m) of each ERLS link at the state ``x`` (a copy)."""
+    return measure(model, x)[2]
+
+
+def _scene_message(spec: LinkageSpec, clock: RunClock, t_s: float, rig_alpha_rad: float,
+                   twin_links) -> dict:
+    p = pose(spec.geometry, rig_alpha_rad)
+    rig_links = tuple(np.array(ends) for ends in ((p.a_m, p.b_m), (p.b_m, p.c_m),
+                                                  (p.d_m, p.c_m)))
+    bodies = [SceneBody("rig", rig_links, RIG_COLOUR, 0.003)]
+    if twin_links is not None:
+        bodies.append(SceneBody("twin", tuple(twin_links()), TWIN_COLOUR))
+    return scene_update(bodies, clock.t_ns(t_s))

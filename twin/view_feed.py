@@ -1,22 +1,24 @@
 """Frames for the meshcat view from a running loop: the twin's deformed links, the rig's pose.
 
-:class:`ViewFeed` is called once per tick; at most 30 times per second of run time it builds a
-:class:`~twin.viz_scene.LinkageFrame` of the twin (its ERLS state through the element shape
-functions, :func:`model_builder.erls.shapes.link_shapes`) and of the rig (rigid pose at its
-measured angle), pushes them to a live view (which never blocks the loop) and/or keeps them for
-an HTML export at the end.  Frames are built only when due, so the tick pays for them 30 times
-a second, not 500.
+:class:`ViewFeed` is called once per tick; at most 30 times per second of run time it takes a
+copy of the twin's ERLS state and the rig's measured angle and hands them to the live view,
+drawn by a process of its own (:class:`~twin.view_process.ViewProcess`, which never blocks the
+loop), and/or keeps them for an HTML export, whose :class:`~twin.viz_scene.LinkageFrame` s (the
+twin through the element shape functions, :func:`model_builder.erls.shapes.link_shapes`, the rig
+as a rigid pose at its measured angle) are built when the feed closes.  So the tick pays for a
+state copy 30 times a second, nothing else.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from model_builder.erls import ErlsPlant
-from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
-from twin.viz import LiveView, export_html
-from twin.viz_scene import LinkageFrame, layout_for, rigid_frame
+from twin.view_process import ViewProcess, frames
+from twin.viz import export_html
+from twin.viz_scene import layout_for
 
 FRAME_RATE_HZ = 30.0
 RESIDUAL_SHOWN_S = 1.0          # how long an event colours the twin's links (s)
@@ -28,20 +30,21 @@ class ViewFeed:
     Parameters
     ----------
     spec : LinkageSpec
+    mesh : tuple of int
+        Elements per link of the ERLS twin whose states :meth:`update` gets.
     live : bool
         Open a live meshcat view (its URL is printed on stderr).
     html : Path, optional
         Write the run's animation there when the feed closes.
     """
 
-    def __init__(self, spec: LinkageSpec, *, live: bool = False, html: Path | None = None
-                 ) -> None:
+    def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int], *, live: bool = False,
+                 html: Path | None = None) -> None:
         self.spec = spec
         self.layout = layout_for(spec.geometry, spec.alpha_range_rad)
         self.html = html
-        self.view = LiveView(self.layout) if live else None
-        self.frames: list[LinkageFrame] = []
-        self.rig_frames: list[LinkageFrame] = []
+        self.view = ViewProcess(spec, mesh) if live else None
+        self._makers: list[partial] = []
         self._next_s = 0.0
         self._event_until = -1.0
 
@@ -50,28 +53,27 @@ class ViewFeed:
         self._event_until = t_s + RESIDUAL_SHOWN_S
 
     def update(self, t_s: float, twin: ErlsPlant, rig_alpha_rad: float) -> None:
-        """One tick: build and hand on the frames when they are due."""
+        """One tick: when due, hand on a copy of the twin's state (the frames are built
+        elsewhere: by the view's process, or when the feed closes)."""
         if t_s < self._next_s:
             return
         self._next_s = t_s + 1.0 / FRAME_RATE_HZ
         residual = 2.0 if t_s <= self._event_until else None
         x, _ = twin.state
-        shapes = link_shapes(twin.model, x)
-        frame = LinkageFrame(t_s, shapes, residual)
-        rig = rigid_frame(self.spec.geometry, rig_alpha_rad, t_s)
         if self.view is not None:
-            self.view.push(frame, rig)
+            self.view.offer(t_s, x, residual, rig_alpha_rad)
         if self.html is not None:
-            self.frames.append(frame)
-            self.rig_frames.append(rig)
+            self._makers.append(partial(frames, twin.model, x, self.spec.geometry, t_s,
+                                        residual, rig_alpha_rad))
 
     def close(self) -> Path | None:
         """Stop the live view; write the animation (returns its path, if any)."""
         if self.view is not None:
             self.view.close()
             self.view = None
-        if self.html is not None and self.frames:
-            return export_html(self.frames, self.html, self.layout, rig_frames=self.rig_frames)
+        if self.html is not None and self._makers:
+            twin, rig = zip(*(make() for make in self._makers))
+            return export_html(list(twin), self.html, self.layout, rig_frames=list(rig))
         return None
 
     def __enter__(self) -> ViewFeed:
@@ -81,3 +83,4 @@ class ViewFeed:
         if self.view is not None:
             self.view.close()
             self.view = None
+

@@ -20,7 +20,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import meshcat.geometry as mg
@@ -213,7 +213,7 @@ class LiveView:
         self._fresh = threading.Event()
         self._closing = threading.Event()
         self._drawn = threading.Condition()
-        self._pending: tuple[LinkageFrame, LinkageFrame | None, int] | None = None
+        self._pending: tuple[Callable[[], tuple], int] | None = None
         self._seq = self._drawn_seq = self.n_draws = 0
         self._built: dict[str, tuple[int, ...]] = {}
         self._twin_rgb = NORMAL_RGB
@@ -246,9 +246,15 @@ class LiveView:
 
     def push(self, twin: LinkageFrame, rig: LinkageFrame | None = None) -> None:
         """Offer the newest twin frame (and rig frame); returns at once, never draws."""
+        self.offer(lambda: (twin, rig))
+
+    def offer(self, make: Callable[[], tuple[LinkageFrame, LinkageFrame | None]]) -> None:
+        """Offer the newest frames unbuilt: ``make()`` returns (twin, rig) and is called on
+        the drawing thread, only if these are still the newest when it draws (so it must read
+        only data that no longer changes); returns at once."""
         with self._lock:
             self._seq += 1
-            self._pending = (twin, rig, self._seq)
+            self._pending = (make, self._seq)
         self._fresh.set()
 
     def flush(self, timeout_s: float = 5.0) -> bool:
@@ -269,10 +275,10 @@ class LiveView:
                 if self._closing.is_set() or (delay > 0 and self._closing.wait(delay)):
                     return
                 with self._lock:
-                    twin, rig, seq = self._pending
+                    make, seq = self._pending
                     self._fresh.clear()
                 next_draw_s = time.perf_counter() + self._period_s
-                self._draw(twin, rig)
+                self._draw(*make())
                 with self._drawn:
                     self.n_draws += 1
                     self._drawn_seq = seq

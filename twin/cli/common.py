@@ -34,7 +34,18 @@ EXIT_CODES_HELP = ("exit status: 0 done and every check passed; 1 ran but a chec
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Show every default and keep the descriptions' line breaks."""
+    """Show every default that says something and keep the descriptions' line breaks.
+
+    A help text that states its default already, a flag (default off), an empty list and a
+    None (the help says what happens without the option) get no "(default: ...)".
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default is None or default is False or default == []:
+            return text
+        return super()._get_help_string(action)
 
 
 # --- argument types: checked at parse time, before any work -----------------------------------

@@ -20,9 +20,9 @@ from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, numb
                              stop_on_sigint)
 from twin.configuration import Configuration
 from twin.emulator_process import EmulatorProcess
+from twin.log_process import LockstepLog
 from twin.outputs import OutputDir, write_dict_rows
 from twin.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
-from twin.run_log import RunLogger
 from twin.view_feed import ViewFeed
 from validation.lockstep_report import compute_ms, residual_rms, step_features_of, step_table
 
@@ -55,7 +55,8 @@ def add_parser(sub) -> None:
                    help="a fault for the emulator, e.g. follower-stiffness=-10%%@5 (repeatable)")
     p.add_argument("--profile", type=Path, default=None, metavar="FILE.toml",
                    help="the emulator's rig profile (default: hil/profiles/default.toml)")
-    p.add_argument("--seed", type=int, default=None, help="the emulator's noise seed")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="the emulator's noise and packet-loss seed (default: the profile's)")
     p.add_argument("--view", action="store_true",
                    help="show the linkage live in meshcat (a browser page on 127.0.0.1)")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
@@ -131,12 +132,11 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 profile=session.profile, seed=session.seed, key_file=session.key_file))
             rig = parse_rig_url(emulator.url)
         link = stack.enter_context(RigLink(rig, key=key))
-        logger = (stack.enter_context(RunLogger(out_dir / "run.mcap", configuration,
-                                                profile_text=_profile_text(session),
-                                                real_time=True))
+        logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,
+                                                  profile_text=_profile_text(session)))
                   if out_dir is not None else None)
-        feed = (stack.enter_context(ViewFeed(configuration.linkage, live=session.view,
-                                             html=session.html))
+        feed = (stack.enter_context(ViewFeed(configuration.linkage, configuration.observer.mesh,
+                                             live=session.view, html=session.html))
                 if session.view or session.html else None)
 
         def sink(rec) -> None:
@@ -165,6 +165,12 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             console.note(f"wrote {feed.close()}")
         summary = lockstep_summary(configuration, result, timing, counters,
                                    emulator.summary if emulator else {}, adapter.first_sequence)
+        if logger is not None:
+            logger.close()
+            summary["log"] = {"dropped": logger.dropped, "failure": logger.failure}
+            if logger.failure or logger.dropped:
+                console.warn(f"the log missed {logger.dropped} messages"
+                             + (f": {logger.failure}" if logger.failure else ""))
     if out_dir is not None and len(result.rows):
         write_dict_rows(out_dir / "frames.csv",
                         [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])

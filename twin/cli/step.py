@@ -100,8 +100,9 @@ def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
     with contextlib.ExitStack() as stack:
         logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration))
                   if out is not None else None)
-        feed = (stack.enter_context(ViewFeed(configuration.linkage, live=args.view,
-                                             html=args.html)) if drawing else None)
+        feed = (stack.enter_context(ViewFeed(configuration.linkage, plant.model.mesh,
+                                             live=args.view, html=args.html))
+                if drawing else None)
         pace = RealTime() if args.view else None
 
         def sink(rec) -> None:

@@ -1,0 +1,51 @@
+"""The side process of the real-time loop: every message in order, never a blocked sender,
+droppable messages dropped while the child is behind, and the child's work finished when its
+parent closes the pipe."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from twin.side_process import PIPE_BYTES, SideProcess, SideProcessError
+
+
+def collect(messages, path: str, gate: str) -> None:
+    """Wait for the file ``gate`` (while the parent fills the pipe), then write every message."""
+    while not os.path.exists(gate):
+        time.sleep(0.01)
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(list(messages), f)
+
+
+def test_every_message_arrives_in_order_and_the_sender_never_waits(tmp_path):
+    out, gate = tmp_path / "out.json", tmp_path / "gate"
+    with SideProcess(collect, str(out), str(gate), name="collector") as side:
+        # the child reads nothing until the gate opens: ~6 MB must wait in the parent's backlog,
+        # beyond the pipe, without a send blocking (a blocked send would hang this test)
+        sent = [[k, "x" * 1000] for k in range(6000)]
+        for message in sent:
+            side.send(message)
+        assert side.backlog_bytes > PIPE_BYTES
+        side.send(["view", 0], droppable=True)       # a backlog waits: dropped, counted
+        assert side.dropped == 1
+        Path(gate).touch()
+    assert json.loads(out.read_text()) == sent
+
+
+def fail(messages) -> None:
+    raise RuntimeError("the child failed")
+
+
+def test_a_failed_child_makes_send_raise_the_error_its_callers_record(tmp_path):
+    side = SideProcess(fail, name="failing")
+    deadline = time.monotonic() + 30.0
+    with pytest.raises(SideProcessError, match="failing is gone"):
+        while time.monotonic() < deadline:
+            side.send(["x" * 60000])                  # fills the pipe, then meets its end
+            time.sleep(0.01)
+    assert side.close() == 1

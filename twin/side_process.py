@@ -1,0 +1,182 @@
+"""A helper process fed through a pipe that the real-time loop never waits on.
+
+Threads in the loop's own process (a log writer, a drawing thread) take the interpreter's lock
+from it: measured on the lockstep run, a writer thread's bursts raised the p99 of the per-frame
+compute by 15 %, a meshcat drawing thread by 100 %.  A :class:`SideProcess` does that work in a
+process of its own: the loop pickles a message (~8 µs for a lockstep frame) and writes it to a
+non-blocking pipe; what the pipe cannot take at once waits in a byte backlog that every later
+send tries to flush, so the loop never blocks.  Messages marked droppable (a view's frames) are
+dropped while a backlog is waiting; any message is dropped past ``backlog_cap_bytes``; both are
+counted.
+
+The child reads the messages in order and hands them to its ``target(messages, *args)``, an
+iterator that ends when the parent closes the pipe -- on :meth:`SideProcess.close`, or when the
+parent dies, even by SIGKILL: the child then finishes its work (a log closes its file whole).
+The child ignores SIGINT (Ctrl-C in a terminal reaches the whole process group; the parent
+decides when the child stops) and is started with ``spawn``, so it inherits no threads.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import multiprocessing
+import os
+import pickle
+import signal
+import struct
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from model_builder.errors import TwinError
+
+PIPE_BYTES = 1 << 20
+"""Pipe capacity asked of the kernel (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by
+default): ~800 lockstep frames, 1.6 s of a run."""
+BACKLOG_CAP_BYTES = 64 << 20
+_HEAD = struct.Struct("<I")
+_F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
+
+
+class SideProcessError(TwinError):
+    """The side process is gone (it failed or was killed); what it had not read is lost."""
+
+
+class SideProcess:
+    """A child process running ``target(messages, *args)`` on what :meth:`send` hands it.
+
+    Parameters
+    ----------
+    target : callable
+        ``target(messages, *args)``: a module-level function (it is pickled by name) whose first
+        argument iterates over the sent objects, in order, until the parent closes the pipe.
+    *args
+        Picklable arguments of ``target``.
+    name : str
+        The process's name.
+    backlog_cap_bytes : int
+        Bytes that may wait in the parent beyond the pipe before new messages are dropped.
+
+    Attributes
+    ----------
+    dropped : int
+        Messages dropped (droppable ones while a backlog waited, any beyond the cap).
+    """
+
+    def __init__(self, target: Callable[..., None], *args: Any, name: str,
+                 backlog_cap_bytes: int = BACKLOG_CAP_BYTES) -> None:
+        context = multiprocessing.get_context("spawn")
+        reader, writer = context.Pipe(duplex=False)
+        self.name = name
+        self._process = context.Process(target=_child_main, args=(reader, target, args),
+                                        name=name, daemon=True)
+        self._process.start()
+        reader.close()
+        self._writer = writer
+        self._fd = writer.fileno()
+        os.set_blocking(self._fd, False)
+        try:
+            fcntl.fcntl(self._fd, _F_SETPIPE_SZ, PIPE_BYTES)
+        except OSError:      # a smaller pipe only means an earlier backlog
+            pass
+        self._backlog = bytearray()
+        self._cap = int(backlog_cap_bytes)
+        self._closed = False
+        self.dropped = 0
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    @property
+    def backlog_bytes(self) -> int:
+        """Bytes waiting in the parent for room in the pipe."""
+        return len(self._backlog)
+
+    def send(self, obj: Any, *, droppable: bool = False) -> None:
+        """Hand ``obj`` to the child; never blocks.
+
+        Raises
+        ------
+        SideProcessError
+            If the child is gone or the process was closed.
+        """
+        if self._closed:
+            raise SideProcessError(f"{self.name}: closed")
+        data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        if self._backlog:
+            self._flush()
+        if self._backlog and (droppable or len(self._backlog) > self._cap):
+            self.dropped += 1
+            return
+        message = _HEAD.pack(len(data)) + data
+        if self._backlog:
+            self._backlog += message
+            return
+        written = self._write(message)
+        if written < len(message):
+            self._backlog += message[written:]
+
+    def _write(self, data) -> int:
+        try:
+            return os.write(self._fd, data)
+        except BlockingIOError:
+            return 0
+        except (BrokenPipeError, OSError) as exc:
+            raise SideProcessError(f"{self.name} is gone (exit status "
+                                   f"{self._process.exitcode}): {exc}") from None
+
+    def _flush(self) -> None:
+        written = self._write(self._backlog)
+        del self._backlog[:written]
+
+    def close(self, timeout_s: float = 10.0) -> int | None:
+        """Hand over the backlog, close the pipe and wait for the child to finish (killed after
+        ``timeout_s``); its exit status."""
+        if self._closed:
+            return self._process.exitcode
+        self._closed = True
+        try:
+            if self._backlog and self._process.is_alive():
+                os.set_blocking(self._fd, True)
+                try:
+                    os.write(self._fd, self._backlog)
+                except OSError:
+                    pass
+        finally:
+            self._writer.close()
+            self._process.join(timeout_s)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join()
+        return self._process.exitcode
+
+    def __enter__(self) -> SideProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _child_main(reader, target: Callable[..., None], args: tuple) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    target(_messages(reader.fileno()), *args)
+
+
+def _messages(fd: int) -> Iterator[Any]:
+    """The objects on the pipe, in order, until the parent closes it (a torn last message, the
+    parent killed mid-write, is left out)."""
+    buffer = bytearray()
+    while True:
+        chunk = os.read(fd, 1 << 16)
+        if not chunk:
+            return
+        buffer += chunk
+        start = 0
+        while len(buffer) - start >= _HEAD.size:
+            (n,) = _HEAD.unpack_from(buffer, start)
+            end = start + _HEAD.size + n
+            if len(buffer) < end:
+                break
+            yield pickle.loads(buffer[start + _HEAD.size:end])
+            start = end
+        del buffer[:start]

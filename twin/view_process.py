@@ -1,0 +1,72 @@
+"""The live meshcat view, drawn by a process of its own.
+
+A drawing thread in the loop's process takes the interpreter's lock from the loop for
+milliseconds at a time (:mod:`twin.side_process`); :class:`ViewProcess` instead sends a copy of
+the twin's ERLS state, the rig's measured angle and the residual colour to a child process, at
+most 30 times a second and dropped rather than queued when the child is behind.  The child keeps
+its own model of the same spec and mesh, turns each state into frames through the element shape
+functions and draws the newest on a :class:`~twin.viz.LiveView` (whose meshcat server and page it
+owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death, stops it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from functools import partial
+
+import numpy as np
+
+from model_builder.erls.mesh import build_erls
+from model_builder.erls.shapes import link_shapes
+from model_builder.spec import LinkageSpec
+from twin.side_process import SideProcess, SideProcessError
+from twin.viz import LiveView
+from twin.viz_scene import LinkageFrame, layout_for, rigid_frame
+
+
+class ViewProcess:
+    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process.
+
+    Attributes
+    ----------
+    failure : str
+        Why the view stopped taking frames ("" while it draws); the run goes on without it.
+    """
+
+    def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
+        self._process = SideProcess(_draw, spec, tuple(mesh), name="meshcat-view")
+        self.failure = ""
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the view was still drawing older ones."""
+        return self._process.dropped
+
+    def offer(self, t_s: float, x: np.ndarray, residual: float | None,
+              rig_alpha_rad: float) -> None:
+        """The twin's state ``x`` (a copy) and the rig's angle at ``t_s``; never blocks."""
+        if self.failure:
+            return
+        try:
+            self._process.send((t_s, x, residual, rig_alpha_rad), droppable=True)
+        except SideProcessError as exc:
+            self.failure = str(exc)
+
+    def close(self) -> None:
+        """Stop the view (its server and page)."""
+        self._process.close()
+
+
+def frames(model, x: np.ndarray, geometry, t_s: float, residual: float | None,
+           rig_alpha_rad: float) -> tuple[LinkageFrame, LinkageFrame]:
+    """The twin's frame (its deformed links at the state ``x``) and the rig's rigid one."""
+    return (LinkageFrame(t_s, link_shapes(model, x), residual),
+            rigid_frame(geometry, rig_alpha_rad, t_s))
+
+
+def _draw(messages: Iterator[tuple], spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
+    """The side process: the newest state drawn, until the pipe closes."""
+    model = build_erls(spec, mesh)
+    with LiveView(layout_for(spec.geometry, spec.alpha_range_rad)) as view:
+        for t_s, x, residual, rig_alpha_rad in messages:
+            view.offer(partial(frames, model, x, spec.geometry, t_s, residual, rig_alpha_rad))
