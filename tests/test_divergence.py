@@ -69,6 +69,17 @@ def test_a_sensor_offset_is_confirmed_and_nothing_more_is_raised(fault, channel,
     assert any("corrected" in note for note in lockstep.accommodations)
 
 
+def test_frames_the_host_skipped_are_not_a_frequency_change():
+    """A host that falls behind takes the newest frame and skips the ones before (a loaded
+    machine: 1 in 20 here, from 13 s on, after the follower's nominal ringing is learned).
+    The twin bridges them, and the frequency tracker must keep its time axis: read as
+    consecutive samples, 5 % fewer samples per cycle is a follower 5 % stiffer (an EJ +10 %
+    event, measured before the tracker filled the skipped ticks)."""
+    frames = record(26.0)
+    kept = [f for k, f in enumerate(frames) if f.t_s <= 13.0 or k % 20]
+    assert watch(kept) == []
+
+
 @pytest.mark.parametrize("stopped", [(2.15, 2.2), (4.2, 4.5), (6.25, 6.5)],
                          ids=["mid-motion", "ringing", "settling"])
 def test_a_braked_stop_and_restart_of_the_drive_raises_nothing(stopped):

@@ -88,6 +88,34 @@ def test_records_every_tick_and_holds_the_delivered_torque():
     assert records[50].terms.error_sectors == 2048.0
 
 
+class SkippingRig(RigidCrank):
+    """A rig seen by a host that falls behind: every 10th frame is superseded by the next, so
+    the loop's tick there spans two of the rig's ticks."""
+
+    def _reset_impl(self, alpha0_rad: float):
+        self.skipped_s = 0.0
+        return super()._reset_impl(alpha0_rad)
+
+    def _advance_impl(self, torque_nm: float, dt_s: float):
+        m, n, h, why = super()._advance_impl(torque_nm, dt_s)
+        if len(self.calls) % 10 == 0:
+            self.skipped_s += dt_s
+        return self._measure(m.t_s + self.skipped_s), n, h, why
+
+
+def test_a_loop_on_the_rig_clock_follows_the_rig_through_skipped_frames():
+    """On a rig the reference runs on the rig's time: with 4 frames skipped by then, the
+    paper's step comes at loop tick 46, exactly at the rig's 0.1 s (k T would say 0.092 s)."""
+    plant = SkippingRig()
+    loop = make_loop(plant, rig_clock=True)
+    loop.reset(0.0)
+    records = loop.run(80)
+    assert [r.t_s for r in records] == [r.plant.t_s for r in records]
+    step = next(r for r in records if r.reference_rad > 0.0)
+    assert step.k == 46 and step.t_s == pytest.approx(0.1)
+    assert records[45].t_s < 0.1
+
+
 def test_twins_get_the_same_torque_and_are_recorded():
     plant, twin = RigidCrank(), RigidCrank(inertia_kgm2=0.05)
     loop = make_loop(plant, twins=[twin])

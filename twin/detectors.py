@@ -54,8 +54,18 @@ class FrequencyTracker:
         self.samples.clear()
         self.remaining = -1
 
-    def update(self, curvature: float, twin_hz: float) -> float | None:
-        """Feed one sample; returns (measured / twin) frequency when a measurement completes."""
+    def update(self, curvature: float, twin_hz: float, n_ticks: int = 1) -> float | None:
+        """Feed the sample ``n_ticks`` ticks after the last one (the frames between were not
+        seen: superseded or lost), the ticks between filled by linear interpolation so the
+        window keeps its time axis; returns (measured / twin) frequency when a measurement
+        completes."""
+        last = self.samples[-1] if self.samples else curvature
+        ratio = None
+        for j in range(1, n_ticks + 1):
+            ratio = self._sample(last + (curvature - last) * j / n_ticks, twin_hz) or ratio
+        return ratio
+
+    def _sample(self, curvature: float, twin_hz: float) -> float | None:
         self.samples.append(curvature)
         if self.remaining < 0:
             return None

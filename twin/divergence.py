@@ -198,12 +198,17 @@ class DivergenceMonitor:
         self._t0: float | None = None
         self._settle_until = -math.inf
         self._tracked = False
+        self._last_t = math.nan
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
         """One frame; returns the events raised on it."""
         if self._t0 is None:
             self._t0 = tick.t_s
         t = tick.t_s - self._t0
+        # Ticks since the last frame seen: more than one when the host skipped frames.
+        n_ticks = 1 if math.isnan(self._last_t) else max(1, round((t - self._last_t) /
+                                                                   self.tick_s))
+        self._last_t = t
         self._excite(tick.applied_torque_nm, counts=t >= self._settle_until)
         raw = np.array([*tick.residual, tick.torque_disturbance_nm])
         if not tick.tracking:
@@ -217,7 +222,7 @@ class DivergenceMonitor:
             return []
         if t < self.settings.learn_s:
             self._learning.append(np.array([*raw, self._excitation, tick.applied_torque_nm]))
-            self._feed_trackers(tick, measured_c1, measured_c3, t)
+            self._feed_trackers(tick, measured_c1, measured_c3, t, n_ticks)
             return []
         if np.isnan(self.learned.sigma).all():
             self._finish_learning()
@@ -228,7 +233,7 @@ class DivergenceMonitor:
         events += self._spikes(t, r, r[:3] / sigma[:3])
         self._shifts(t, r[:3] / sigma[:3])
         self._torque(t, r[3])
-        events += self._feed_trackers(tick, measured_c1, measured_c3, t)
+        events += self._feed_trackers(tick, measured_c1, measured_c3, t, n_ticks)
         sample = np.append(r, tick.applied_torque_nm)
         if self._alarm is not None:
             self._alarm["after"].append(sample)
@@ -340,8 +345,9 @@ class DivergenceMonitor:
         if t - self._torque_since >= self.settings.torque_hold_s:
             self._raise_alarm(self._torque_since, "torque", "disturbance")
 
-    def _feed_trackers(self, tick: TwinTick, c1: float, c3: float, t: float) -> list[Event]:
-        """Feed the frequency trackers.
+    def _feed_trackers(self, tick: TwinTick, c1: float, c3: float, t: float, n_ticks: int
+                       ) -> list[Event]:
+        """Feed the frequency trackers (the frame ``n_ticks`` ticks after the last one seen).
 
         Each gauge's measurements are kept apart by the direction of the excitation that rang
         the link (a step up ends at the other pose than a step down): the first
@@ -353,7 +359,7 @@ class DivergenceMonitor:
         for gauge, value in (("C1", c1), ("C3", c3)):
             if gauge not in self._trackers:
                 continue
-            ratio = self._trackers[gauge].update(value, twin_hz[gauge])
+            ratio = self._trackers[gauge].update(value, twin_hz[gauge], n_ticks)
             if ratio is None:
                 continue
             key = (gauge, self._excitation_sign)

@@ -5,7 +5,8 @@
 decoding, the twin's tick, the command's terms, and 30 times a second a copy of the twin's ERLS
 state for the scene -- to a child process in which a :class:`~twin.run_log.RunLogger` writes
 ``run.mcap`` exactly as it does in process for a simulation.  A parent killed even by SIGKILL
-closes the pipe, and the child then closes the file whole: nothing the loop sent is lost.
+closes the pipe, and the child then closes the file whole: only the frames of the last
+:data:`BATCH_S`, not yet written to the pipe, are lost.
 """
 
 from __future__ import annotations
@@ -21,6 +22,10 @@ from twin.log_schemas import RunClock
 from twin.rig_run import FrameRecord
 from twin.run_log import SCENE_RATE_HZ, RunLogger, link_points
 from twin.side_process import SideProcess, SideProcessError
+
+BATCH_S = 0.05
+"""Frames collected before a write to the log's process (what a SIGKILL of the run may lose:
+well inside issue 10's 100 ms)."""
 
 
 class LockstepLog:
@@ -45,7 +50,7 @@ class LockstepLog:
                  ) -> None:
         self.clock = RunClock()
         self._process = SideProcess(_write_log, str(path), configuration, profile_text,
-                                    self.clock.start_ns, name="run-log")
+                                    self.clock.start_ns, name="run-log", batch_s=BATCH_S)
         self._next_scene_s = 0.0
         self.failure = ""
 

@@ -114,6 +114,10 @@ class ControlLoop:
     sink : callable, optional
         Called with each :class:`TickRecord` before the plants advance (so a failing plant does
         not lose the tick); it must not block.
+    rig_clock : bool
+        Take the loop's time t (of the reference and the records) from the plant's measurement
+        instead of k T: for a rig, whose clock does not wait for the host (a frame the host was
+        too late for is superseded by the next, and the loop skips that tick, the rig does not).
 
     Attributes
     ----------
@@ -126,8 +130,8 @@ class ControlLoop:
 
     def __init__(self, plant: Plant, controller: PaperController, signals: SignalConfig,
                  reference: Callable[[float], float], *, sensors: Sensors | None = None,
-                 twins: Sequence[Plant] = (), sink: Callable[[TickRecord], None] | None = None
-                 ) -> None:
+                 twins: Sequence[Plant] = (), sink: Callable[[TickRecord], None] | None = None,
+                 rig_clock: bool = False) -> None:
         self.plant = plant
         self.controller = controller
         self.signals = signals
@@ -137,6 +141,7 @@ class ControlLoop:
             signals, self.sampling_time_s)
         self.twins = tuple(twins)
         self.sink = sink
+        self.rig_clock = rig_clock
         self.status = "unset"
         self.message = ""
         self.k = 0
@@ -186,7 +191,7 @@ class ControlLoop:
             raise PlantStateError(f"control loop is {self.status}: "
                                   f"{self.message or 'reset it first'}")
         m = self._measurement
-        t = self.k * self.sampling_time_s
+        t = m.t_s if self.rig_clock else self.k * self.sampling_time_s
         frame = self.sensors.read(m)
         sensed = decode_sensors(frame, self._sectors, self.signals)
         self._sectors = sensed.sectors

@@ -201,7 +201,7 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
     if control:
         loop = ControlLoop(adapter, PaperController(configuration.controller, spec), signals,
                            reference, sensors=adapter.sensors,
-                           sink=lambda rec: state.__setitem__("record", rec))
+                           sink=lambda rec: state.__setitem__("record", rec), rig_clock=True)
         loop.reset(0.0)
     else:
         adapter.reset(0.0)

@@ -6,8 +6,14 @@ compute by 15 %, a meshcat drawing thread by 100 %.  A :class:`SideProcess` does
 process of its own: the loop pickles a message (~8 µs for a lockstep frame) and writes it to a
 non-blocking pipe; what the pipe cannot take at once waits in a byte backlog that every later
 send tries to flush, so the loop never blocks.  Messages marked droppable (a view's frames) are
-dropped while a backlog is waiting; any message is dropped past ``backlog_cap_bytes``; both are
+dropped while the pipe is full; any message is dropped past ``backlog_cap_bytes``; both are
 counted.
+
+On a machine with few cores the child competes with the loop (and, on the bench, with the rig
+emulator) for a core: each wake-up of the child costs the loop a preemption.  So the child runs
+at a lower priority (:data:`CHILD_NICENESS`), and a sender may collect ``batch_s`` of messages
+before writing them, which wakes the child once per batch instead of once per frame; a parent
+killed by SIGKILL loses at most that batch.
 
 The child reads the messages in order and hands them to its ``target(messages, *args)``, an
 iterator that ends when the parent closes the pipe -- on :meth:`SideProcess.close`, or when the
@@ -24,6 +30,7 @@ import os
 import pickle
 import signal
 import struct
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -33,6 +40,8 @@ PIPE_BYTES = 1 << 20
 """Pipe capacity asked of the kernel (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by
 default): ~800 lockstep frames, 1.6 s of a run."""
 BACKLOG_CAP_BYTES = 64 << 20
+CHILD_NICENESS = 10
+"""Added to the child's nice value: the scheduler prefers the loop when both are ready."""
 _HEAD = struct.Struct("<I")
 _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
 
@@ -55,6 +64,9 @@ class SideProcess:
         The process's name.
     backlog_cap_bytes : int
         Bytes that may wait in the parent beyond the pipe before new messages are dropped.
+    batch_s : float
+        Messages are written to the pipe at most every ``batch_s`` seconds (0: each at once);
+        :meth:`close` writes the rest.
 
     Attributes
     ----------
@@ -63,7 +75,7 @@ class SideProcess:
     """
 
     def __init__(self, target: Callable[..., None], *args: Any, name: str,
-                 backlog_cap_bytes: int = BACKLOG_CAP_BYTES) -> None:
+                 backlog_cap_bytes: int = BACKLOG_CAP_BYTES, batch_s: float = 0.0) -> None:
         context = multiprocessing.get_context("spawn")
         reader, writer = context.Pipe(duplex=False)
         self.name = name
@@ -80,6 +92,9 @@ class SideProcess:
             pass
         self._backlog = bytearray()
         self._cap = int(backlog_cap_bytes)
+        self._batch_s = float(batch_s)
+        self._last_write_s = -float("inf")
+        self._full = False                   # the last write left bytes behind
         self._closed = False
         self.dropped = 0
 
@@ -89,7 +104,7 @@ class SideProcess:
 
     @property
     def backlog_bytes(self) -> int:
-        """Bytes waiting in the parent for room in the pipe."""
+        """Bytes waiting in the parent (for room in the pipe, or for their batch)."""
         return len(self._backlog)
 
     def send(self, obj: Any, *, droppable: bool = False) -> None:
@@ -103,18 +118,16 @@ class SideProcess:
         if self._closed:
             raise SideProcessError(f"{self.name}: closed")
         data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-        if self._backlog:
-            self._flush()
-        if self._backlog and (droppable or len(self._backlog) > self._cap):
+        now_s = time.monotonic()
+        if self._full:
+            self._flush(now_s)
+        if self._full and (droppable or len(self._backlog) > self._cap):
             self.dropped += 1
             return
-        message = _HEAD.pack(len(data)) + data
-        if self._backlog:
-            self._backlog += message
-            return
-        written = self._write(message)
-        if written < len(message):
-            self._backlog += message[written:]
+        self._backlog += _HEAD.pack(len(data))
+        self._backlog += data
+        if now_s - self._last_write_s >= self._batch_s:
+            self._flush(now_s)
 
     def _write(self, data) -> int:
         try:
@@ -125,9 +138,11 @@ class SideProcess:
             raise SideProcessError(f"{self.name} is gone (exit status "
                                    f"{self._process.exitcode}): {exc}") from None
 
-    def _flush(self) -> None:
+    def _flush(self, now_s: float) -> None:
         written = self._write(self._backlog)
         del self._backlog[:written]
+        self._full = bool(self._backlog)
+        self._last_write_s = now_s
 
     def close(self, timeout_s: float = 10.0) -> int | None:
         """Hand over the backlog, close the pipe and wait for the child to finish (killed after
@@ -159,6 +174,7 @@ class SideProcess:
 
 def _child_main(reader, target: Callable[..., None], args: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(CHILD_NICENESS)
     target(_messages(reader.fileno()), *args)
 
 

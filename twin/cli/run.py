@@ -193,7 +193,8 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
     learn_s = result.monitor.settings.learn_s if result.monitor else 1.0
     frames = {"received": counters.received, "dropped": dict(counters.dropped),
               "n_dropped": counters.n_dropped, "gaps": counters.gaps,
-              "missing": counters.missing, "late": timing.late_commands,
+              "missing": counters.missing, "superseded": counters.superseded,
+              "late": timing.late_commands,
               "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
@@ -234,7 +235,8 @@ def format_summary(s: dict) -> str:
     f = s["frames"]
     dropped = ", ".join(f"{k} {v}" for k, v in f["dropped"].items() if v) or "none"
     lines.append(f"frames: received {f['received']}, dropped {f['n_dropped']} ({dropped}), "
-                 f"missing {f['missing']}, late commands {s['late_commands']}")
+                 f"missing {f['missing']}, superseded {f['superseded']} (the host was late: "
+                 f"a newer frame was waiting), late commands {s['late_commands']}")
     c = s["tick_compute_ms"]
     lines.append(f"tick compute (twin + monitor + log/view): p50 {c['p50']:.3f} ms, p99 {c['p99']:.3f} ms; "
                  f"frame to command: p50 {_ms(c['host_command_p50'])}, "
