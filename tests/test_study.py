@@ -5,6 +5,7 @@ compared with the same runs done serially in this process: bit for bit, on ERLS.
 """
 
 import json
+import logging
 import math
 import os
 import signal
@@ -399,3 +400,19 @@ def test_ctrl_c_of_the_command_keeps_finished_rows_and_a_rerun_runs_only_the_res
         assert folder.read().num_rows == 40
     assert skipped == len(done) == summary["n_rows"]
     assert sorted(ran) == sorted(set(range(40)) - done)
+
+
+def test_a_failed_heartbeat_while_the_cluster_closes_is_one_line_not_a_traceback():
+    """The worker's log of a heartbeat that met the closed scheduler keeps the error, drops
+    the traceback (seen on Ctrl-C of a sweep under load)."""
+    from twin.studies.worker_setup import HEARTBEAT_FAILURE, QuietHeartbeat
+
+    try:
+        raise OSError("Stream is closed")
+    except OSError:
+        record = logging.LogRecord("distributed.worker", logging.ERROR, __file__, 0,
+                                   HEARTBEAT_FAILURE, None, sys.exc_info())
+    assert QuietHeartbeat().filter(record)
+    assert record.exc_info is None
+    assert "Traceback" not in logging.Formatter().format(record)
+    assert "OSError: Stream is closed" in record.getMessage()
