@@ -7,7 +7,8 @@ drive and the rig's cards:
 2. the drive takes this tick's command, if one arrived (its requests first, then its DAC code),
    or keeps the last one; with no valid command for the watchdog timeout it trips;
 3. the torque it delivers over the tick is ``dac_to_torque(code) * gain``, plus the motor's
-   friction at the crank rate of the tick's start (:func:`hil.rig_profile.friction_torque_nm`);
+   friction at the crank rate of the tick's start (the profile's numbers in the one friction
+   law, :func:`model_builder.friction.friction_torque_nm`, which the twin's plant runs too);
    when the drive is not enabled it delivers no torque and the holding brake (the brake at A of
    section 3 of [Trevisani 2003]) holds the crank where it is;
 4. the plant advances one tick; the drive's low-pass and encoder, the strain-gauge amplifiers
@@ -35,13 +36,14 @@ from controller.config import ControllerConfig
 from controller.scheme import PaperController
 from model_builder.errors import ArgumentError, PlantStateError, SpecError, TwinError
 from model_builder.exudyn_model import ExudynPlant
+from model_builder.friction import friction_torque_nm
 from model_builder.plant import Measurement
 from model_builder.spec import LinkageSpec
 
 from hil.faults import (NO_FAULTS, EncoderGlitchFault, FaultPlan, GaugeBiasFault,
                         PhysicalFault, StiffnessFault, TipMassFault, TorqueGainFault,
                         check_tip_mass)
-from hil.rig_profile import RigProfile, check_friction_sampling, friction_torque_nm, rig_spec
+from hil.rig_profile import RigProfile, check_friction_sampling, motor_friction, rig_spec
 from hil.sensors import SimulatedSensors
 from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torque,
                          decode_sensors, encoder_count, encoder_sectors, rad_to_sectors,
@@ -186,6 +188,8 @@ class EmulatedRig:
         ``"unset"`` before :meth:`reset`, ``"running"``, or ``"failed"`` (``message`` says why).
     k : int
         Ticks since the reset.
+    friction : MotorFriction
+        The shaft friction the drive adds (the profile's numbers).
     """
 
     def __init__(self, spec: LinkageSpec, profile: RigProfile, signals: SignalConfig, *,
@@ -199,6 +203,7 @@ class EmulatedRig:
         self.onboard = onboard
         self.rig_spec = rig_spec(spec, profile)
         check_friction_sampling(self.rig_spec, profile)
+        self.friction = motor_friction(profile)
         check_tip_mass(faults, self.rig_spec.mass_c_kg)
         if onboard is not None and abs(onboard.sampling_time_s - profile.tick_s) > _TIME_EPS_S:
             raise SpecError("plant.tick_s", f"expected the onboard controller's sampling time "
@@ -298,7 +303,7 @@ class EmulatedRig:
         elif self._enabled:
             code = self._code
         motor = dac_to_torque(code, self.signals) * self._gain
-        friction = friction_torque_nm(self._rate, self.profile)
+        friction = friction_torque_nm(self._rate, self.friction)
         try:
             m = self.plant.advance(motor + friction, self.tick_s)
         except TwinError as exc:

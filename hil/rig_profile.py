@@ -11,8 +11,9 @@ step and tick the emulator runs with.
   generalized-alpha step lengthens every period a little);
 - :func:`fit_stiffness_scales`: the EJ factors that make it play measured frequencies
   (Table 2 of [Trevisani 2003]);
-- :func:`friction_torque_nm` and :func:`check_friction_sampling`: the motor's friction law and
-  the bound that keeps its once-per-tick evaluation sound.
+- :func:`motor_friction` and :func:`check_friction_sampling`: the drive's friction as the one
+  law of :mod:`model_builder.friction` (which the twin's plant runs too), and the bound that
+  keeps its once-per-tick evaluation sound.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 
 from model_builder.engines import compute_modes
 from model_builder.errors import ArgumentError, SpecError
+from model_builder.friction import FRICTION_SAMPLING_LIMIT, MotorFriction
 from model_builder.link_mesh import check_mesh
 from model_builder.modal import ModalResult
 from model_builder.spec import LinkageSpec
@@ -41,9 +43,6 @@ _DRIVE = ("torque_gain", "coulomb_friction_nm", "viscous_friction_nm_s_per_rad",
           "friction_smoothing_rad_per_s", "watchdog_timeout_s")
 _GAUGES = ("noise_c1_per_m", "noise_c3_per_m", "bias_c1_per_m", "bias_c3_per_m", "seed")
 # Friction evaluated once per tick and held is a sampled damper of slope Tc/w_s + b at rest; on
-# the hub inertia J_A alone (the least inertia the shaft can show) one tick removes the fraction
-# (Tc/w_s + b) T / J_A of the hub's speed: kept at or below this, it never reverses it.
-FRICTION_SAMPLING_LIMIT = 0.5
 
 
 @dataclass(frozen=True)
@@ -299,16 +298,11 @@ def fit_stiffness_scales(spec: LinkageSpec, mesh: tuple[int, int, int], step_s: 
                         f"{max_iterations} iterations (targets {crank_hz} / {follower_hz} Hz)")
 
 
-def friction_torque_nm(rate_rad_per_s: float, profile: RigProfile) -> float:
-    """Friction torque on the motor shaft (N m, opposing the rate ``rate_rad_per_s``).
-
-    ``-(Tc tanh(w / w_s) + b w)``: Coulomb friction Tc smoothed over the speed scale w_s (the
-    tanh is odd, continuous and of slope Tc / w_s at rest, so there is no switching at zero
-    speed), plus viscous friction b.
-    """
-    w = rate_rad_per_s
-    return -(profile.coulomb_friction_nm * math.tanh(w / profile.friction_smoothing_rad_per_s)
-             + profile.viscous_friction_nm_s_per_rad * w)
+def motor_friction(profile: RigProfile) -> MotorFriction:
+    """The drive's shaft friction of ``profile`` in the one friction law
+    (:func:`model_builder.friction.friction_torque_nm`: ``-(Tc tanh(w / w_s) + b w)``)."""
+    return MotorFriction(profile.coulomb_friction_nm, profile.viscous_friction_nm_s_per_rad,
+                         profile.friction_smoothing_rad_per_s)
 
 
 def check_friction_sampling(spec: LinkageSpec, profile: RigProfile) -> None:
@@ -319,8 +313,7 @@ def check_friction_sampling(spec: LinkageSpec, profile: RigProfile) -> None:
     SpecError
         Naming ``drive.friction_smoothing_rad_per_s`` and the least speed scale that would do.
     """
-    slope = (profile.coulomb_friction_nm / profile.friction_smoothing_rad_per_s
-             + profile.viscous_friction_nm_s_per_rad)
+    slope = motor_friction(profile).slope_at_rest_nm_s_per_rad
     budget = FRICTION_SAMPLING_LIMIT * spec.inertia_a_kgm2 / profile.tick_s
     if slope <= budget:
         return

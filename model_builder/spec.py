@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from model_builder.errors import ArgumentError, SpecError
+from model_builder.friction import NO_FRICTION, MotorFriction
 from model_builder.kinematics import FourBarGeometry, can_assemble, dx_c_dq
 from model_builder.link_mesh import check_mesh
 from model_builder.tables import TableReader, read_toml
@@ -26,7 +27,9 @@ DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
 # Tables other packages read from the same file (controller gains, rig signal chain).
 FOREIGN_TABLES = ("controller", "signals", "monitor")
 LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping", "gravity",
-                  "sensors", "operating_range", "mesh")
+                  "sensors", "operating_range", "mesh", "motor")
+MOTOR_FIELDS = ("coulomb_friction_nm", "viscous_friction_nm_s_per_rad",
+                "friction_smoothing_rad_per_s")
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,9 @@ class LinkageSpec:
         definition to be non-singular, over it.
     erls_mesh, exudyn_mesh
         Elements per link (crank, coupler, follower) for each engine.
+    motor_friction : MotorFriction
+        Friction on the motor shaft at A (the optional ``[motor]`` table; none by default, as
+        in the paper's model).  The ERLS plant adds it to the torque it is given.
     source
         Where the spec was loaded from.
     """
@@ -93,6 +99,7 @@ class LinkageSpec:
     alpha_range_rad: tuple[float, float]
     erls_mesh: tuple[int, int, int]
     exudyn_mesh: tuple[int, int, int]
+    motor_friction: MotorFriction = NO_FRICTION
     source: str = "<memory>"
 
     @property
@@ -181,10 +188,28 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
         alpha_range_rad=(math.radians(alpha_min), math.radians(alpha_max)),
         erls_mesh=_mesh(mesh, "erls_elements"),
         exudyn_mesh=_mesh(mesh, "exudyn_elements"),
+        motor_friction=_motor_friction(top),
         source=source,
     )
+    if not spec.motor_friction.is_zero and spec.inertia_a_kgm2 == 0.0:
+        raise SpecError("motor", "expected a hub inertia joints.inertia_a_kgm2 > 0 for motor "
+                        "friction (its once-per-interval sampling is bounded by it), got 0",
+                        source)
     check_assembly(spec)
     return spec
+
+
+def _motor_friction(top: TableReader) -> MotorFriction:
+    """The optional ``[motor]`` table: every field optional, absent means no friction."""
+    if not top.has("motor"):
+        return NO_FRICTION
+    motor = top.sub("motor", MOTOR_FIELDS)
+    return MotorFriction(
+        coulomb_nm=motor.number("coulomb_friction_nm", minimum=0.0, default=0.0),
+        viscous_nm_s_per_rad=motor.number("viscous_friction_nm_s_per_rad", minimum=0.0,
+                                          default=0.0),
+        smoothing_rad_per_s=motor.number("friction_smoothing_rad_per_s", positive=True,
+                                         default=NO_FRICTION.smoothing_rad_per_s))
 
 
 def _mesh(table: TableReader, key: str) -> tuple[int, int, int]:

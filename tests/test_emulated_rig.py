@@ -12,14 +12,15 @@ from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.emulated_rig import EmulatedRig, OnboardController
 from hil.faults import FaultError, parse_faults
-from hil.rig_profile import (DEFAULT_PROFILE_PATH, fit_stiffness_scales, friction_torque_nm,
-                             integrator_frequency_ratio, load_rig_profile, played_frequencies,
-                             rig_frequencies, rig_spec, with_ej_scaled)
+from hil.rig_profile import (DEFAULT_PROFILE_PATH, fit_stiffness_scales,
+                             integrator_frequency_ratio, load_rig_profile, motor_friction,
+                             played_frequencies, rig_frequencies, rig_spec, with_ej_scaled)
 from hil.sensors import SimulatedSensors
 from hil.signals import (curvature_to_adc, dac_to_torque, decode_sensors, encoder_count,
                          encoder_sectors, load_signal_config, rad_to_sectors, torque_to_dac)
 from model_builder.engines import compute_modes
 from model_builder.errors import ArgumentError, PlantStateError, SpecError
+from model_builder.friction import friction_torque_nm
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from validation.spectra import peak_frequency
 
@@ -188,7 +189,7 @@ def test_friction_dissipates():
     assert np.sum(torques * mean_rates) * T < 0.0
     # Each tick's friction is the profile's law at the rate the tick started with.
     for k in range(1, 75):
-        assert torques[k] == friction_torque_nm(rates[k - 1], friction)
+        assert torques[k] == friction_torque_nm(rates[k - 1], motor_friction(friction))
 
 
 def test_commands_are_checked():

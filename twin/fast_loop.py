@@ -3,11 +3,12 @@
 Each tick does what :meth:`twin.loop.ControlLoop.tick` does, by the same compiled step
 functions the Python loop reaches through its objects: the signal chain
 (:func:`hil.signals.sense_k`, :func:`hil.signals.actuate_k`), the controller
-(:func:`controller.laws.controller_step`) and the ERLS plant
-(:func:`model_builder.erls.stepper.plant_tick`), over the arrays those objects own.  A run is
-set up and reset by a :class:`~twin.loop.ControlLoop` (so both paths start from the same state),
-advanced here in chunks of ticks (between which ``stop()`` is polled), and handed back to the
-loop; ``tests/test_fast_paths.py`` checks that both paths give the same ticks.
+(:func:`controller.laws.controller_step`) and the ERLS plant under the motor torque plus the
+spec's shaft friction (:func:`model_builder.erls.plant.driven_tick`), over the arrays those
+objects own.  A run is set up and reset by a :class:`~twin.loop.ControlLoop` (so both paths
+start from the same state), advanced here in chunks of ticks (between which ``stop()`` is
+polled), and handed back to the loop; ``tests/test_fast_paths.py`` checks that both paths
+give the same ticks.
 
 Each tick writes one row of :data:`COLUMNS`, the scalar fields of
 :meth:`twin.loop.TickRecord.as_row` in order.
@@ -26,7 +27,8 @@ from hil.sensors import SimulatedSensors
 from hil.signals import (D_SECTORS, O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_DRIVE,
                          O_SECTORS, DecodedSensors, SensorFrame, actuate_k, sense_k)
 from model_builder.erls import ErlsPlant
-from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK, plant_tick
+from model_builder.erls.plant import driven_tick
+from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
 from model_builder.plant import Measurement
 from twin.loop import ControlLoop, TickRecord
@@ -46,8 +48,8 @@ CHUNK_TICKS = 250
 
 
 @njit
-def run_ticks(pf, pi, st, work, jl, pout, max_step, cparams, cstate, terms, sparams, sstate,
-              sensed, references, spr, T, k0, n_ticks, rows, signals, counts):
+def run_ticks(pf, pi, st, work, jl, pout, max_step, friction, cparams, cstate, terms, sparams,
+              sstate, sensed, references, spr, T, k0, n_ticks, rows, signals, counts):
     """Ticks k0 .. k0 + n_ticks - 1 of the loop, rows into ``rows[k]``.
 
     ``signals`` holds the plant's alpha, C1, C2, C3 at the current tick on entry and exit;
@@ -75,7 +77,7 @@ def run_ticks(pf, pi, st, work, jl, pout, max_step, cparams, cstate, terms, spar
         for i in range(16):
             row[15 + i] = terms[i]
         row[31], row[32] = code, torque
-        plant_tick(pf, pi, st, work, jl, pout, torque, T, max_step)
+        driven_tick(pf, pi, st, work, jl, pout, torque, T, max_step, friction)
         counts[1] += pout[A_ITER]
         if pout[A_OK] != 1.0:
             counts[2] = pout[A_DONE]
@@ -103,6 +105,7 @@ def run(loop: ControlLoop, n_ticks: int, stop: Callable[[], bool] = lambda: Fals
     plant, sensors, controller = loop.plant, loop.sensors, loop.controller
     arrays = plant.kernel_arrays()
     T = loop.sampling_time_s
+    friction = plant.friction_parameters(T)
     references = np.array([loop.reference(k * T) for k in range(loop.k + n_ticks)])
     rows = np.zeros((loop.k + n_ticks, N_COLUMNS))
     m = loop.measurement
@@ -116,9 +119,9 @@ def run(loop: ControlLoop, n_ticks: int, stop: Callable[[], bool] = lambda: Fals
             status = "interrupted"
             break
         chunk = min(CHUNK_TICKS, start + n_ticks - k)
-        done, why = run_ticks(*arrays, controller.parameters, controller.state, controller.terms,
-                              sensors.parameters, sensors.state, sensed, references, spr, T, k,
-                              chunk, rows, signals, counts)
+        done, why = run_ticks(*arrays, friction, controller.parameters, controller.state,
+                              controller.terms, sensors.parameters, sensors.state, sensed,
+                              references, spr, T, k, chunk, rows, signals, counts)
         k += done
         if why != OK:
             status = "failed"

@@ -15,8 +15,9 @@ The gain is the steady-state gain of the ERLS model *linearised about the curren
 (:mod:`twin.observer_gains`), interpolated in the measured crank angle.  Why this
 filter: the full nonlinear model predicts (large motions, Coriolis and centripetal terms), a
 Jacobian per tick would cost ~50 extra ERLS ticks, and the linearised gain changes slowly with
-the pose; the torque-disturbance state makes a torque error (friction, a drive gain fault, a
-heavier tip) a signal of its own instead of a bias on every channel.
+the pose; the torque-disturbance state makes a torque error (friction beyond the spec's
+``[motor]`` table, which the ERLS plant applies itself, a drive gain fault, a heavier tip) a
+signal of its own instead of a bias on every channel.
 
 When the rig's drive is disabled its brake holds the crank: the twin then re-initialises at the
 rig's measured angle each frame (nothing to predict).  A twin that fails (singular pose,

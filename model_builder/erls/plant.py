@@ -1,4 +1,11 @@
-"""The ERLS model of a spec as a :class:`~model_builder.plant.Plant` the control loop drives."""
+"""The ERLS model of a spec as a :class:`~model_builder.plant.Plant` the control loop drives.
+
+The plant's input is the motor torque it is given plus the spec's motor friction
+(:mod:`model_builder.friction`) at the hub's rate at the start of the interval, held over it:
+:func:`driven_tick` is that input and the compiled tick in one call, used by
+:meth:`ErlsPlant.advance`, by the observer's :meth:`ErlsPlant.advance_signals` and by the
+compiled loop of :mod:`twin.fast_loop`, so every loop sees the friction the same way.
+"""
 
 from __future__ import annotations
 
@@ -13,11 +20,46 @@ from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
                                         plant_tick)
 from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
+from model_builder.friction import friction_torque_k, sampling_divisions
+from model_builder.jit import njit
 from model_builder.kinematics import dx_c_dq
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 
 DEFAULT_STEP_S = 2.5e-4
+# Slots of the friction array of driven_tick: Tc (N m), b (N m s/rad), w_s (rad/s), the
+# friction samples per interval, the index of the hub's elastic rotation phi_A in x.
+FR_COULOMB, FR_VISCOUS, FR_SMOOTHING, FR_DIVISIONS, FR_HUB = range(5)
+
+
+@njit
+def driven_tick(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
+    """:func:`~model_builder.erls.stepper.plant_tick` under ``torque`` (N m) plus the shaft's
+    friction, sampled ``friction[FR_DIVISIONS]`` times over ``dt`` at the hub's rate
+    qdot + phidot_A; ``out[A_DONE]`` and ``out[A_ITER]`` count the whole interval.  Returns
+    the mean friction torque over the interval (N m); without friction exactly ``plant_tick``.
+    """
+    if friction[FR_COULOMB] == 0.0 and friction[FR_VISCOUS] == 0.0:
+        plant_tick(floats, ints, st, w, JL, out, torque, dt, max_step)
+        return 0.0
+    n_div = int(friction[FR_DIVISIONS])
+    hub = int(friction[FR_HUB])
+    q = st.shape[1] - 1
+    done = 0.0
+    iterations = 0.0
+    total = 0.0
+    for _ in range(n_div):
+        tau = friction_torque_k(st[1, q] + st[1, hub], friction[FR_COULOMB],
+                                friction[FR_VISCOUS], friction[FR_SMOOTHING])
+        plant_tick(floats, ints, st, w, JL, out, torque + tau, dt / n_div, max_step)
+        done += out[A_DONE]
+        iterations += out[A_ITER]
+        total += tau
+        if out[A_OK] != 1.0:
+            break
+    out[A_DONE] = done
+    out[A_ITER] = iterations
+    return total / n_div
 
 
 class ErlsPlant(SteppedPlant):
@@ -47,6 +89,8 @@ class ErlsPlant(SteppedPlant):
         See :class:`~model_builder.plant.Plant`.
     n_iterations : int
         Newton iterations since the last reset.
+    friction_torque_nm : float
+        Mean friction torque on the shaft over the last interval (N m; 0 without friction).
     """
 
     name = "erls"
@@ -71,6 +115,10 @@ class ErlsPlant(SteppedPlant):
         self._work, self._jl = work_arrays(self.model)
         self._out = np.zeros(8)
         self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
+        friction = spec.motor_friction
+        self._friction = np.array([friction.coulomb_nm, friction.viscous_nm_s_per_rad,
+                                   friction.smoothing_rad_per_s, 1.0, self._a_in])
+        self.friction_torque_nm = 0.0
 
     @property
     def spec(self) -> LinkageSpec:
@@ -82,6 +130,7 @@ class ErlsPlant(SteppedPlant):
         self._st[0] = pack_state(self.model, st.q_rad, st.u)
         self._out[A_RATE] = INITIAL_RATE
         self.n_iterations = 0
+        self.friction_torque_nm = 0.0
         alpha, c, points = measure(self.model, self._st[0])
         return Measurement(0.0, alpha, float(c[0]), float(c[1]), float(c[2]), points), \
             st.torque_nm
@@ -134,16 +183,25 @@ class ErlsPlant(SteppedPlant):
     def _integrate(self, torque_nm: float, dt_s: float) -> tuple[int, float, bool]:
         """The compiled tick: ``(steps done, step size, success)``."""
         out = self._out
-        plant_tick(self.packed[0], self.packed[1], self._st, self._work, self._jl, out,
-                   torque_nm, dt_s, self.max_step_s)
+        self.friction_torque_nm = driven_tick(
+            self.packed[0], self.packed[1], self._st, self._work, self._jl, out, torque_nm,
+            dt_s, self.max_step_s, self.friction_parameters(dt_s))
         self.n_iterations += int(out[A_ITER])
         n_sub = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
         return int(out[A_DONE]), dt_s / n_sub, out[A_OK] == 1.0
 
+    def friction_parameters(self, dt_s: float) -> np.ndarray:
+        """The friction array :func:`driven_tick` takes for intervals of ``dt_s`` (FR_* slots:
+        the spec's friction, its samples per interval, the hub's rotation DOF)."""
+        friction = self.spec.motor_friction
+        self._friction[FR_DIVISIONS] = sampling_divisions(friction, self.spec.inertia_a_kgm2,
+                                                          dt_s)
+        return self._friction
+
     def kernel_arrays(self) -> tuple:
         """``(floats, ints, state, work, jl, out, max_step_s)``: what a compiled loop hands
-        :func:`~model_builder.erls.stepper.plant_tick` to advance this plant in place (then
-        :meth:`account` and, on a failed tick, :meth:`fail`)."""
+        :func:`driven_tick` (with :meth:`friction_parameters`) to advance this plant in place
+        (then :meth:`account` and, on a failed tick, :meth:`fail`)."""
         return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
 
     def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:
