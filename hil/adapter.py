@@ -227,13 +227,32 @@ class RigAdapter(SteppedPlant):
     @property
     def sensor_frame(self) -> SensorFrame:
         """What the rig's cards read for the current frame: raw counter and ADC codes."""
-        f = self._frame
-        return SensorFrame(f.encoder_count, f.adc_c1, f.adc_c3)
+        return self.sensor_frame_of(self._frame)
 
     @property
     def applied_torque_nm(self) -> float:
         """Torque (N m) the drive applied over the interval that ended at the current frame."""
-        return dac_to_torque(self._frame.dac_code, self.signals)
+        return self.applied_torque_of(self._frame)
+
+    @property
+    def passed_over(self) -> tuple[Frame, ...]:
+        """Valid frames that came before the current one in the same read, oldest first: the
+        host was late and the loop answers the newest only (counted as ``superseded``); the
+        rig measured them all.  Empty when the current frame is not fresh."""
+        return self.link.passed_over if self._fresh else ()
+
+    @staticmethod
+    def sensor_frame_of(frame: Frame) -> SensorFrame:
+        """What the rig's cards read for ``frame``: raw counter and ADC codes."""
+        return SensorFrame(frame.encoder_count, frame.adc_c1, frame.adc_c3)
+
+    def applied_torque_of(self, frame: Frame) -> float:
+        """Torque (N m) the drive applied over the interval that ended at ``frame``."""
+        return dac_to_torque(frame.dac_code, self.signals)
+
+    def rig_time_s(self, frame: Frame) -> float:
+        """``frame``'s rig clock from the reset's frame (s)."""
+        return (frame.clock_ns - self._first_clock_ns) / _NS
 
     @property
     def events(self) -> tuple[RigEvent, ...]:
@@ -356,9 +375,8 @@ class RigAdapter(SteppedPlant):
         self._drive_state(frame)
         decoded = decode_sensors(self.sensor_frame, self._sectors, self.signals)
         self._sectors = decoded.sectors
-        self._measurement = Measurement((frame.clock_ns - self._first_clock_ns) / _NS,
-                                        decoded.alpha_rad, decoded.c1_per_m, math.nan,
-                                        decoded.c3_per_m)
+        self._measurement = Measurement(self.rig_time_s(frame), decoded.alpha_rad,
+                                        decoded.c1_per_m, math.nan, decoded.c3_per_m)
         self._fresh, self._answered = True, False
 
     def _drive_state(self, frame: Frame) -> None:

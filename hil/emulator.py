@@ -48,6 +48,7 @@ from hil.emulator_intake import CommandIntake, drive_requests
 from hil.emulator_outbox import FrameOutbox
 from hil.endpoints import AuthKey, Endpoint, ProtocolConfigError, check_endpoint, parse_rig_url
 from hil.link import COMMAND_DEADLINE_S
+from hil.realtime import frozen_heap
 from hil.protocol import (MAX_DATAGRAM_BYTES, Command, Frame, FrameStatus, check_signal_config,
                           encode_frame)
 
@@ -200,6 +201,12 @@ class RigEmulator:
                                   + ("is closed" if self._ran is False else "has run already"))
         self._ran = True
         sample = self.rig.reset(self.alpha0_rad)
+        with frozen_heap():
+            return self._play(sample, duration_s, stop)
+
+    def _play(self, sample: RigSample, duration_s: float | None,
+              stop: Callable[[], str | None]) -> EmulatorSummary:
+        """:meth:`run` from the wait for the first host: the paced ticks."""
         status, message, stopped_by = "completed", "", "duration"
         k = overruns = slips = slipped_ns = 0
         pending: list[Command] = []

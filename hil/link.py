@@ -134,6 +134,7 @@ class RigLink:
         self._dropped = Counter(dict.fromkeys(REJECT_REASONS, 0))
         self._last_drop: Reject | None = None
         self._received = self._superseded = self._gaps = self._missing = 0
+        self._passed_over: list[Frame] = []
         self._sent = self._send_errors = self._hellos = 0
         self._sequence = 0
         self._command_clock_ns = 0
@@ -158,6 +159,12 @@ class RigLink:
                             self._missing, self._sent, self._send_errors, self._last_drop,
                             self._hellos)
 
+    @property
+    def passed_over(self) -> tuple[Frame, ...]:
+        """The valid frames the last :meth:`receive` read before the one it returned, oldest
+        first: superseded for a control loop, still the rig's measurements."""
+        return tuple(self._passed_over)
+
     def resync(self) -> None:
         """Take the next valid frame as the start of the rig's stream (a rig restart expected)."""
         self._guard.resync()
@@ -172,6 +179,7 @@ class RigLink:
         if self._sock.fileno() < 0:
             raise RigError(f"the link to {self.rig.url} is closed")
         deadline_ns = time.monotonic_ns() + max(0, round(timeout_s * _NS))
+        self._passed_over.clear()
         while True:
             frame = self._drain()
             remaining_ns = deadline_ns - time.monotonic_ns()
@@ -199,7 +207,9 @@ class RigLink:
             self._received += 1
             self._gaps += verdict.gap > 0
             self._missing += verdict.gap
-            self._superseded += newest is not None
+            if newest is not None:
+                self._superseded += 1
+                self._passed_over.append(newest)
             newest, self._arrival_ns = frame, arrival_ns
         return newest
 

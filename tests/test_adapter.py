@@ -335,6 +335,7 @@ def test_link_drain_returns_the_newest_and_counts_the_rest():
                 rig.sendto(encode_frame(_frame(k)), host)
             assert link.receive(0.5).sequence == 2
             assert link.counters.received == 3 and link.counters.superseded == 2
+            assert [f.sequence for f in link.passed_over] == [0, 1]   # still measurements
             for data in (encode_frame(_frame(6)), encode_frame(_frame(4)),
                          encode_frame(_frame(6)), b"junk", encode_frame(_frame(7, clock_ns=1))):
                 rig.sendto(data, host)

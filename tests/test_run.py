@@ -20,6 +20,7 @@ import sys
 
 import psutil
 import pytest
+from mcap.reader import make_reader
 
 from cli_process import REPO, twin_command
 from twin.log_reader import read_log
@@ -58,12 +59,19 @@ def only_stalls(summary: dict) -> bool:
             and (silences == 0 or summary["emulator"]["slips"] > 0))
 
 
-def test_a_nominal_run_raises_nothing_and_misses_no_frame():
+def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path):
     """Bounded model error raises nothing.  On loopback without a network fault every frame
     arrives (the emulator's clock slips rather than skip a frame when it overruns), so the
-    host counts each of the run's ticks and none dropped.  The timing figures (late commands,
-    compute percentiles) are measured by benchmarks/lockstep_runs.py, not asserted here."""
-    s = lockstep("--seed", "11", duration_s=6.0)
+    host counts each of the run's ticks and none dropped, and its log holds every frame in
+    order, those the host passed over to answer a newer one included.  The timing figures
+    (late commands, compute percentiles) are measured by benchmarks/lockstep_runs.py, not
+    asserted here."""
+    s = lockstep("--seed", "11", "--out", str(tmp_path / "run"), duration_s=6.0)
+    with open(tmp_path / "run" / "run.mcap", "rb") as f:
+        sequences = [json.loads(message.data)["seq"] for _, _, message in
+                     make_reader(f).iter_messages(topics=["/rig/measurement"])]
+    assert sequences == list(range(sequences[0], sequences[-1] + 1))
+    assert sequences[-1] - s["frames"]["first_sequence"] == round(6.0 / T_S)
     assert s["status"] == "completed" and s["divergence_events"] == []
     assert s["duration_s"] == pytest.approx(6.0, abs=2 * T_S)
     assert s["frames"]["received"] == round(6.0 / T_S) + 1

@@ -49,3 +49,16 @@ def test_a_failed_child_makes_send_raise_the_error_its_callers_record(tmp_path):
             side.send(["x" * 60000])                  # fills the pipe, then meets its end
             time.sleep(0.01)
     assert side.close() == 1
+
+
+def test_a_child_is_ready_when_its_target_reads_and_one_that_fails_first_says_so(tmp_path):
+    out, gate = tmp_path / "out.json", tmp_path / "gate"
+    gate.touch()
+    with SideProcess(collect, str(out), str(gate), name="collector") as side:
+        side.wait_ready(60.0)
+        side.send(["after ready"])
+    assert json.loads(out.read_text()) == [["after ready"]]
+    failing = SideProcess(fail, name="failing")
+    with pytest.raises(SideProcessError, match="failing ended before it was ready"):
+        failing.wait_ready(60.0)
+    assert failing.close() == 1

@@ -53,6 +53,10 @@ class LockstepLog:
                                     self.clock.start_ns, name="run-log", batch_s=BATCH_S)
         self._next_scene_s = 0.0
         self.failure = ""
+        try:
+            self._process.wait_ready()
+        except SideProcessError as exc:
+            self.failure = str(exc)
 
     @property
     def dropped(self) -> int:

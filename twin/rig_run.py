@@ -26,6 +26,7 @@ import numpy as np
 from controller.scheme import PaperController
 from hil.adapter import RigAdapter
 from hil.protocol import Frame, FrameStatus
+from hil.realtime import frozen_heap
 from hil.signals import DecodedSensors, decode_sensors, sectors_to_rad
 from model_builder.errors import TwinError
 from twin.configuration import Configuration
@@ -44,8 +45,9 @@ FRAME_COLUMNS = ("t_s", "reference_rad", "rig_alpha_rad", "rig_c1_per_m", "rig_c
 
 @dataclass(frozen=True, eq=False)
 class FrameRecord:
-    """What a sink gets per fresh frame: the frame, its decoding, the twin's tick, the loop's
-    record of the command it answered (control mode), and the twin itself (for drawing)."""
+    """What a sink gets per frame read: the frame, its decoding, the twin's tick, the loop's
+    record of the command it answered (control mode; None for a frame the host passed over to
+    answer a newer one), and the twin itself (for drawing)."""
 
     t_s: float
     reference_rad: float
@@ -65,7 +67,7 @@ class RigRun:
     ----------
     mode : str
     rows : ndarray, shape (n, len(FRAME_COLUMNS))
-        One row per fresh frame.
+        One row per frame read (answered or passed over), in the rig's order.
     events : list of Event
         The divergence monitor's events.
     rig_events : list
@@ -158,8 +160,10 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
 
     In control mode each frame's command goes out first; the twin and the monitor then work on
     that frame while the rig integrates the next tick (the adapter's ``while_waiting``), so
-    they add nothing to the frame-to-command latency.  ``sink`` gets a :class:`FrameRecord` per
-    fresh frame as it is made (it must not block); ``on_event`` every monitor event;
+    they add nothing to the frame-to-command latency.  A host that fell behind answers the
+    newest frame only, but the twin, the monitor and ``sink`` get every frame it read, in
+    order.  ``sink`` gets a :class:`FrameRecord` per frame as it is made (it must not block);
+    ``on_event`` every monitor event;
     ``progress`` the rig time now and then.
     """
     spec, signals, T = configuration.linkage, configuration.signals, configuration.sampling_time_s
@@ -170,27 +174,34 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
     rows: list[tuple] = []
 
     def on_frame() -> None:
-        """The lockstep work on the adapter's current frame (each frame once)."""
+        """The lockstep work on the adapter's current frame (each frame once), after the frames
+        the host passed over to answer it (the twin and the log see every frame)."""
         frame = adapter.frame
         if frame.sequence == state["seq"]:
             return
+        for older in adapter.passed_over:
+            lockstep(older, None)
+        lockstep(frame, state["record"])
+
+    def lockstep(frame: Frame, record: TickRecord | None) -> None:
+        """Twin, monitor, sink and row of one frame; ``record``: the loop's tick that answered
+        it (None: passed over, or observe mode)."""
         state["seq"] = frame.sequence
         start = time.perf_counter()
-        sensed = decode_sensors(adapter.sensor_frame, state["sectors"], signals)
+        sensed = decode_sensors(adapter.sensor_frame_of(frame), state["sectors"], signals)
         state["sectors"] = sensed.sectors
-        t = adapter.t_s
+        t = adapter.rig_time_s(frame)
+        applied = adapter.applied_torque_of(frame)
         enabled = FrameStatus.DRIVE_ENABLED in frame.status
-        tick, events = watch.frame(sensed, adapter.applied_torque_nm, enabled, t)
+        tick, events = watch.frame(sensed, applied, enabled, t)
         for event in events if on_event is not None else ():
             on_event(event)
-        record = state["record"]
         ref = (reference(t) if control else sectors_to_rad(frame.reference_sectors, signals))
         if sink is not None:
-            sink(FrameRecord(t, ref, frame, sensed, adapter.applied_torque_nm, tick, record,
-                             watch.twin))
+            sink(FrameRecord(t, ref, frame, sensed, applied, tick, record, watch.twin))
         compute_us = (time.perf_counter() - start) * 1e6      # twin, monitor, log and view
-        rows.append((t, ref, sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m,
-                     adapter.applied_torque_nm, record.torque_nm if record else math.nan,
+        rows.append((t, ref, sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m, applied,
+                     record.torque_nm if record else math.nan,
                      tick.twin_alpha_rad, tick.twin_c1_per_m, tick.twin_c3_per_m,
                      *tick.residual, tick.torque_disturbance_nm, float(tick.tracking),
                      compute_us))
@@ -198,34 +209,35 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
             progress(t)
             state["next_note"] = t + 1.0
 
-    if control:
-        loop = ControlLoop(adapter, PaperController(configuration.controller, spec), signals,
-                           reference, sensors=adapter.sensors,
-                           sink=lambda rec: state.__setitem__("record", rec), rig_clock=True)
-        loop.reset(0.0)
-    else:
-        adapter.reset(0.0)
-    first = decode_sensors(adapter.sensor_frame, 0, signals)
-    state["sectors"], state["seq"] = first.sectors, adapter.frame.sequence
-    watch.start(first, adapter.applied_torque_nm)
-    adapter.while_waiting = on_frame
-    run = RigRun(adapter.mode, np.empty((0, len(FRAME_COLUMNS))), watch.events,
-                 accommodations=watch.accommodations, monitor=watch.monitor)
-    try:
-        while adapter.t_s < duration_s:
-            if stop():
-                run.status = "interrupted"
-                break
-            if control:
-                loop.tick()
-            else:
-                adapter.advance(0.0, T)
-        if adapter.frame_is_fresh:
-            on_frame()                       # the last frame, which no command answers
-    except TwinError as exc:
-        run.status, run.message = "failed", str(exc)
-    finally:
-        adapter.while_waiting = None
+    with frozen_heap():
+        if control:
+            loop = ControlLoop(adapter, PaperController(configuration.controller, spec), signals,
+                               reference, sensors=adapter.sensors,
+                               sink=lambda rec: state.__setitem__("record", rec), rig_clock=True)
+            loop.reset(0.0)
+        else:
+            adapter.reset(0.0)
+        first = decode_sensors(adapter.sensor_frame, 0, signals)
+        state["sectors"], state["seq"] = first.sectors, adapter.frame.sequence
+        watch.start(first, adapter.applied_torque_nm)
+        adapter.while_waiting = on_frame
+        run = RigRun(adapter.mode, np.empty((0, len(FRAME_COLUMNS))), watch.events,
+                     accommodations=watch.accommodations, monitor=watch.monitor)
+        try:
+            while adapter.t_s < duration_s:
+                if stop():
+                    run.status = "interrupted"
+                    break
+                if control:
+                    loop.tick()
+                else:
+                    adapter.advance(0.0, T)
+            if adapter.frame_is_fresh:
+                on_frame()                       # the last frame, which no command answers
+        except TwinError as exc:
+            run.status, run.message = "failed", str(exc)
+        finally:
+            adapter.while_waiting = None
     run.rows = np.array(rows) if rows else np.empty((0, len(FRAME_COLUMNS)))
     run.rig_events = list(adapter.events)
     return run

@@ -16,7 +16,10 @@ before writing them, which wakes the child once per batch instead of once per fr
 killed by SIGKILL loses at most that batch.
 
 The child reads the messages in order and hands them to its ``target(messages, *args)``, an
-iterator that ends when the parent closes the pipe -- on :meth:`SideProcess.close`, or when the
+iterator that ends when the parent closes the pipe.  The child is *ready* when its target first
+asks the iterator for a message (its imports and set-up done): :meth:`SideProcess.wait_ready`
+lets the parent start its paced work only then, so that a child's start-up (a second or more of
+CPU on a small machine) does not compete with the loop's first seconds -- on :meth:`SideProcess.close`, or when the
 parent dies, even by SIGKILL: the child then finishes its work (a log closes its file whole).
 The child ignores SIGINT (Ctrl-C in a terminal reaches the whole process group; the parent
 decides when the child stops) and is started with ``spawn``, so it inherits no threads.
@@ -40,6 +43,9 @@ PIPE_BYTES = 1 << 20
 """Pipe capacity asked of the kernel (Linux caps it at /proc/sys/fs/pipe-max-size, 1 MiB by
 default): ~800 lockstep frames, 1.6 s of a run."""
 BACKLOG_CAP_BYTES = 64 << 20
+READY_TIMEOUT_S = 120.0
+"""How long a child may take to start (imports, and compiling on a cold cache)."""
+READY_POLL_S = 0.05
 CHILD_NICENESS = 10
 """Added to the child's nice value: the scheduler prefers the loop when both are ready."""
 _HEAD = struct.Struct("<I")
@@ -79,7 +85,9 @@ class SideProcess:
         context = multiprocessing.get_context("spawn")
         reader, writer = context.Pipe(duplex=False)
         self.name = name
-        self._process = context.Process(target=_child_main, args=(reader, target, args),
+        self._ready = context.Event()
+        self._process = context.Process(target=_child_main,
+                                        args=(reader, self._ready, target, args),
                                         name=name, daemon=True)
         self._process.start()
         reader.close()
@@ -101,6 +109,22 @@ class SideProcess:
     @property
     def pid(self) -> int | None:
         return self._process.pid
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Wait until the child's target reads its messages.
+
+        Raises
+        ------
+        SideProcessError
+            If the child ended first, or was not ready within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        while not self._ready.wait(READY_POLL_S):
+            if not self._process.is_alive():
+                raise SideProcessError(f"{self.name} ended before it was ready (exit status "
+                                       f"{self._process.exitcode})")
+            if time.monotonic() > deadline:
+                raise SideProcessError(f"{self.name} was not ready within {timeout_s:g} s")
 
     @property
     def backlog_bytes(self) -> int:
@@ -172,15 +196,16 @@ class SideProcess:
         self.close()
 
 
-def _child_main(reader, target: Callable[..., None], args: tuple) -> None:
+def _child_main(reader, ready, target: Callable[..., None], args: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.nice(CHILD_NICENESS)
-    target(_messages(reader.fileno()), *args)
+    target(_messages(reader.fileno(), ready), *args)
 
 
-def _messages(fd: int) -> Iterator[Any]:
+def _messages(fd: int, ready) -> Iterator[Any]:
     """The objects on the pipe, in order, until the parent closes it (a torn last message, the
-    parent killed mid-write, is left out)."""
+    parent killed mid-write, is left out); ``ready`` is set when the first is asked for."""
+    ready.set()
     buffer = bytearray()
     while True:
         chunk = os.read(fd, 1 << 16)

@@ -36,6 +36,10 @@ class ViewProcess:
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
         self._process = SideProcess(_draw, spec, tuple(mesh), name="meshcat-view")
         self.failure = ""
+        try:
+            self._process.wait_ready()
+        except SideProcessError as exc:
+            self.failure = str(exc)
 
     @property
     def dropped(self) -> int:
