@@ -42,6 +42,7 @@ from twin.calibration.evaluate import (FitProblem, evaluate_batch, n_nuisance, r
 from twin.calibration.identifiability import Assessment, assess, mesh_shift
 from twin.calibration.parameters import bounds_of, implausible, interior_start
 from twin.experiments import Stop, never
+from twin.studies.runner import Stopped, results_in_order
 
 Evaluate = Callable[[FitProblem, Sequence[np.ndarray]], list[np.ndarray]]
 """``evaluate(problem, xs)``: the residual vectors of ``problem`` at each of ``xs``."""
@@ -51,7 +52,6 @@ STAGE_HORIZONS_S = (0.06, 0.12, 0.25)
 STAGE_EVALUATIONS = 15
 PHASE_SENSITIVE = "flexural_stiffness_nm2"
 """The stages fit the links' EJ alone (the vibrations' phase); the rest enters smoothly."""
-POLL_S = 0.02
 
 
 class Interrupted(Exception):
@@ -111,17 +111,12 @@ def dask_evaluator(client, stop: Stop = never) -> Evaluate:
         if id(problem) not in shipped:
             shipped[id(problem)] = (problem, client.scatter(problem, broadcast=True))
         future_problem = shipped[id(problem)][1]
-        futures = [client.submit(evaluate_batch, future_problem, [x], pure=False) for x in xs]
         try:
-            while not all(f.done() for f in futures):
-                if stop():
-                    raise Interrupted
-                time.sleep(POLL_S)
-            return [f.result()[0] for f in futures]
-        finally:
-            client.cancel([f for f in futures if not f.done()])
-            for f in futures:
-                f.release()
+            rows = results_in_order(client, evaluate_batch, [(future_problem, [x]) for x in xs],
+                                    stop)
+        except Stopped:
+            raise Interrupted from None
+        return [r[0] for r in rows]
     return evaluate
 
 

@@ -18,7 +18,6 @@ would see those jumps).
 from __future__ import annotations
 
 import math
-import time
 import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -36,15 +35,11 @@ from twin.configuration import load_configuration
 from twin.experiments import Stop, never, run_step
 from twin.metrics import step_run_features
 from twin.studies.document import configuration_from_text
+from twin.studies.runner import Stopped, results_in_order
 
 FEATURES = ("overshoot_pct", "settling_time_s", "rise_time_s", "response_time_s")
 STEP = 0.1
 MISSED = 10.0              # the relative error of a feature a run does not reach
-POLL_S = 0.02
-
-
-class _Stopped(Exception):
-    pass
 
 
 def step_features(spec_text: str, paths: tuple[str, ...], values: Mapping[str, float]) -> dict:
@@ -66,18 +61,8 @@ def _rows(client, spec_text: str, paths: tuple[str, ...], points: list[dict[str,
           stop: Stop) -> list[dict]:
     if client is None:
         return [step_features(spec_text, paths, values) for values in points]
-    futures = [client.submit(step_features, spec_text, paths, values, pure=False)
-               for values in points]
-    try:
-        while not all(f.done() for f in futures):
-            if stop():
-                raise _Stopped
-            time.sleep(POLL_S)
-        return [f.result() for f in futures]
-    finally:
-        client.cancel([f for f in futures if not f.done()])
-        for f in futures:
-            f.release()
+    return results_in_order(client, step_features,
+                            [(spec_text, paths, values) for values in points], stop)
 
 
 def _residual(row: Mapping, targets: Mapping[str, float]) -> np.ndarray:
@@ -105,7 +90,7 @@ def table4_fit(spec_path: Path | None, paths: tuple[str, ...], targets: Mapping[
 
     def rows_at(xs: list[np.ndarray]) -> list[dict]:
         if stop():
-            raise _Stopped
+            raise Stopped
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
             got = _rows(client, text, paths, [values_of(parameters, x) for x in todo], stop)
@@ -132,7 +117,7 @@ def table4_fit(spec_path: Path | None, paths: tuple[str, ...], targets: Mapping[
                                method="trf",
                                x_scale=1.0, ftol=1e-4, xtol=1e-4, max_nfev=max_evaluations)
         x, message = result.x, result.message
-    except _Stopped:
+    except Stopped:
         status, message = "interrupted", "stopped on request; the best point so far is kept"
         seen = [np.frombuffer(k) for k in cache] or [x0]
         x = min(seen, key=lambda y: float(np.sum(_residual(cache.get(y.tobytes(), {}),

@@ -91,6 +91,33 @@ def study_client(scheduler: str | None = None, n_workers: int | None = None):
         yield client
 
 
+class Stopped(Exception):
+    """``stop()`` asked to stop while tasks ran (the unfinished ones were cancelled)."""
+
+
+def results_in_order(client, fn: Callable[..., Any], calls: Sequence[tuple],
+                     stop: Stop = never) -> list[Any]:
+    """``[fn(*args) for args in calls]``, one task each on ``client``'s cluster, polled every
+    :data:`POLL_S` for ``stop()``; the futures are released whatever happens.
+
+    Raises
+    ------
+    Stopped
+        When ``stop()`` asks before every task finished.
+    """
+    futures = [client.submit(fn, *args, pure=False) for args in calls]
+    try:
+        while not all(f.done() for f in futures):
+            if stop():
+                raise Stopped
+            time.sleep(POLL_S)
+        return [f.result() for f in futures]
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+        for f in futures:
+            f.release()
+
+
 def n_workers_of(client) -> int:
     """Workers the scheduler knows now (at least 1: an adaptive cluster may have none yet)."""
     return max(1, len(client.scheduler_info().get("workers", {})))
