@@ -70,10 +70,9 @@ def test_a_failed_run_does_not_mix_with_the_previous_one(tmp_path):
 ])
 def test_a_bad_out_is_refused_before_any_work(tmp_path, make_bad, needle):
     (tmp_path / "a_file").write_text("x")
-    start = time.perf_counter()
-    r = twin("simulate", "--duration", "100", "--out", str(make_bad(tmp_path)))
+    # refused before the 100 s run: a command that ran first would not end within the timeout
+    r = twin("simulate", "--duration", "100", "--out", str(make_bad(tmp_path)), timeout=60.0)
     assert_clear_error(r, "--out", needle)
-    assert time.perf_counter() - start < 60      # refused at once, not after 100 s of work
 
 
 # --- Ctrl-C --------------------------------------------------------------------------------------

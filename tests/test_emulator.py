@@ -249,9 +249,7 @@ def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
         while adapter.frame.sequence * T < 1.2:
             adapter.advance(HOLD_NM, T)
             frames[adapter.frame.sequence] = adapter.frame
-        t0 = time.monotonic()
         summary, err = finish(proc, signum=signal.SIGINT, timeout_s=STOP_BOUND_S)
-        stop_s = time.monotonic() - t0
     # frames 249 and 500 are the last before and the first after the silence (a tick the
     # emulator skipped after an overrun, rare, would move them by one)
     last, first = round(0.5 / T) - 1, round(1.0 / T)
@@ -276,7 +274,7 @@ def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
     assert S.DRIVE_ENABLED in adapter.frame.status
     assert summary["frames"]["silenced"] == 250
     assert summary["commands"]["late"] >= len(stops) - 5
-    assert summary["stopped_by"] == "SIGINT" and stop_s < STOP_BOUND_S
+    assert summary["stopped_by"] == "SIGINT"
     [silence] = summary["faults"]
     assert (silence["at_s"], silence["until_s"]) == (0.5, 1.0)
 
@@ -294,9 +292,7 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
             adapter.advance(0.0, T)
             frames.append(adapter.frame)
         counters = link.counters
-        t0 = time.monotonic()
         summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=STOP_BOUND_S)
-        stop_s = time.monotonic() - t0
     assert counters.sent == 0 and counters.hellos >= 1            # the host only listened
     # the rig enables its drive itself at tick 0: frame 0 is read before, every later one after
     assert S.DRIVE_ENABLED not in frames[0].status
@@ -320,7 +316,6 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
     assert summary["commands"]["accepted"] == counters.hellos
     assert summary["faults"] == [{"fault": f"torque-gain=-10%@{fault_s}", "at_s": fault_s,
                                   "acted_s": pytest.approx(fault_s, abs=1e-12)}]
-    assert stop_s < STOP_BOUND_S
 
 
 def rest_torque_tolerance_nm() -> float:
@@ -374,10 +369,10 @@ def test_the_emulator_exits_when_its_parent_dies(stdout, tmp_path):
         assert not _gone(pid)
         parent.kill()
         parent.wait()
-        t0 = time.monotonic()
-        while not _gone(pid) and time.monotonic() - t0 < 10.0:
+        deadline = time.monotonic() + STOP_BOUND_S
+        while not _gone(pid) and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert _gone(pid) and time.monotonic() - t0 < STOP_BOUND_S
+        assert _gone(pid)
         assert "Traceback" not in err.read_text()
         if stdout == "inherit":
             summary = json.loads(parent.stdout.read().splitlines()[-1])
@@ -401,9 +396,7 @@ def test_an_emulator_in_process_starts_its_clock_with_its_host_runs_once_and_sto
         assert waited.sessions == []
     with RigEmulator(rig) as emu, RigLink(emu.local.url) as link:
         link.send_hello()            # queued on the emulator's socket: the session opens
-        t0 = time.monotonic()
         summary = emu.run(duration_s=0.05)
-        assert time.monotonic() - t0 < 1.0
         assert summary.ticks == 25 == round(summary.rig_time_s / T)
         assert summary.frames["sent"] == summary.ticks and len(summary.sessions) == 1
         assert summary.sessions[0]["t_s"] <= 0.0

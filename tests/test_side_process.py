@@ -62,3 +62,11 @@ def test_a_child_is_ready_when_its_target_reads_and_one_that_fails_first_says_so
     with pytest.raises(SideProcessError, match="failing ended before it was ready"):
         failing.wait_ready(60.0)
     assert failing.close() == 1
+
+
+def test_a_loop_that_goes_on_without_its_child_gets_the_failure_recorded_not_raised():
+    side = SideProcess(fail, name="failing")
+    side.expect_ready(60.0)
+    assert "failing ended before it was ready" in side.failure
+    side.post(["ignored"])                             # recorded already: not raised
+    assert side.close() == 1 and "failing ended" in side.failure

@@ -21,7 +21,7 @@ from twin.events import Event
 from twin.log_schemas import RunClock
 from twin.rig_run import FrameRecord
 from twin.run_log import SCENE_RATE_HZ, RunLogger, link_points
-from twin.side_process import SideProcess, SideProcessError
+from twin.side_process import SideProcess
 
 BATCH_S = 0.05
 """Frames collected before a write to the log's process (what a SIGKILL of the run may lose:
@@ -39,11 +39,6 @@ class LockstepLog:
         links the scene draws.
     profile_text : str
         The rig profile's text.
-
-    Attributes
-    ----------
-    failure : str
-        Why the log stopped taking messages ("" while it works); the run goes on without it.
     """
 
     def __init__(self, path: Path, configuration: Configuration, *, profile_text: str = ""
@@ -52,11 +47,12 @@ class LockstepLog:
         self._process = SideProcess(_write_log, str(path), configuration, profile_text,
                                     self.clock.start_ns, name="run-log", batch_s=BATCH_S)
         self._next_scene_s = 0.0
-        self.failure = ""
-        try:
-            self._process.wait_ready()
-        except SideProcessError as exc:
-            self.failure = str(exc)
+        self._process.expect_ready()
+
+    @property
+    def failure(self) -> str:
+        """Why the log stopped taking messages ("" while it works); the run goes on without it."""
+        return self._process.failure
 
     @property
     def dropped(self) -> int:
@@ -70,27 +66,17 @@ class LockstepLog:
             self._next_scene_s = rec.t_s + 1.0 / SCENE_RATE_HZ
             state = rec.twin.plant.state[0]
         c = rec.command
-        self._send(("frame", rec.t_s, rec.reference_rad, rec.frame, rec.sensed,
+        self._process.post(("frame", rec.t_s, rec.reference_rad, rec.frame, rec.sensed,
                     rec.applied_torque_nm, rec.tick,
                     None if c is None else (c.terms, c.dac_code, c.torque_nm), state))
 
     def event(self, event: Event) -> None:
         """A divergence event."""
-        self._send(("event", event))
-
-    def _send(self, message: tuple) -> None:
-        if self.failure:
-            return
-        try:
-            self._process.send(message)
-        except SideProcessError as exc:
-            self.failure = str(exc)
+        self._process.post(("event", event))
 
     def close(self) -> None:
         """Let the process write what it was sent and close the file."""
-        status = self._process.close()
-        if status and not self.failure:
-            self.failure = f"the log's process ended with status {status}"
+        self._process.close()
 
     def __enter__(self) -> LockstepLog:
         return self

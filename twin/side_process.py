@@ -78,6 +78,9 @@ class SideProcess:
     ----------
     dropped : int
         Messages dropped (droppable ones while a backlog waited, any beyond the cap).
+    failure : str
+        Why the child stopped taking messages, for a loop that goes on without it
+        (:meth:`expect_ready`, :meth:`post`, :meth:`close`); "" while it works.
     """
 
     def __init__(self, target: Callable[..., None], *args: Any, name: str,
@@ -105,6 +108,7 @@ class SideProcess:
         self._full = False                   # the last write left bytes behind
         self._closed = False
         self.dropped = 0
+        self.failure = ""
 
     @property
     def pid(self) -> int | None:
@@ -125,6 +129,23 @@ class SideProcess:
                                        f"{self._process.exitcode})")
             if time.monotonic() > deadline:
                 raise SideProcessError(f"{self.name} was not ready within {timeout_s:g} s")
+
+    def expect_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """:meth:`wait_ready`, a failure recorded in ``failure`` instead of raised."""
+        try:
+            self.wait_ready(timeout_s)
+        except SideProcessError as exc:
+            self.failure = str(exc)
+
+    def post(self, obj: Any, *, droppable: bool = False) -> None:
+        """:meth:`send`, a failure recorded in ``failure`` (and later posts ignored) instead
+        of raised."""
+        if self.failure:
+            return
+        try:
+            self.send(obj, droppable=droppable)
+        except SideProcessError as exc:
+            self.failure = str(exc)
 
     @property
     def backlog_bytes(self) -> int:
@@ -187,7 +208,10 @@ class SideProcess:
             if self._process.is_alive():
                 self._process.kill()
                 self._process.join()
-        return self._process.exitcode
+        status = self._process.exitcode
+        if status and not self.failure:
+            self.failure = f"{self.name} ended with status {status}"
+        return status
 
     def __enter__(self) -> SideProcess:
         return self

@@ -19,27 +19,22 @@ import numpy as np
 from model_builder.erls.mesh import build_erls
 from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
-from twin.side_process import SideProcess, SideProcessError
+from twin.side_process import SideProcess
 from twin.viz import LiveView
 from twin.viz_scene import LinkageFrame, layout_for, rigid_frame
 
 
 class ViewProcess:
-    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process.
-
-    Attributes
-    ----------
-    failure : str
-        Why the view stopped taking frames ("" while it draws); the run goes on without it.
-    """
+    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process."""
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
         self._process = SideProcess(_draw, spec, tuple(mesh), name="meshcat-view")
-        self.failure = ""
-        try:
-            self._process.wait_ready()
-        except SideProcessError as exc:
-            self.failure = str(exc)
+        self._process.expect_ready()
+
+    @property
+    def failure(self) -> str:
+        """Why the view stopped taking frames ("" while it draws); the run goes on without it."""
+        return self._process.failure
 
     @property
     def dropped(self) -> int:
@@ -49,12 +44,7 @@ class ViewProcess:
     def offer(self, t_s: float, x: np.ndarray, residual: float | None,
               rig_alpha_rad: float) -> None:
         """The twin's state ``x`` (a copy) and the rig's angle at ``t_s``; never blocks."""
-        if self.failure:
-            return
-        try:
-            self._process.send((t_s, x, residual, rig_alpha_rad), droppable=True)
-        except SideProcessError as exc:
-            self.failure = str(exc)
+        self._process.post((t_s, x, residual, rig_alpha_rad), droppable=True)
 
     def close(self) -> None:
         """Stop the view (its server and page)."""

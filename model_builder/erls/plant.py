@@ -118,6 +118,7 @@ class ErlsPlant(SteppedPlant):
         friction = spec.motor_friction
         self._friction = np.array([friction.coulomb_nm, friction.viscous_nm_s_per_rad,
                                    friction.smoothing_rad_per_s, 1.0, self._a_in])
+        self._friction_dt_s = math.nan
         self.friction_torque_nm = 0.0
 
     @property
@@ -192,10 +193,12 @@ class ErlsPlant(SteppedPlant):
 
     def friction_parameters(self, dt_s: float) -> np.ndarray:
         """The friction array :func:`driven_tick` takes for intervals of ``dt_s`` (FR_* slots:
-        the spec's friction, its samples per interval, the hub's rotation DOF)."""
-        friction = self.spec.motor_friction
-        self._friction[FR_DIVISIONS] = sampling_divisions(friction, self.spec.inertia_a_kgm2,
-                                                          dt_s)
+        the spec's friction, its samples per interval, the hub's rotation DOF); the samples
+        are worked out once per interval length, not every tick."""
+        if dt_s != self._friction_dt_s:
+            self._friction[FR_DIVISIONS] = sampling_divisions(
+                self.spec.motor_friction, self.spec.inertia_a_kgm2, dt_s)
+            self._friction_dt_s = dt_s
         return self._friction
 
     def kernel_arrays(self) -> tuple:

@@ -19,7 +19,7 @@ from twin.calibration.table4 import table4_fit, table4_table
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, number_type,
                              stop_on_sigint)
-from twin.cli.sweep import add_cluster_options
+from twin.cli.sweep import add_cluster_options, warn_cluster_options
 from twin.configuration import load_configuration
 from twin.experiments import warm_up
 from twin.outputs import OutputDir, check_output_dir
@@ -72,6 +72,8 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
+    if not args.serial:
+        warn_cluster_options(args, console)
     if args.table4:
         return _table4(args, console)
     if not args.logs:

@@ -36,6 +36,12 @@ def add_cluster_options(p: argparse.ArgumentParser) -> None:
                         "process may use)")
 
 
+def warn_cluster_options(args: argparse.Namespace, console: Console) -> None:
+    """A word when --workers is given with --scheduler, which it does not apply to."""
+    if args.scheduler is not None and args.workers is not None:
+        console.warn("--workers is ignored with --scheduler (the cluster has its own)")
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "sweep", formatter_class=HelpFormatter,
@@ -59,8 +65,7 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     study = load_study(args.study, args.spec)
-    if args.scheduler is not None and args.workers is not None:
-        console.warn("--workers is ignored with --scheduler (the cluster has its own)")
+    warn_cluster_options(args, console)
     out = args.out if args.out is not None else Path(f"{study.name}.sweep")
     with StudyFolder(out, study) as folder, stop_on_sigint() as stop:
         n_done = len(folder.finished_ids())

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, stop_on_sigint)
-from twin.cli.sweep import add_cluster_options
+from twin.cli.sweep import add_cluster_options, warn_cluster_options
 from twin.outputs import OutputDir
 from twin.studies.task import run_one
 from twin.studies.tune_file import load_tune
@@ -45,8 +45,7 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     problem = load_tune(args.tune, args.spec)
-    if args.scheduler is not None and args.workers is not None:
-        console.warn("--workers is ignored with --scheduler (the cluster has its own)")
+    warn_cluster_options(args, console)
     out = OutputDir(args.out if args.out is not None else Path(f"{problem.name}.tune"))
     t0 = time.perf_counter()
     try:

@@ -202,6 +202,38 @@ def draw_parameters(distributions: tuple[Distribution, ...], seed: int
 
 # --- reading ----------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class FileHead:
+    """What a study or tuning file starts with: its top table (only ``allowed`` keys), its
+    base spec (path, parsed document, source) checked as a configuration, its experiment."""
+
+    top: TableReader
+    spec_path: Path
+    document: dict[str, Any]
+    spec_source: str
+    experiment: Experiment
+
+
+def read_head(path: str | Path, spec: str | Path | None, allowed: tuple[str, ...]
+              ) -> FileHead:
+    """The :class:`FileHead` of the file at ``path``; ``spec`` replaces its base spec.
+
+    Raises
+    ------
+    SpecError
+        Naming the first wrong field of the file's top table, experiment or base spec.
+    """
+    data, source = read_toml(path)
+    top = TableReader(data, "", source)
+    top.only(allowed)
+    spec_path = Path(spec) if spec is not None else spec_path_of(top, Path(path))
+    document, spec_source = read_toml(spec_path)
+    load_configuration(spec_path)
+    experiment = read_experiment(top.sub("experiment") if top.has("experiment")
+                                 else TableReader({}, "experiment", source))
+    return FileHead(top, spec_path, document, spec_source, experiment)
+
+
 def load_study(path: str | Path, spec: str | Path | None = None) -> Study:
     """Read and check a study file; ``spec`` replaces the file's base spec.
 
@@ -211,14 +243,9 @@ def load_study(path: str | Path, spec: str | Path | None = None) -> Study:
         Naming the first wrong field of the study (an unknown parameter path among them) or of
         the base spec.
     """
-    data, source = read_toml(path)
-    top = TableReader(data, "", source)
-    top.only(_TOP)
-    spec_path = Path(spec) if spec is not None else spec_path_of(top, Path(path))
-    document, spec_source = read_toml(spec_path)
-    load_configuration(spec_path)
-    experiment = read_experiment(top.sub("experiment") if top.has("experiment")
-                                 else TableReader({}, "experiment", source))
+    head = read_head(path, spec, _TOP)
+    top, source, spec_path = head.top, head.top.source, head.spec_path
+    document, spec_source, experiment = head.document, head.spec_source, head.experiment
     sampling = (top.sub("sampling", ["method", "seed", "n_runs"]) if top.has("sampling")
                 else TableReader({}, "sampling", source))
     method = sampling.choice("method", METHODS, default="grid")

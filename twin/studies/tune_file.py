@@ -45,12 +45,11 @@ from pathlib import Path
 from typing import Any
 
 from model_builder.errors import SpecError
-from model_builder.tables import TableReader, read_toml
-from twin.configuration import load_configuration
+from model_builder.tables import TableReader
 from twin.studies.document import Number
 from twin.studies.plan import (Distribution, Experiment, base_number, check_values,
-                               draw_parameters, read_distributions, read_experiment, read_name,
-                               run_seed, spec_path_of)
+                               draw_parameters, read_distributions, read_head, read_name,
+                               run_seed)
 
 GAINS = ("kp_nm_per_sector", "kd_nm_s_per_sector", "ki_nm_per_sector_s", "kc1_nm2", "kc3_nm2")
 """The gains ``twin tune`` may vary: Kp, Kd, Ki, Kc1, Kc3 of the ``[controller]`` table."""
@@ -151,14 +150,9 @@ def load_tune(path: str | Path, spec: str | Path | None = None) -> TuneProblem:
         Naming the first wrong field (an unknown gain, bounds that do not hold the spec's
         value, an unknown plant parameter path, ...).
     """
-    data, source = read_toml(path)
-    top = TableReader(data, "", source)
-    top.only(_TOP)
-    spec_path = Path(spec) if spec is not None else spec_path_of(top, Path(path))
-    document, spec_source = read_toml(spec_path)
-    load_configuration(spec_path)
-    experiment = read_experiment(top.sub("experiment") if top.has("experiment")
-                                 else TableReader({}, "experiment", source))
+    head = read_head(path, spec, _TOP)
+    top, source, spec_path = head.top, head.top.source, head.spec_path
+    document, spec_source, experiment = head.document, head.spec_source, head.experiment
     if experiment.kind != "step":
         raise top.error("experiment.kind", f"expected \"step\" (gains are tuned on the step "
                         f"experiment), got {experiment.kind!r}")
