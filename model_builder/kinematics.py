@@ -5,8 +5,8 @@ counter-clockwise from +x.  The crank runs A->B, the coupler B->C, the follower 
 angle is the direction of that vector.  The generalized coordinate of the ERLS is the crank angle
 ``q`` (section 2.1 of [Trevisani 2003]).
 
-The scalar kernels (:func:`closure_angles`, :func:`closure_rates`, :func:`point_rates`) are
-numba-compiled so that the ERLS kernels can call them from compiled code; they take the plain
+The scalar kernels (:func:`closure_angles`, :func:`closure_trig`, :func:`closure_derivatives`,
+:func:`closure_rates`, :func:`point_rates`) are numba-compiled so that the ERLS kernels can call them from compiled code; they take the plain
 floats of :attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with
 checked arguments.  This module knows geometry only; the masses are in
 :mod:`model_builder.rigid`.
@@ -71,29 +71,36 @@ def closure_angles(q, l1, l2, l3, xd, yd, branch):
 def closure_rates(q, l1, l2, l3, xd, yd, branch):
     """Link angles and their first and second derivatives with respect to q.
 
-    Returns three arrays of length 3: theta (rad), dtheta/dq (-), d2theta/dq2 (1/rad), from
-    differentiating the loop closure B + l2 e2 = D + l3 e3 once and twice.
+    Returns three 3-tuples: theta (rad), dtheta/dq (-), d2theta/dq2 (1/rad), from
+    differentiating the loop closure B + l2 e2 = D + l3 e3 once and twice (no allocation:
+    the ERLS step calls this at every Newton iteration).
     """
-    th = np.empty(3)
-    d1 = np.empty(3)
-    d2 = np.empty(3)
-    th[0], th[1], th[2] = closure_angles(q, l1, l2, l3, xd, yd, branch)
-    c1, s1 = math.cos(th[0]), math.sin(th[0])
-    c2, s2 = math.cos(th[1]), math.sin(th[1])
-    c3, s3 = math.cos(th[2]), math.sin(th[2])
+    th, c, s = closure_trig(q, l1, l2, l3, xd, yd, branch)
+    return th, *closure_derivatives(c, s, l1, l2, l3)
+
+
+@njit
+def closure_trig(q, l1, l2, l3, xd, yd, branch):
+    """Link angles (rad) at crank angle q with their cosines and sines, three 3-tuples."""
+    th = closure_angles(q, l1, l2, l3, xd, yd, branch)
+    return (th, (math.cos(th[0]), math.cos(th[1]), math.cos(th[2])),
+            (math.sin(th[0]), math.sin(th[1]), math.sin(th[2])))
+
+
+@njit
+def closure_derivatives(c, s, l1, l2, l3):
+    """dtheta/dq (-) and d2theta/dq2 (1/rad) of the link angles, two 3-tuples, from their
+    cosines ``c`` and sines ``s`` (:func:`closure_trig`)."""
+    c1, s1, c2, s2, c3, s3 = c[0], s[0], c[1], s[1], c[2], s[2]
     # [l2 n2, -l3 n3] [w2, w3]^T = rhs, n = (-sin, cos); det = l2 l3 sin(theta2 - theta3)
     det = l2 * l3 * (s2 * c3 - c2 * s3)
     a11, a12, a21, a22 = -l2 * s2, l3 * s3, l2 * c2, -l3 * c3
     rx, ry = l1 * s1, -l1 * c1
     w2 = (rx * a22 - a12 * ry) / det
     w3 = (a11 * ry - a21 * rx) / det
-    d1[0], d1[1], d1[2] = 1.0, w2, w3
     rx = l1 * c1 + l2 * w2 * w2 * c2 - l3 * w3 * w3 * c3
     ry = l1 * s1 + l2 * w2 * w2 * s2 - l3 * w3 * w3 * s3
-    d2[0] = 0.0
-    d2[1] = (rx * a22 - a12 * ry) / det
-    d2[2] = (a11 * ry - a21 * rx) / det
-    return th, d1, d2
+    return (1.0, w2, w3), (0.0, (rx * a22 - a12 * ry) / det, (a11 * ry - a21 * rx) / det)
 
 
 @njit
@@ -145,7 +152,7 @@ def link_angles(geom: FourBarGeometry, q_rad: float) -> np.ndarray:
 def angle_rates(geom: FourBarGeometry, q_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Link angles (rad) and their derivatives d/dq (-) and d2/dq2 (1/rad), shape (3,) each."""
     link_angles(geom, q_rad)
-    return closure_rates(float(q_rad), *geom.params)
+    return tuple(np.array(v) for v in closure_rates(float(q_rad), *geom.params))
 
 
 @dataclass(frozen=True)

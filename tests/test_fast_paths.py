@@ -4,7 +4,8 @@
   dense matrices (``kernels.system``) and their analytic velocity Jacobian;
 * the compiled simulation loop gives the same ticks as the Python :class:`ControlLoop`;
 * the compiled laws behind the controller and the signal chain are those of the classes;
-* the plant's fast observer API is the checked door without the Measurement.
+* the plant's fast observer API is the checked door without the Measurement;
+* the lockstep twin's compiled predict-correct is the Kalman correction written with that API.
 """
 
 import math
@@ -16,8 +17,9 @@ from controller.laws import (controller_parameters, controller_reset, controller
                              controller_step)
 from controller.scheme import PaperController
 from hil.signals import (O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_SECTORS,
-                         chain_parameters, decode_sensors, encode_sensors, lowpass_coefficients,
-                         lowpass_step, sense_k)
+                         adc_to_curvature, chain_parameters, curvature_to_adc, decode_sensors,
+                         encode_sensors, lowpass_coefficients, lowpass_step, rad_to_sectors,
+                         sense_k)
 from model_builder.erls import ErlsPlant, build_erls, pack_state, static_equilibrium
 from model_builder.erls.integrator import gen_alpha_coefficients
 from model_builder.erls.kernels import system
@@ -27,6 +29,7 @@ from model_builder.errors import PlantStateError
 from twin import fast_loop
 from twin.configuration import load_configuration
 from twin.experiments import StepExperiment, run_step
+from twin.lockstep import LockstepTwin
 
 CFG = load_configuration()
 SPEC = CFG.linkage
@@ -161,3 +164,47 @@ def test_advance_signals_is_advance_without_the_measurement():
     a.set_state(x + dx, v - dx)
     b.add_to_state(dx, -dx)
     assert np.array_equal(a.state[0], b.state[0]) and np.array_equal(a.state[1], b.state[1])
+
+
+def test_compiled_observer_step_is_the_kalman_correction():
+    """LockstepTwin.step (one compiled call) against the filter written with the plant's
+    public API: predict through advance_signals and the drive filter, correct by the
+    schedule's gain at the measured pose, compare through the encoder and the ADCs."""
+    frames = run_step(CFG, plant=ErlsPlant(SPEC, (2, 3, 3)),
+                      experiment=StepExperiment(duration_s=0.3)).records
+    T, cfg = CFG.sampling_time_s, CFG.signals
+    twin = LockstepTwin(SPEC, cfg, T, CFG.observer)
+    ref = ErlsPlant(SPEC, CFG.observer.mesh, max_step_s=CFG.observer.max_step_s,
+                    link_points=False)
+    lp = lowpass_coefficients(cfg.lowpass_rad_per_s, T, cfg.lowpass_discretisation)
+    n, spr = ref.model.n_dof, rad_to_sectors(1.0, cfg)
+    first = frames[0]
+    twin.reset(first.sensed, first.torque_nm)
+    ref.reset(first.sensed.alpha_rad)
+    d = first.torque_nm - ref.holding_torque_nm
+    alpha_f = alpha_prev = ref.alpha_rad
+    for prev, rec in zip(frames, frames[1:]):
+        s = rec.sensed
+        tick = twin.step(s, prev.torque_nm, True)
+        alpha, c1, c2, c3 = ref.advance_signals(prev.torque_nm + d, T)
+        predicted = np.array([lowpass_step(lp, alpha_f, alpha_prev, alpha), c1, c3])
+        nu = np.array([s.alpha_rad, s.c1_per_m, s.c3_per_m]) - predicted
+        gain, cov, freqs = twin.schedule.at(s.alpha_rad)
+        dz = gain @ nu
+        ref.add_to_state(dz[:n], dz[n:2 * n])
+        d += dz[2 * n]
+        alpha_f, alpha_prev = predicted[0] + dz[2 * n + 1], ref.alpha_rad
+        residual = (s.sectors - round(predicted[0] * spr),
+                    *(m - adc_to_curvature(curvature_to_adc(p, ch, cfg), ch, cfg)
+                      for m, p, ch in ((s.c1_per_m, c1, 1), (s.c3_per_m, c3, 3))))
+        np.testing.assert_allclose(tick.predicted, predicted, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(tick.innovation, nu * [spr, 1, 1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(tick.residual, residual, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(tick.innovation_std, np.sqrt(np.diag(cov)) * [spr, 1, 1],
+                                   rtol=1e-12)
+        np.testing.assert_allclose(tick.link_frequencies_hz, freqs, rtol=1e-12)
+        assert tick.torque_disturbance_nm == pytest.approx(d, rel=1e-9, abs=1e-12)
+        assert (tick.twin_alpha_rad, tick.twin_c2_per_m) == pytest.approx((alpha, c2),
+                                                                          rel=1e-12)
+    assert (twin.plant.t_s, twin.plant.n_steps) == (ref.t_s, ref.n_steps)
+    np.testing.assert_allclose(twin.plant.state[0], ref.state[0], rtol=1e-9, atol=1e-15)

@@ -7,7 +7,7 @@ around the full nonlinear ERLS model:
 * **predict**: the ERLS plant advances one tick of T under the torque the rig reports it applied
   (its DAC code, through the same conversion the drive uses) plus the estimated torque
   disturbance ``d`` (N m); the drive's low-pass runs on the twin's crank angle exactly as the
-  rig's (:func:`hil.signals.lowpass_step`), so the prediction is compared like for like;
+  rig's (:func:`hil.signals.lowpass_k`), so the prediction is compared like for like;
 * **correct**: the innovation ``nu = measured - predicted`` (crank angle in rad after the drive
   filter, C1 and C3 in 1/m) moves the ERLS state, ``d`` and the filter state by a Kalman gain.
 
@@ -19,6 +19,10 @@ the pose; the torque-disturbance state makes a torque error (friction beyond the
 ``[motor]`` table, which the ERLS plant applies itself, a drive gain fault, a heavier tip) a
 signal of its own instead of a bias on every channel.
 
+A frame's predict and correct is one compiled call, :func:`observe_k` (the plant's compiled tick
+of :func:`model_builder.erls.plant.driven`, the gain interpolated and applied in place): the
+Python around it builds the :class:`TwinTick`.
+
 When the rig's drive is disabled its brake holds the crank: the twin then re-initialises at the
 rig's measured angle each frame (nothing to predict).  A twin that fails (singular pose,
 diverged solver) re-initialises from the rig the same way; it never stops the rig.
@@ -26,16 +30,31 @@ diverged solver) re-initialises from the rig the same way; it never stops the ri
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from hil.signals import (DecodedSensors, SignalConfig, adc_to_curvature, curvature_to_adc,
-                         lowpass_coefficients, lowpass_step, rad_to_sectors)
+from hil.signals import (DecodedSensors, SignalConfig, adc_to_curvature_k, curvature_to_adc_k,
+                         lowpass_coefficients, lowpass_k, rad_to_sectors)
 from model_builder.erls import ErlsPlant
-from model_builder.errors import TwinError
+from model_builder.erls.packed import unpack
+from model_builder.erls.plant import FR_HUB, driven
+from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
+from model_builder.jit import njit
 from model_builder.spec import LinkageSpec
 from twin.observer_gains import CHANNELS, GainSchedule, ObserverSettings, gain_schedule
+
+# Slots of the observer's state array: torque disturbance d (N m), drive-filtered alpha of the
+# twin and its unfiltered alpha at the last frame (rad).
+OB_D, OB_ALPHA_F, OB_ALPHA_PREV = range(3)
+# Slots of the output of observe_k: success, plant steps, Newton iterations, steps of a failed
+# tick; the prediction (filtered alpha rad, C1, C3 1/m) and its alpha in sectors; the twin's
+# alpha, C1, C2, C3 before the correction; the innovation (rad, 1/m); the innovation standard
+# deviations (rad, 1/m); the residual like for like (sectors, 1/m); the link frequencies (Hz).
+(K_OK, K_STEPS, K_ITER, K_FAILED_DONE, K_PRED, K_PRED_SECTORS, K_TWIN, K_NU, K_STD, K_RES,
+ K_FREQ) = 0, 1, 2, 3, 4, 7, 8, 12, 15, 18, 21
+N_KERNEL_OUT = 24
 
 
 @dataclass(frozen=True)
@@ -127,13 +146,20 @@ class LockstepTwin:
         self._offset = np.zeros(3)          # known sensor offsets: alpha (rad), C1, C3 (1/m)
         self._torque_gain = 1.0              # known drive gain: delivered / commanded
         self._t = 0.0
-        self._d = 0.0
-        self._alpha_f = 0.0
-        self._alpha_prev = 0.0
+        self._obs = np.zeros(3)              # OB_* slots
+        self._to_sectors = rad_to_sectors(1.0, signals)
+        self._quant = np.array([self._to_sectors, signals.c1_full_scale_per_m,
+                                signals.c3_full_scale_per_m, signals.adc_full_scale_v,
+                                signals.adc_bits], dtype=float)
+        self._lowpass = np.array([self.lowpass.a, self.lowpass.b0, self.lowpass.b1])
+        self._measured = np.zeros(4)
+        self._out = np.zeros(N_KERNEL_OUT)
+        sch = self.schedule
+        self._schedule = (sch.alpha_rad, sch.gain, sch.innovation_cov, sch.frequencies_hz)
 
     @property
     def torque_disturbance_nm(self) -> float:
-        return self._d
+        return float(self._obs[OB_D])
 
     def warm_up(self, measured: DecodedSensors, applied_torque_nm: float) -> None:
         """Run one predict-correct cycle on a made-up frame and forget it: the first frame of a
@@ -157,7 +183,7 @@ class LockstepTwin:
         if event.cause == "actuator" and "torque_gain" in event.estimate:
             gain = event.estimate["torque_gain"]
             self._torque_gain *= gain
-            self._d -= event.magnitude
+            self._obs[OB_D] -= event.magnitude
             return f"drive gain x{gain:.3f} taken in"
         return ""
 
@@ -189,16 +215,20 @@ class LockstepTwin:
         the twin's holding torque (zero when the drive is disabled and the brake holds).
         """
         m = self.plant.reset(measured.alpha_rad)
-        self._d = applied_torque_nm - self.plant.holding_torque_nm if applied_torque_nm else 0.0
-        self._alpha_f = self._alpha_prev = m.alpha_rad
+        obs = self._obs
+        obs[OB_D] = applied_torque_nm - self.plant.holding_torque_nm if applied_torque_nm else 0.0
+        obs[OB_ALPHA_F] = obs[OB_ALPHA_PREV] = m.alpha_rad
         self._t = t_s
-        return self._tick(measured, (m.alpha_rad, m.c1_per_m, m.c3_per_m),
-                          (m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m), applied_torque_nm,
-                          np.zeros(3), self.schedule.at(measured.alpha_rad), tracking=False)
+        out = self._out
+        out[K_NU:K_NU + 3] = 0.0
+        out[K_TWIN:K_TWIN + 4] = (m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m)
+        describe_k(self._frame(measured), m.alpha_rad, m.c1_per_m, m.c3_per_m,
+                   self._schedule[0], *self._schedule[2:], self._quant, out)
+        return self._tick(applied_torque_nm, tracking=False)
 
     def step(self, measured: DecodedSensors, applied_torque_nm: float, drive_enabled: bool,
              t_s: float | None = None) -> TwinTick:
-        """Predict the frame, then correct with it.
+        """Predict the frame, then correct with it (:func:`observe_k`).
 
         ``applied_torque_nm`` is what the rig's frame says its drive applied over the tick that
         ended at it; ``t_s`` the frame's rig time (default: one tick after the last frame).
@@ -211,31 +241,34 @@ class LockstepTwin:
         if not drive_enabled:
             self.n_reinit += 1
             return self.reset(measured, 0.0, self._t)
-        torque = applied_torque_nm * self._torque_gain + self._d
-        try:
-            for _ in range(n_ticks - 1):
-                alpha = float(self.plant.advance_signals(torque, self.T)[0])
-                self._alpha_f = lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev, alpha)
-                self._alpha_prev = alpha
-            signals = self.plant.advance_signals(torque, self.T)   # alpha, C1, C2, C3
-        except TwinError as exc:
-            self.n_reinit += 1
-            self.messages.append(f"t = {self._t:.3f} s: {exc}")
-            tick = self.reset(measured, applied_torque_nm, self._t)
-            return tick
-        alpha, c1, c2, c3 = (float(v) for v in signals)
-        alpha_f = lowpass_step(self.lowpass, self._alpha_f, self._alpha_prev, alpha)
-        predicted = (alpha_f, c1, c3)
-        nu = np.array([measured.alpha_rad, measured.c1_per_m, measured.c3_per_m]) - predicted
-        scheduled = self.schedule.at(measured.alpha_rad)
-        dz = scheduled[0] @ nu
-        n = self.n
-        self.plant.add_to_state(dz[:n], dz[n:2 * n])
-        self._d += dz[2 * n]
-        self._alpha_f = alpha_f + dz[2 * n + 1]
-        self._alpha_prev = self.plant.alpha_rad
-        return self._tick(measured, predicted, (alpha, c1, c2, c3), applied_torque_nm, nu,
-                          scheduled, tracking=True)
+        torque = applied_torque_nm * self._torque_gain + float(self._obs[OB_D])
+        plant = self.plant
+        if plant.status != "running" or not math.isfinite(torque):
+            return self._reinitialise(measured, applied_torque_nm,
+                                      plant.message or f"torque {torque!r} N m")
+        out = self._out
+        done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
+                         self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
+                         *self._schedule, self._quant, out)
+        plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
+        if out[K_OK] != 1.0:
+            return self._reinitialise(measured, applied_torque_nm,
+                                      plant.fail(int(out[K_FAILED_DONE]), self.T))
+        return self._tick(applied_torque_nm, tracking=True)
+
+    def _reinitialise(self, measured: DecodedSensors, applied_torque_nm: float, why: str
+                      ) -> TwinTick:
+        """Start again from the rig's frame after the twin failed (``why``)."""
+        self.n_reinit += 1
+        self.messages.append(f"t = {self._t:.3f} s: {why}")
+        return self.reset(measured, applied_torque_nm, self._t)
+
+    def _frame(self, measured: DecodedSensors) -> np.ndarray:
+        """The frame as :func:`observe_k` reads it: alpha (rad), C1, C3 (1/m), sectors."""
+        f = self._measured
+        f[0], f[1], f[2], f[3] = (measured.alpha_rad, measured.c1_per_m, measured.c3_per_m,
+                                  measured.sectors)
+        return f
 
     def _compensated(self, measured: DecodedSensors) -> DecodedSensors:
         """The frame with the known sensor offsets taken out."""
@@ -247,21 +280,98 @@ class LockstepTwin:
                               measured.c1_per_m - self._offset[1],
                               measured.c3_per_m - self._offset[2])
 
-    def _tick(self, measured: DecodedSensors, predicted, twin_signals, applied: float,
-              nu: np.ndarray, scheduled, tracking: bool) -> TwinTick:
-        """The frame's :class:`TwinTick`; ``twin_signals`` are the twin's alpha (rad), C1, C2,
-        C3 (1/m) before the correction."""
-        _, cov, freqs = scheduled
-        cfg = self.signals
-        to_sectors = rad_to_sectors(1.0, cfg)
-        std = np.sqrt(np.diag(cov))
-        predicted_sectors = predicted[0] * to_sectors
-        residual = (float(measured.sectors - round(predicted_sectors)),
-                    measured.c1_per_m - adc_to_curvature(curvature_to_adc(predicted[1], 1, cfg), 1, cfg),
-                    measured.c3_per_m - adc_to_curvature(curvature_to_adc(predicted[2], 3, cfg), 3, cfg))
-        return TwinTick(self._t, tuple(float(p) for p in predicted), float(predicted_sectors),
-                        (float(nu[0] * to_sectors), float(nu[1]), float(nu[2])), residual,
-                        (float(std[0] * to_sectors), float(std[1]), float(std[2])),
-                        float(self._d), float(applied), *(float(v) for v in twin_signals),
-                        tuple(float(f) for f in freqs),
+    def _tick(self, applied: float, tracking: bool) -> TwinTick:
+        """The frame's :class:`TwinTick` from the kernels' output (K_* slots)."""
+        o = self._out.tolist()
+        s = self._to_sectors
+        return TwinTick(self._t, tuple(o[K_PRED:K_PRED + 3]), o[K_PRED_SECTORS],
+                        (o[K_NU] * s, o[K_NU + 1], o[K_NU + 2]), tuple(o[K_RES:K_RES + 3]),
+                        (o[K_STD] * s, o[K_STD + 1], o[K_STD + 2]), float(self._obs[OB_D]),
+                        float(applied), *o[K_TWIN:K_TWIN + 4], tuple(o[K_FREQ:K_FREQ + 3]),
                         tracking)
+
+@njit
+def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks, lowpass,
+              obs, measured, grid, gains, covs, freqs, quant, out):
+    """Predict ``n_ticks`` ticks of T under ``torque`` (N m), then correct once with the frame:
+    :meth:`LockstepTwin.step` in one compiled call, into ``out`` (K_* slots); returns the
+    ticks done.
+
+    ``lowpass`` = (a, b0, b1) of the drive filter; ``obs`` the OB_* state, in place;
+    ``measured`` = (alpha rad, C1, C3 1/m, alpha in whole sectors); ``grid``, ``gains``,
+    ``covs``, ``freqs`` the :class:`~twin.observer_gains.GainSchedule` arrays; ``quant`` as in
+    :func:`describe_k`.  The ERLS state, d and the filtered alpha move by the gain at the
+    measured pose times the innovation.  On a failed tick ``out[K_OK]`` is 0 and the state is
+    where the plant stopped.
+    """
+    p = unpack(pf, pi)
+    a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
+    out[K_OK], out[K_STEPS], out[K_ITER] = 0.0, 0.0, 0.0
+    for k in range(n_ticks):
+        driven(p, st, work, jl, pout, torque, T, max_step, friction)
+        out[K_ITER] += pout[A_ITER]
+        if pout[A_OK] != 1.0:
+            out[K_FAILED_DONE] = pout[A_DONE]
+            return k
+        out[K_STEPS] += pout[A_DONE]
+        if k < n_ticks - 1:
+            obs[OB_ALPHA_F] = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV],
+                                        pout[A_ALPHA])
+            obs[OB_ALPHA_PREV] = pout[A_ALPHA]
+    alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[A_ALPHA])
+    predicted = (alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3])
+    nu = (measured[0] - predicted[0], measured[1] - predicted[1], measured[2] - predicted[2])
+    j, wt = _pose_k(grid, measured[0])
+    n = st.shape[1]
+    for i in range(2 * n + 2):
+        dz = 0.0
+        for c in range(3):
+            dz += ((1.0 - wt) * gains[j, i, c] + wt * gains[j + 1, i, c]) * nu[c]
+        if i < n:
+            st[0, i] += dz
+        elif i < 2 * n:
+            st[1, i - n] += dz
+        elif i == 2 * n:
+            obs[OB_D] += dz
+        else:
+            obs[OB_ALPHA_F] = alpha_f + dz
+    obs[OB_ALPHA_PREV] = st[0, n - 1] + st[0, int(friction[FR_HUB])]
+    for c in range(3):
+        out[K_NU + c] = nu[c]
+    for c in range(4):
+        out[K_TWIN + c] = pout[A_ALPHA + c]
+    describe_k(measured, predicted[0], predicted[1], predicted[2], grid, covs, freqs, quant, out)
+    out[K_OK] = 1.0
+    return n_ticks
+
+
+@njit
+def describe_k(measured, alpha_f, c1, c3, grid, covs, freqs, quant, out):
+    """The prediction (drive-filtered alpha rad, C1, C3 1/m) against the frame ``measured``
+    into ``out``: K_PRED, K_PRED_SECTORS, the residual like for like K_RES (the prediction
+    through the rig's encoder and ADCs), and the schedule's innovation standard deviations
+    K_STD and link frequencies K_FREQ at the measured pose.
+
+    ``quant`` = (sectors per rad, C1 and C3 full scale 1/m, ADC full scale V, ADC bits).
+    """
+    predicted = (alpha_f, c1, c3)
+    j, wt = _pose_k(grid, measured[0])
+    for c in range(3):
+        out[K_PRED + c] = predicted[c]
+        out[K_STD + c] = math.sqrt((1.0 - wt) * covs[j, c, c] + wt * covs[j + 1, c, c])
+        out[K_FREQ + c] = (1.0 - wt) * freqs[j, c] + wt * freqs[j + 1, c]
+    out[K_PRED_SECTORS] = alpha_f * quant[0]
+    out[K_RES] = measured[3] - round(out[K_PRED_SECTORS])
+    bits = int(quant[4])
+    for c in range(1, 3):
+        code = curvature_to_adc_k(predicted[c], quant[c], quant[3], bits)
+        out[K_RES + c] = measured[c] - adc_to_curvature_k(code, quant[c], quant[3], bits)
+
+
+@njit(inline="always")
+def _pose_k(grid, alpha):
+    """``(j, w)``: the schedule at ``alpha`` is (1 - w) row j + w row j + 1, held beyond the
+    grid's ends (as :meth:`~twin.observer_gains.GainSchedule.at`)."""
+    x = min(max(alpha, grid[0]), grid[-1])
+    j = min(np.searchsorted(grid, x, side="right") - 1, grid.size - 2)
+    return j, (x - grid[j]) / (grid[j + 1] - grid[j])

@@ -198,7 +198,7 @@ def measure(a, gauge_elements, gauge_rows, points, x):
     return alpha, c, deformed_points(a, points, q, u)
 
 
-@njit
+@njit(inline="always")
 def sensors(a, gauge_elements, gauge_rows, q, u):
     """Measured crank angle alpha = q + phi_A (rad) and gauge curvatures (1/m, eq. 11)."""
     l1, l2, l3, xd, yd, br = a.geom[0], a.geom[1], a.geom[2], a.geom[3], a.geom[4], a.geom[5]

@@ -2,8 +2,8 @@
 
 The plant's input is the motor torque it is given plus the spec's motor friction
 (:mod:`model_builder.friction`) at the hub's rate at the start of the interval, held over it:
-:func:`driven_tick` is that input and the compiled tick in one call, used by
-:meth:`ErlsPlant.advance`, by the observer's :meth:`ErlsPlant.advance_signals` and by the
+:func:`driven` is that input and the compiled tick in one, used by :meth:`ErlsPlant.advance`
+and the observer's :meth:`ErlsPlant.advance_signals` (through :func:`driven_tick`) and by the
 compiled loop of :mod:`twin.fast_loop`, so every loop sees the friction the same way.
 """
 
@@ -15,10 +15,10 @@ import numpy as np
 
 from model_builder.erls.integrator import DEFAULT_RHO_INF, INITIAL_RATE, gen_alpha_coefficients
 from model_builder.erls.mesh import ErlsModel, build_erls, pack_state
-from model_builder.erls.packed import pack, work_arrays
+from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
-                                        plant_tick)
+                                        A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick)
 from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
 from model_builder.friction import friction_torque_k, sampling_divisions
 from model_builder.jit import njit
@@ -27,20 +27,27 @@ from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 
 DEFAULT_STEP_S = 2.5e-4
-# Slots of the friction array of driven_tick: Tc (N m), b (N m s/rad), w_s (rad/s), the
+# Slots of the friction array of driven: Tc (N m), b (N m s/rad), w_s (rad/s), the
 # friction samples per interval, the index of the hub's elastic rotation phi_A in x.
 FR_COULOMB, FR_VISCOUS, FR_SMOOTHING, FR_DIVISIONS, FR_HUB = range(5)
 
 
 @njit
 def driven_tick(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
-    """:func:`~model_builder.erls.stepper.plant_tick` under ``torque`` (N m) plus the shaft's
+    """:func:`driven` on the packed arrays of :func:`~model_builder.erls.packed.pack`: the
+    Python plant's one compiled call per tick."""
+    return driven(unpack(floats, ints), st, w, JL, out, torque, dt, max_step, friction)
+
+
+@njit(inline="always")
+def driven(p, st, w, JL, out, torque, dt, max_step, friction):
+    """:func:`~model_builder.erls.stepper.tick` under ``torque`` (N m) plus the shaft's
     friction, sampled ``friction[FR_DIVISIONS]`` times over ``dt`` at the hub's rate
     qdot + phidot_A; ``out[A_DONE]`` and ``out[A_ITER]`` count the whole interval.  Returns
-    the mean friction torque over the interval (N m); without friction exactly ``plant_tick``.
+    the mean friction torque over the interval (N m); without friction exactly ``tick``.
     """
     if friction[FR_COULOMB] == 0.0 and friction[FR_VISCOUS] == 0.0:
-        plant_tick(floats, ints, st, w, JL, out, torque, dt, max_step)
+        tick(p, st, w, JL, out, torque, dt, max_step)
         return 0.0
     n_div = int(friction[FR_DIVISIONS])
     hub = int(friction[FR_HUB])
@@ -51,7 +58,7 @@ def driven_tick(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
     for _ in range(n_div):
         tau = friction_torque_k(st[1, q] + st[1, hub], friction[FR_COULOMB],
                                 friction[FR_VISCOUS], friction[FR_SMOOTHING])
-        plant_tick(floats, ints, st, w, JL, out, torque + tau, dt / n_div, max_step)
+        tick(p, st, w, JL, out, torque + tau, dt / n_div, max_step)
         done += out[A_DONE]
         iterations += out[A_ITER]
         total += tau
@@ -113,7 +120,7 @@ class ErlsPlant(SteppedPlant):
         # accelerations; the scratch of a step; the result of the last tick (A_* slots).
         self._st = np.zeros((4, self.model.n_dof))
         self._work, self._jl = work_arrays(self.model)
-        self._out = np.zeros(8)
+        self._out = np.zeros(N_OUT)
         self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
         friction = spec.motor_friction
         self._friction = np.array([friction.coulomb_nm, friction.viscous_nm_s_per_rad,
@@ -130,6 +137,7 @@ class ErlsPlant(SteppedPlant):
         self._st[:] = 0.0
         self._st[0] = pack_state(self.model, st.q_rad, st.u)
         self._out[A_RATE] = INITIAL_RATE
+        self._out[A_RATE_AGE] = RATE_AGE_STEPS
         self.n_iterations = 0
         self.friction_torque_nm = 0.0
         alpha, c, points = measure(self.model, self._st[0])
@@ -192,7 +200,7 @@ class ErlsPlant(SteppedPlant):
         return int(out[A_DONE]), dt_s / n_sub, out[A_OK] == 1.0
 
     def friction_parameters(self, dt_s: float) -> np.ndarray:
-        """The friction array :func:`driven_tick` takes for intervals of ``dt_s`` (FR_* slots:
+        """The friction array :func:`driven` takes for intervals of ``dt_s`` (FR_* slots:
         the spec's friction, its samples per interval, the hub's rotation DOF); the samples
         are worked out once per interval length, not every tick."""
         if dt_s != self._friction_dt_s:
@@ -203,8 +211,8 @@ class ErlsPlant(SteppedPlant):
 
     def kernel_arrays(self) -> tuple:
         """``(floats, ints, state, work, jl, out, max_step_s)``: what a compiled loop hands
-        :func:`driven_tick` (with :meth:`friction_parameters`) to advance this plant in place
-        (then :meth:`account` and, on a failed tick, :meth:`fail`)."""
+        :func:`driven` (the unpacked floats and ints, with :meth:`friction_parameters`) to
+        advance this plant in place (then :meth:`account` and, on a failed tick, :meth:`fail`)."""
         return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
 
     def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:

@@ -24,16 +24,21 @@ import numpy as np
 
 from model_builder.erls.kernels import sensors
 from model_builder.erls.linalg import factor_bordered, solve_bordered
-from model_builder.erls.packed import unpack
 from model_builder.jit import njit
-from model_builder.kinematics import closure_rates
+from model_builder.kinematics import closure_derivatives, closure_trig
 
 # Rows of the vector work array.
 (W_U, W_UD, W_WV, W_S, W_DS, W_KW, W_MDS, W_MS, W_AM, W_GUD, W_KV, W_GTS, W_R, W_XP, W_VP,
  W_XDD, W_XN, W_VN, W_Z) = range(19)
 # Slots of the plant's result array: contraction rate, steps done, Newton iterations, success,
-# then alpha (rad), C1, C2, C3 (1/m) at the end of the interval.
-A_RATE, A_DONE, A_ITER, A_OK, A_ALPHA, A_C1, A_C2, A_C3 = range(8)
+# alpha (rad), C1, C2, C3 (1/m) at the end of the interval, steps since the contraction rate was
+# last measured.
+A_RATE, A_DONE, A_ITER, A_OK, A_ALPHA, A_C1, A_C2, A_C3, A_RATE_AGE = range(9)
+N_OUT = 9
+# A step iterates at least twice, measuring the contraction rate its stop test relies on, when
+# the rate was last measured this many steps ago (8 ms at the 0.5 ms step: the measured rate
+# varies within 5e-9..8e-6 over the paper's step run, smoothly with the state).
+RATE_AGE_STEPS = 16
 
 
 @njit(inline="always")
@@ -45,9 +50,8 @@ def rotation_sensitivities(p, q, w):
     """
     g = p.geom
     l1 = g[0]
-    th, d1, d2 = closure_rates(q, g[0], g[1], g[2], g[3], g[4], g[5])
-    c = (math.cos(th[0]), math.cos(th[1]), math.cos(th[2]))
-    s = (math.sin(th[0]), math.sin(th[1]), math.sin(th[2]))
+    th, c, s = closure_trig(q, g[0], g[1], g[2], g[3], g[4], g[5])
+    d1, d2 = closure_derivatives(c, s, g[0], g[1], g[2])
     S, dS = w[W_S], w[W_DS]
     for i in range(p.n):
         link = p.dof_link[i]
@@ -259,7 +263,7 @@ def _add_block(J, blk, ed, e, z):
                 J[row, dj if dj < z else dj - 1] += blk[i, j]
 
 
-@njit
+@njit(inline="always")
 def gen_alpha_step(p, w, JL, z_vec, x, v, acc, xdd, torque, h, rate, min_iter):
     """One generalized-alpha step of eq. (23), in place on (x, v, acc, xdd) when it converges.
 
@@ -316,29 +320,31 @@ def gen_alpha_step(p, w, JL, z_vec, x, v, acc, xdd, torque, h, rate, min_iter):
     return p.max_iter, 0.5, False
 
 
-@njit
-def advance_state(p, w, JL, st, torque, h, n_sub, rate):
+@njit(inline="always")
+def advance_state(p, w, JL, st, torque, h, n_sub, rate, age):
     """``n_sub`` generalized-alpha steps of size h under a constant torque, in place on the state
     rows ``st = [x, v, acc, xdd]``.
 
-    The last step iterates at least twice so that the contraction rate the stop test relies on
-    is measured afresh every call.  Returns ``(n_done, n_iter, rate, ok)``; on failure the state
-    is the last converged one and ``n_done`` the steps completed.
+    ``rate`` is the last measured contraction rate, ``age`` the steps since it was measured; a
+    step iterates at least twice when ``age`` has reached :data:`RATE_AGE_STEPS`, so the rate
+    the stop test relies on is never older than that.  Returns ``(n_done, n_iter, rate, age,
+    ok)``; on failure the state is the last converged one and ``n_done`` the steps completed.
     """
     n_iter = 0
     z_vec = w[W_Z]
     x, v, acc, xdd = st[0], st[1], st[2], st[3]
     for k in range(n_sub):
         it, rate1, ok = gen_alpha_step(p, w, JL, z_vec, x, v, acc, xdd, torque, h, rate,
-                                       2 if k == n_sub - 1 else 1)
+                                       2 if age >= RATE_AGE_STEPS else 1)
         n_iter += it
         if not ok:
-            return k, n_iter, rate, False
+            return k, n_iter, rate, age, False
         rate = rate1
-    return n_sub, n_iter, rate, True
+        age = 0 if it >= 2 else age + 1
+    return n_sub, n_iter, rate, age, True
 
 
-@njit
+@njit(inline="always")
 def read_sensors(p, w, x, out):
     """alpha (rad) and C1..C3 (1/m) at ``x = [u_in, q]`` into out[0:4]."""
     m = p.n - 1
@@ -351,17 +357,20 @@ def read_sensors(p, w, x, out):
     out[1], out[2], out[3] = curv[0], curv[1], curv[2]
 
 
-@njit
-def plant_tick(floats, ints, st, w, JL, out, torque, dt, max_step):
-    """One zero-order-hold interval ``dt`` of the plant: the fewest equal steps not above
-    ``max_step``, then the sensors; the Python plant's one compiled call per tick.
+@njit(inline="always")
+def tick(p, st, w, JL, out, torque, dt, max_step):
+    """One zero-order-hold interval ``dt`` of the plant ``p`` (:class:`~model_builder.erls.
+    packed.Packed`): the fewest equal steps not above ``max_step``, then the sensors.
 
-    ``out`` holds the contraction rate on entry and every A_* slot on return.
+    ``out`` (:data:`N_OUT` slots) holds the contraction rate and its age on entry and every A_*
+    slot on return.  Inlined into its compiled callers, which unpack ``p`` once: a call that
+    passes the unpacked view costs ~0.4 us in reference counting alone.
     """
-    p = unpack(floats, ints)
     n_sub = max(1, math.ceil(dt / max_step - 1e-9))
     h = dt / n_sub
-    n_done, n_iter, rate, ok = advance_state(p, w, JL, st, torque, h, n_sub, out[A_RATE])
-    out[A_RATE], out[A_DONE], out[A_ITER], out[A_OK] = rate, n_done, n_iter, 1.0 if ok else 0.0
+    n_done, n_iter, rate, age, ok = advance_state(p, w, JL, st, torque, h, n_sub, out[A_RATE],
+                                                  out[A_RATE_AGE])
+    out[A_RATE], out[A_RATE_AGE] = rate, age
+    out[A_DONE], out[A_ITER], out[A_OK] = n_done, n_iter, 1.0 if ok else 0.0
     if ok:
         read_sensors(p, w, st[0], out[A_ALPHA:])

@@ -7,13 +7,14 @@ In one run, one thread:
    measures them) at each candidate step against a converged step (1/16 ms); the largest step
    within 0.5 % on all three is the engine's step on that mesh.  Table 4 features of the
    closed-loop step there against the engine's reference step (ERLS 0.25 ms, Exudyn 0.125 ms).
-2. **Speed.**  The paper's closed-loop step (1.5 s) at that step, best of a few runs: the ERLS
+2. **Speed.**  The paper's closed-loop step (1.5 s) at that step, best of five runs each: the ERLS
    in the compiled loop (:mod:`twin.fast_loop`), Exudyn in the Python loop with its faster
    linear solver of the run (dense or sparse LU, modified Newton, one thread).  Ratios of the
    two engines on the same mesh.
 3. **Cost against elements per link** (k, k, k), k = 1..16, at the 2,3,3 ERLS step.
 4. **Lockstep tick**: controller + ``LockstepTwin.step`` + ``DivergenceMonitor.update`` on
-   frames of a simulated step run; a histogram of the tick compute time.
+   frames of a simulated step run (four passes, the heap frozen as in the host's paced loop);
+   a histogram of the tick compute time.
 5. **Memory** (peak Python allocations of a compiled run, the process's peak RSS) and the JIT
    compile time, reported apart from every timed figure.
 """
@@ -31,6 +32,7 @@ import warnings
 import numpy as np
 
 from controller.scheme import PaperController
+from hil.realtime import frozen_heap
 from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
 from twin.cli.checks import load_checked
@@ -134,27 +136,33 @@ def best_wall_s(engine, configuration, mesh, step_s, repeats, solver="EXUdense")
     return min(walls)
 
 
-def lockstep_ticks_us(configuration, n_frames: int) -> np.ndarray:
-    """Compute time (us) of controller + lockstep twin + monitor per frame of a step run."""
+def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
+    """Compute time (us) of controller + lockstep twin + monitor per frame of a step run, over
+    ``passes`` passes through its frames, each with a fresh twin, monitor and controller."""
     frames = run_step(configuration, engine="erls", compiled=False).records[:n_frames]
     T = configuration.sampling_time_s
-    twin = LockstepTwin(configuration.linkage, configuration.signals, T, configuration.observer)
-    monitor = DivergenceMonitor(configuration.monitor, T)
-    controller = PaperController(configuration.controller, configuration.linkage)
-    first = frames[0]
-    twin.warm_up(first.sensed, first.torque_nm)
-    twin.reset(first.sensed, first.torque_nm)
-    controller.reset(first.terms.reference_sectors, first.sensed.sectors,
-                     first.sensed.c1_per_m, first.sensed.c3_per_m)
+    schedule = None
     out = []
-    for prev, rec in zip(frames, frames[1:]):
-        s = rec.sensed
-        t0 = time.perf_counter()
-        controller.step(rec.terms.reference_sectors, s.sectors, s.alpha_rad, s.c1_per_m,
-                        s.c3_per_m)
-        tick = twin.step(s, prev.torque_nm, True)
-        monitor.update(tick, s.c1_per_m, s.c3_per_m)
-        out.append(time.perf_counter() - t0)
+    for _ in range(passes):
+        twin = LockstepTwin(configuration.linkage, configuration.signals, T,
+                            configuration.observer, schedule)
+        schedule = twin.schedule
+        monitor = DivergenceMonitor(configuration.monitor, T)
+        controller = PaperController(configuration.controller, configuration.linkage)
+        first = frames[0]
+        twin.warm_up(first.sensed, first.torque_nm)
+        twin.reset(first.sensed, first.torque_nm)
+        controller.reset(first.terms.reference_sectors, first.sensed.sectors,
+                         first.sensed.c1_per_m, first.sensed.c3_per_m)
+        with frozen_heap():             # as the host's paced loop runs (hil.realtime)
+            for prev, rec in zip(frames, frames[1:]):
+                s = rec.sensed
+                t0 = time.perf_counter()
+                controller.step(rec.terms.reference_sectors, s.sectors, s.alpha_rad,
+                                s.c1_per_m, s.c3_per_m)
+                tick = twin.step(s, prev.torque_nm, True)
+                monitor.update(tick, s.c1_per_m, s.c3_per_m)
+                out.append(time.perf_counter() - t0)
     return 1e6 * np.array(out)
 
 
@@ -182,8 +190,7 @@ def run(args: argparse.Namespace) -> int:
             e = entry[engine]
             e["feature_change"] = features_change(engine, configuration, mesh, e["step_s"],
                                                   solver)
-            e["wall_s"] = best_wall_s(engine, configuration, mesh, e["step_s"],
-                                      repeats if engine == "erls" else max(2, repeats // 2),
+            e["wall_s"] = best_wall_s(engine, configuration, mesh, e["step_s"], repeats,
                                       solver)
             e["x_realtime"] = duration / e["wall_s"]
             console.note(f"{engine} {key}: step {e['step_s'] * 1e3:.4f} ms, "
@@ -199,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
         scaling[str(k)] = {"us_per_tick": 1e6 * wall / round(duration / 2e-3 + 1),
                            "x_realtime": duration / wall}
     result["cost_by_elements_per_link"] = {"step_s": h, "by_k": scaling}
-    ticks = lockstep_ticks_us(configuration, 400 if args.quick else 751)
+    ticks = lockstep_ticks_us(configuration, 400 if args.quick else 751, 1 if args.quick else 4)
     counts, _ = np.histogram(ticks, bins=[*HISTOGRAM_US, math.inf])
     result["tick_us"] = {"p50": float(np.percentile(ticks, 50)),
                          "p99": float(np.percentile(ticks, 99)), "max": float(ticks.max()),
