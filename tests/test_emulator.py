@@ -35,6 +35,7 @@ from hil.endpoints import AuthKey
 from hil.faults import parse_faults
 from hil.link import RigLink
 from hil.protocol import Command, CommandBits, FrameStatus, encode_command
+from hil.realtime import frozen_heap
 from hil.rig_profile import load_rig_profile
 from hil.signals import adc_to_curvature, dac_to_torque, rad_to_sectors
 from model_builder.errors import PlantStateError
@@ -142,16 +143,19 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
                            SIGNALS, PAPER_STEP.reference(), sensors=adapter.sensors)
         loop.reset(0.0)
         frames, records, n_stranger = [adapter.frame], [], 0
-        t0 = time.monotonic()
-        for k in range(750):                                    # 1.5 s
-            records.append(loop.tick())
-            if adapter.frame_is_fresh:
-                frames.append(adapter.frame)
-            if k % 10 == 5:      # a valid command from another port: a hello, or torque
-                bits = C(0) if k % 20 == 5 else C.ENABLE | C.CLEAR_TRIP
-                stranger.sendto(stranger_command(n_stranger, 0 if not bits else
-                                                 adapter.frame.sequence, bits), rig)
-                n_stranger += 1
+        # The heap frozen as the host's paced loop runs it: a full collection of this test
+        # process's heap can outlast the drive's 20 ms watchdog.
+        with frozen_heap():
+            t0 = time.monotonic()
+            for k in range(750):                                    # 1.5 s
+                records.append(loop.tick())
+                if adapter.frame_is_fresh:
+                    frames.append(adapter.frame)
+                if k % 10 == 5:      # a valid command from another port: a hello, or torque
+                    bits = C(0) if k % 20 == 5 else C.ENABLE | C.CLEAR_TRIP
+                    stranger.sendto(stranger_command(n_stranger, 0 if not bits else
+                                                     adapter.frame.sequence, bits), rig)
+                    n_stranger += 1
         wall_s = time.monotonic() - t0
         timing, host_url = adapter.timing, link.local.url
         summary, _ = finish(proc)

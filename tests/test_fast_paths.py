@@ -208,3 +208,24 @@ def test_compiled_observer_step_is_the_kalman_correction():
                                                                           rel=1e-12)
     assert (twin.plant.t_s, twin.plant.n_steps) == (ref.t_s, ref.n_steps)
     np.testing.assert_allclose(twin.plant.state[0], ref.state[0], rtol=1e-9, atol=1e-15)
+
+
+def test_a_twin_whose_plant_fails_starts_again_from_the_rig():
+    """A tick the compiled predict-correct cannot finish (Newton diverges under a torque no
+    drive gives) re-initialises the twin at the frame and says why; the twin restarts with the
+    frame's torque as applied (the excess over its holding torque in d), so it tracks again
+    from the first frame after one whose torque it can hold."""
+    cfg = CFG.signals
+    twin = LockstepTwin(SPEC, cfg, CFG.sampling_time_s, CFG.observer)
+    frame = decode_sensors(encode_sensors(0.0, 0.0, 0.0, cfg), 0, cfg)
+    rest = twin.reset(frame, 1.2).twin_alpha_rad
+    hold = twin.plant.holding_torque_nm
+    tick = twin.step(frame, 1e5, True)
+    assert not tick.tracking and twin.n_reinit == 1
+    assert "Newton did not converge" in twin.messages[-1]
+    assert twin.plant.status == "running" and tick.twin_alpha_rad == rest
+    assert twin.torque_disturbance_nm == pytest.approx(1e5 - hold)
+    assert not twin.step(frame, hold, True).tracking and twin.n_reinit == 2
+    tick = twin.step(frame, hold, True)
+    assert tick.tracking and twin.n_reinit == 2
+    assert abs(tick.innovation[0]) < 1.0          # sectors: at rest where the rig is

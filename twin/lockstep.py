@@ -243,9 +243,12 @@ class LockstepTwin:
             return self.reset(measured, 0.0, self._t)
         torque = applied_torque_nm * self._torque_gain + float(self._obs[OB_D])
         plant = self.plant
-        if plant.status != "running" or not math.isfinite(torque):
+        if plant.status != "running":
             return self._reinitialise(measured, applied_torque_nm,
-                                      plant.message or f"torque {torque!r} N m")
+                                      f"erls plant {plant.status}: {plant.message or 'not reset'}")
+        if not math.isfinite(torque):
+            return self._reinitialise(measured, applied_torque_nm,
+                                      f"torque {torque!r} N m is not finite")
         out = self._out
         done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
                          self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),

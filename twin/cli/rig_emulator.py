@@ -14,6 +14,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from hil.emulated_rig import EmulatedRig, OnboardController
 from controller.references import BackAndForth
@@ -114,7 +115,7 @@ class ProcessLife:
         return self._reason
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> NoReturn:
     console = Console(args)
     with ProcessLife() as life:
         configuration = load(args)
@@ -140,8 +141,24 @@ def run(args: argparse.Namespace) -> int:
     _report(summary, args.json, console)
     if summary.status != "completed":
         console.warn(f"the plant failed: {summary.message}")
-        return EXIT_CHECK_FAILED
-    return EXIT_OK
+        _leave(EXIT_CHECK_FAILED)
+    _leave(EXIT_OK)
+
+
+def _leave(code: int) -> NoReturn:
+    """End the process now, its output flushed, without the interpreter's teardown.
+
+    The emulator is a leaf process (no children, nothing registered to run at exit) that must
+    be gone within 1 s of a stop; tearing down its modules (numba, Exudyn, scipy) took 0.55-0.95 s
+    after ``run`` had returned 22-47 ms after a SIGTERM (measured), over 1.6 s on a loaded
+    machine.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):
+            pass
+    os._exit(code)
 
 
 def _report(summary: EmulatorSummary, as_json: bool, console: Console) -> None:
