@@ -8,7 +8,8 @@ whole cache in a directory named by a hash of every source file that defines com
 code across them -- that imports :data:`njit` from here), and of the versions of Python,
 numba, llvmlite and numpy.  Editing any compiled source, or upgrading, selects a fresh directory.
 
-Every compiled module imports ``from model_builder.jit import njit`` *before* it defines a
+Every compiled module imports :data:`njit` from here (``from model_builder.jit import njit``,
+alone or with other names) *before* it defines a
 function, so the cache directory is set before the first compile.  The root of the caches is
 ``$NUMBA_CACHE_ROOT`` if set, else ``$XDG_CACHE_HOME/flexible-four-bar-twin/numba`` (default
 ``~/.cache/...``); the newest few directories are kept.
@@ -19,6 +20,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -32,14 +34,15 @@ ROOT_DIR = PACKAGE_DIR.parent
 PACKAGES = ("model_builder", "controller", "hil", "twin", "validation")
 """The project's packages, searched for compiled sources (the compiled loop of ``twin`` calls
 the compiled laws of ``controller`` and the signal chain of ``hil``)."""
-_MARKER = "from model_builder.jit import njit"
+# A module that imports njit from here, alone or with other names of this module.
+_MARKER = re.compile(r"^from model_builder\.jit import [^\n]*\bnjit\b", re.MULTILINE)
 _KEEP = 6
 
 
 def compiled_sources() -> list[Path]:
     """The project's source files that define compiled code (they import :data:`njit`)."""
     return sorted(p for package in PACKAGES for p in (ROOT_DIR / package).rglob("*.py")
-                  if p.name != "jit.py" and _MARKER in p.read_text(encoding="utf-8"))
+                  if p.name != "jit.py" and _MARKER.search(p.read_text(encoding="utf-8")))
 
 
 def source_hash() -> str:

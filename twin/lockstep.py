@@ -43,7 +43,8 @@ from model_builder.erls.plant import FR_HUB, driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
 from model_builder.spec import LinkageSpec
-from twin.observer_gains import CHANNELS, GainSchedule, ObserverSettings, gain_schedule
+from twin.observer_gains import (CHANNELS, GainSchedule, ObserverSettings, gain_schedule,
+                                 schedule_pose)
 
 # Slots of the observer's state array: torque disturbance d (N m), drive-filtered alpha of the
 # twin and its unfiltered alpha at the last frame (rad).
@@ -138,9 +139,6 @@ class LockstepTwin:
             spec, signals, sampling_time_s, settings)
         self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
                                link_points=False)
-        self.lowpass = lowpass_coefficients(signals.lowpass_rad_per_s, sampling_time_s,
-                                            signals.lowpass_discretisation)
-        self.n = self.plant.model.n_dof
         self.n_reinit = 0
         self.messages: list[str] = []
         self._offset = np.zeros(3)          # known sensor offsets: alpha (rad), C1, C3 (1/m)
@@ -151,7 +149,9 @@ class LockstepTwin:
         self._quant = np.array([self._to_sectors, signals.c1_full_scale_per_m,
                                 signals.c3_full_scale_per_m, signals.adc_full_scale_v,
                                 signals.adc_bits], dtype=float)
-        self._lowpass = np.array([self.lowpass.a, self.lowpass.b0, self.lowpass.b1])
+        lp = lowpass_coefficients(signals.lowpass_rad_per_s, sampling_time_s,
+                                  signals.lowpass_discretisation)
+        self._lowpass = np.array([lp.a, lp.b0, lp.b1])
         self._measured = np.zeros(4)
         self._out = np.zeros(N_KERNEL_OUT)
         sch = self.schedule
@@ -324,7 +324,7 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
     alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[A_ALPHA])
     predicted = (alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3])
     nu = (measured[0] - predicted[0], measured[1] - predicted[1], measured[2] - predicted[2])
-    j, wt = _pose_k(grid, measured[0])
+    j, wt = schedule_pose(grid, measured[0])
     n = st.shape[1]
     for i in range(2 * n + 2):
         dz = 0.0
@@ -358,7 +358,7 @@ def describe_k(measured, alpha_f, c1, c3, grid, covs, freqs, quant, out):
     ``quant`` = (sectors per rad, C1 and C3 full scale 1/m, ADC full scale V, ADC bits).
     """
     predicted = (alpha_f, c1, c3)
-    j, wt = _pose_k(grid, measured[0])
+    j, wt = schedule_pose(grid, measured[0])
     for c in range(3):
         out[K_PRED + c] = predicted[c]
         out[K_STD + c] = math.sqrt((1.0 - wt) * covs[j, c, c] + wt * covs[j + 1, c, c])
@@ -370,11 +370,3 @@ def describe_k(measured, alpha_f, c1, c3, grid, covs, freqs, quant, out):
         code = curvature_to_adc_k(predicted[c], quant[c], quant[3], bits)
         out[K_RES + c] = measured[c] - adc_to_curvature_k(code, quant[c], quant[3], bits)
 
-
-@njit(inline="always")
-def _pose_k(grid, alpha):
-    """``(j, w)``: the schedule at ``alpha`` is (1 - w) row j + w row j + 1, held beyond the
-    grid's ends (as :meth:`~twin.observer_gains.GainSchedule.at`)."""
-    x = min(max(alpha, grid[0]), grid[-1])
-    j = min(np.searchsorted(grid, x, side="right") - 1, grid.size - 2)
-    return j, (x - grid[j]) / (grid[j + 1] - grid[j])

@@ -21,7 +21,7 @@ from hil.signals import SignalConfig, lowpass_coefficients
 from model_builder.erls import build_erls, linearized, modes, static_equilibrium
 from model_builder.erls.kernels import assemble
 from model_builder.erls.kernels import measure as measure_kernel
-from model_builder.jit import cache_root, source_hash
+from model_builder.jit import cache_root, njit, source_hash
 from model_builder.spec import LinkageSpec
 from model_builder.tables import TableReader
 
@@ -112,13 +112,20 @@ class GainSchedule:
 
     def at(self, alpha_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gain, innovation covariance, link frequencies) interpolated at ``alpha_rad``."""
-        a = self.alpha_rad
-        x = min(max(alpha_rad, a[0]), a[-1])
-        j = min(int(np.searchsorted(a, x, side="right")) - 1, a.size - 2)
-        w = (x - a[j]) / (a[j + 1] - a[j])
+        j, w = schedule_pose(self.alpha_rad, float(alpha_rad))
         return ((1 - w) * self.gain[j] + w * self.gain[j + 1],
                 (1 - w) * self.innovation_cov[j] + w * self.innovation_cov[j + 1],
                 (1 - w) * self.frequencies_hz[j] + w * self.frequencies_hz[j + 1])
+
+
+@njit(inline="always")
+def schedule_pose(grid, alpha_rad):
+    """``(j, w)``: a schedule on the increasing poses ``grid`` (rad) at ``alpha_rad`` is
+    (1 - w) row j + w row j + 1, held beyond the grid's ends (compiled: the lockstep twin's
+    kernels read the schedule with it too)."""
+    x = min(max(alpha_rad, grid[0]), grid[-1])
+    j = min(np.searchsorted(grid, x, side="right") - 1, grid.size - 2)
+    return j, (x - grid[j]) / (grid[j + 1] - grid[j])
 
 
 def schedule_key(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
