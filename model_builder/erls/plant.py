@@ -39,25 +39,28 @@ def driven_tick(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
     return driven(unpack(floats, ints), st, w, JL, out, torque, dt, max_step, friction)
 
 
-@njit(inline="always")
+@njit
 def driven(p, st, w, JL, out, torque, dt, max_step, friction):
     """:func:`~model_builder.erls.stepper.tick` under ``torque`` (N m) plus the shaft's
     friction, sampled ``friction[FR_DIVISIONS]`` times over ``dt`` at the hub's rate
     qdot + phidot_A; ``out[A_DONE]`` and ``out[A_ITER]`` count the whole interval.  Returns
     the mean friction torque over the interval (N m); without friction exactly ``tick``.
+
+    The one compiled function that holds the step (its callers link it, not inline it: the
+    call costs ~0.4 us a tick in reference counting, an inlined copy per caller minutes of
+    compilation on a cold cache).
     """
-    if friction[FR_COULOMB] == 0.0 and friction[FR_VISCOUS] == 0.0:
-        tick(p, st, w, JL, out, torque, dt, max_step)
-        return 0.0
-    n_div = int(friction[FR_DIVISIONS])
+    frictionless = friction[FR_COULOMB] == 0.0 and friction[FR_VISCOUS] == 0.0
+    n_div = 1 if frictionless else int(friction[FR_DIVISIONS])
     hub = int(friction[FR_HUB])
     q = st.shape[1] - 1
     done = 0.0
     iterations = 0.0
     total = 0.0
     for _ in range(n_div):
-        tau = friction_torque_k(st[1, q] + st[1, hub], friction[FR_COULOMB],
-                                friction[FR_VISCOUS], friction[FR_SMOOTHING])
+        tau = 0.0 if frictionless else friction_torque_k(
+            st[1, q] + st[1, hub], friction[FR_COULOMB], friction[FR_VISCOUS],
+            friction[FR_SMOOTHING])
         tick(p, st, w, JL, out, torque + tau, dt / n_div, max_step)
         done += out[A_DONE]
         iterations += out[A_ITER]

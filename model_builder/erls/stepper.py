@@ -180,7 +180,7 @@ def evaluate(p, w, J, x, v, xdd, torque, jacobian, gp, bp):
         J[m, m] = sms + gp * scq
 
 
-@njit(inline="always")
+@njit
 def _local(g, ed, e, c, s):
     """T g_e: element e's global DOF values (0 where fixed, ``ed`` = elem_dofs) in its local
     axes."""
@@ -193,33 +193,33 @@ def _local(g, ed, e, c, s):
     return (c * v0 + s * v1, -s * v0 + c * v1, v2, c * v3 + s * v4, -s * v3 + c * v4, v5)
 
 
-@njit(inline="always")
+@njit
 def _row(A, e, k, i, v):
     return (A[e, k, i, 0] * v[0] + A[e, k, i, 1] * v[1] + A[e, k, i, 2] * v[2]
             + A[e, k, i, 3] * v[3] + A[e, k, i, 4] * v[4] + A[e, k, i, 5] * v[5])
 
 
-@njit(inline="always")
+@njit
 def _col(A, e, k, i, v):
     return (A[e, k, 0, i] * v[0] + A[e, k, 1, i] * v[1] + A[e, k, 2, i] * v[2]
             + A[e, k, 3, i] * v[3] + A[e, k, 4, i] * v[4] + A[e, k, 5, i] * v[5])
 
 
-@njit(inline="always")
+@njit
 def _matvec(A, e, k, v):
     """A[e, k] v for the 6x6 matrices A[e, k] and a 6-tuple v."""
     return (_row(A, e, k, 0, v), _row(A, e, k, 1, v), _row(A, e, k, 2, v),
             _row(A, e, k, 3, v), _row(A, e, k, 4, v), _row(A, e, k, 5, v))
 
 
-@njit(inline="always")
+@njit
 def _matvec_t(A, e, k, v):
     """A[e, k]^T v for the 6x6 matrices A[e, k] and a 6-tuple v."""
     return (_col(A, e, k, 0, v), _col(A, e, k, 1, v), _col(A, e, k, 2, v),
             _col(A, e, k, 3, v), _col(A, e, k, 4, v), _col(A, e, k, 5, v))
 
 
-@njit(inline="always")
+@njit
 def _scatter(out, ed, e, c, s, loc, weight):
     """out[dofs of element e] += weight * T^T loc."""
     vals = (c * loc[0] - s * loc[1], s * loc[0] + c * loc[1], loc[2],
@@ -230,7 +230,7 @@ def _scatter(out, ed, e, c, s, loc, weight):
             out[d] += weight * vals[k]
 
 
-@njit(inline="always")
+@njit
 def _rotated(y, out, e, c, s, A, cm, ck, cg):
     """out = T^T (cm Me + ck Ke + cg Ge) T of element e (``A[e]`` = Me, Ke, Ge); ``y`` is a
     6x6 scratch.  T = blockdiag(R, R), R = [[c, s, 0], [-s, c, 0], [0, 0, 1]], written out as
@@ -249,7 +249,7 @@ def _rotated(y, out, e, c, s, A, cm, ck, cg):
             out[o + 2, j] = y[o + 2, j]
 
 
-@njit(inline="always")
+@njit
 def _add_block(J, blk, ed, e, z):
     """J[dofs, dofs] += blk on element e's independent DOFs (the zeroed one skipped)."""
     for i in range(6):
@@ -363,8 +363,9 @@ def tick(p, st, w, JL, out, torque, dt, max_step):
     packed.Packed`): the fewest equal steps not above ``max_step``, then the sensors.
 
     ``out`` (:data:`N_OUT` slots) holds the contraction rate and its age on entry and every A_*
-    slot on return.  Inlined into its compiled callers, which unpack ``p`` once: a call that
-    passes the unpacked view costs ~0.4 us in reference counting alone.
+    slot on return.  Inlined into :func:`~model_builder.erls.plant.driven`, the one compiled
+    function that holds the step: a call that passes the unpacked view costs ~0.4 us in
+    reference counting alone.
     """
     n_sub = max(1, math.ceil(dt / max_step - 1e-9))
     h = dt / n_sub

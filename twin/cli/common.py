@@ -182,7 +182,7 @@ class Console:
         """Say that the first run compiles the model's machine code (once per source change)."""
         from model_builder.jit import cache_is_cold
         if cache_is_cold():
-            self.note("compiling the model's machine code (first run only; ~20 s)")
+            self.note("compiling the model's machine code (first run only; ~30 s)")
 
 
 class StopFlag:
