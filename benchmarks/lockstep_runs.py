@@ -7,8 +7,9 @@ on 127.0.0.1, real time), so a full pass takes about as long as its runs add up 
 1. **Nominal**: ``--seeds`` runs of ``--duration`` s on the default profile: divergence events
    (false alarms, the goal is none), the rig's events (a silence is a stall of a process on this
    machine), late commands (sent more than 1 ms after their frame arrived) as a share of the
-   frames, per-frame compute (twin + monitor) p50 / p99, frame-to-command p99, the emulator's
-   tick compute p99 and its clock slips.
+   frames, frames passed over (a newer one had come when the host was ready) and answers the
+   next frame does not name as applied, per-frame compute (twin + monitor) p50 / p99,
+   frame-to-command p99, the emulator's tick compute p99 and its clock slips.
 2. **Faults** at ``--onset`` s, each over ``--fault-seeds`` seeds: whether the first event names
    the right channel and cause, and its detection delay (median, worst) against the deadline of
    issue 9 (sensor 0.2 s, drive gain 0.5 s, stiffness and mass 1 s).
@@ -60,6 +61,10 @@ def nominal(seeds: int, duration_s: float) -> dict:
                                 for e in s["divergence_events"]],
                      "rig_events": [e["kind"] for e in s["rig_events"]],
                      "late_commands_pct": 100.0 * s["late_commands"] / s["frames"]["received"],
+                     "passed_over_pct": 100.0 * s["frames"]["superseded"]
+                     / s["frames"]["received"],
+                     "not_applied_pct": 100.0 * s["commands_not_applied"]
+                     / max(1, s["commands_sent"]),
                      "tick_p50_ms": s["tick_compute_ms"]["p50"],
                      "tick_p99_ms": s["tick_compute_ms"]["p99"],
                      "command_p99_ms": s["tick_compute_ms"]["host_command_p99"],
@@ -67,6 +72,8 @@ def nominal(seeds: int, duration_s: float) -> dict:
                      "emulator_slips": s["emulator"]["slips"]})
     return {"runs": runs, "false_alarms": sum(r["divergence_events"] for r in runs),
             "late_commands_pct_max": max(r["late_commands_pct"] for r in runs),
+            "passed_over_pct_max": max(r["passed_over_pct"] for r in runs),
+            "not_applied_pct_max": max(r["not_applied_pct"] for r in runs),
             "tick_p99_ms_median": float(np.median([r["tick_p99_ms"] for r in runs])),
             "tick_p99_ms_max": max(r["tick_p99_ms"] for r in runs),
             "emulator_p99_ms_median": float(np.median([r["emulator_p99_ms"] for r in runs]))}
@@ -124,12 +131,15 @@ def main() -> None:
         return
     n = result["nominal"]
     print(f"nominal: {args.seeds} runs of {args.duration:g} s: {n['false_alarms']} false alarms; "
-          f"late commands <= {n['late_commands_pct_max']:.3f} %; tick compute p99 median "
+          f"late commands <= {n['late_commands_pct_max']:.3f} %, frames passed over <= "
+          f"{n['passed_over_pct_max']:.3f} %, answers not applied <= "
+          f"{n['not_applied_pct_max']:.3f} %; tick compute p99 median "
           f"{n['tick_p99_ms_median']:.3f} ms (max {n['tick_p99_ms_max']:.3f}); emulator p99 "
           f"median {n['emulator_p99_ms_median']:.3f} ms")
     for r in n["runs"]:
         print(f"  seed {r['seed']}: events {r['events'] or 'none'}, rig {r['rig_events'] or '-'}"
-              f", late {r['late_commands_pct']:.3f} %, tick p99 {r['tick_p99_ms']:.3f} ms, "
+              f", late {r['late_commands_pct']:.3f} %, passed over {r['passed_over_pct']:.3f} %"
+              f", not applied {r['not_applied_pct']:.3f} %, tick p99 {r['tick_p99_ms']:.3f} ms, "
               f"emulator p99 {r['emulator_p99_ms']:.3f} ms, slips {r['emulator_slips']}")
     print(f"faults at {args.onset:g} s over {args.fault_seeds} seeds:")
     for fault, f in result["faults"].items():
