@@ -96,3 +96,35 @@ def test_an_edited_compiled_callee_is_never_served_stale(tmp_path):
     kin.write_text(edited)
     assert run() == 0.6
     assert len(list((tmp_path / "cache").iterdir())) == 2    # one cache per source state
+
+
+def _njit_kind(fn: ast.FunctionDef) -> str | None:
+    """'inline' for ``@njit(inline="always")``, 'njit' for another ``@njit``, else None."""
+    for d in fn.decorator_list:
+        target = d.func if isinstance(d, ast.Call) else d
+        if isinstance(target, ast.Name) and target.id == "njit":
+            return "inline" if isinstance(d, ast.Call) and any(
+                k.arg == "inline" and getattr(k.value, "value", None) == "always"
+                for k in d.keywords) else "njit"
+    return None
+
+
+def test_inlining_never_multiplies():
+    """numba's ``inline="always"`` copies the callee's IR into every call site, transitively:
+    with the whole step inlined into each of its callers a cold cache took 342 s to compile the
+    product path.  So a function that inlines others is itself inlined at one site at most
+    (the step exists once, in ``model_builder.erls.plant.driven``); leaves may be inlined at
+    several."""
+    compiled = [(name, fn) for name, tree in _modules() for fn in ast.walk(tree)
+                if isinstance(fn, ast.FunctionDef) and _njit_kind(fn)]
+    inline = {fn.name for _, fn in compiled if _njit_kind(fn) == "inline"}
+    assert {"tick", "evaluate", "gen_alpha_step"} <= inline     # the rule has something to check
+
+    def inlined_calls(fn):
+        return [c.func.id for c in ast.walk(fn) if isinstance(c, ast.Call)
+                and isinstance(c.func, ast.Name) and c.func.id in inline]
+
+    sites = [callee for _, fn in compiled for callee in inlined_calls(fn)]
+    nests = {fn.name for _, fn in compiled if fn.name in inline and inlined_calls(fn)}
+    assert {f: sites.count(f) for f in nests if sites.count(f) > 1} == {}
+    assert sites.count("tick") == 1
