@@ -10,9 +10,11 @@ it.  Each tick k:
 1. frame k goes out (clock t_k, sequence k, the cards' reading at t_k, the code the drive
    applied over the last tick and the command it came from, the status bits) to the host of the
    open session, through the run's network faults (:class:`~hil.emulator_outbox.FrameOutbox`);
-2. control mode: the emulator waits until t_k + 1 ms for the command answering frame k
-   (:class:`~hil.emulator_intake.CommandIntake` checks every datagram); observe mode: it does
-   not wait, and the commands received since the last tick act with their requests only;
+2. control mode: the emulator waits 1 ms from sending frame k (t_k, or later when the emulator
+   itself is late: its lateness never shortens the host's window) for the command answering
+   frame k (:class:`~hil.emulator_intake.CommandIntake` checks every datagram); observe mode:
+   it does not wait, and the commands received since the last tick act with their requests
+   only;
 3. ``rig.tick`` plays [t_k, t_k+1] with the commands received since the last tick, the
    on-time answer last (none: the drive holds its code and its watchdog counts);
 4. until t_k+1 it keeps reading: commands that come now are late (counted) and act at the next
@@ -171,6 +173,7 @@ class RigEmulator:
         self._compute_ns: deque[int] = deque(maxlen=COMPUTE_WINDOW)
         self._on_time = self._late = 0
         self._t0_ns = self._epoch_ns = 0     # the schedule's t_0 (moved by slips), the clock's
+        self._window_ns = 0                  # when the current frame's command window opened
         self._ran = False
 
     @property
@@ -221,11 +224,16 @@ class RigEmulator:
                 break
             t_k = t0 + k * self.tick_ns
             started = time.perf_counter_ns()
+            # The command window opens when the frame leaves (after a network fault's delay
+            # that is still the frame's own): a rig sends at t_k, the emulator at t_k unless
+            # it is late itself, and its lateness must not shorten the host's window.
+            self._window_ns = max(t_k, started)
             self.outbox.submit(datagram, self.intake.peer.sockaddr, k * self.rig.tick_s, t_k)
             self.outbox.flush(t_k)
             send_ns = time.perf_counter_ns() - started
             if self.mode == "control":
-                self._serve(t_k + self._deadline_ns, pending, answering=k, sample=sample)
+                self._serve(self._window_ns + self._deadline_ns, pending, answering=k,
+                            sample=sample)
             else:  # observe mode: no answer expected
                 self._serve(time.perf_counter_ns(), pending, answering=None, sample=sample)
             started = time.perf_counter_ns()
@@ -307,9 +315,8 @@ class RigEmulator:
                 self._on_time += 1
                 pending.append(command)
                 continue
-            t_k = self._t0_ns + (answering or 0) * self.tick_ns
             if (answering is not None and command.frame_sequence == answering % 2**32
-                    and now <= t_k + self._deadline_ns):
+                    and now <= self._window_ns + self._deadline_ns):
                 self._on_time += 1
                 pending.append(command)
                 return True

@@ -77,8 +77,13 @@ def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path):
     assert s["frames"]["received"] == round(6.0 / T_S) + 1
     assert s["frames"]["missing"] == 0 and s["frames"]["n_dropped"] == 0
     assert only_stalls(s)
+    # the step holds when the answers are on time: an answer later than the rig's window acts a
+    # tick later, and a runner loaded past its cores (three busy processes on two: 18 %
+    # overshoot) delays enough of them to change the loop, so the message says how many
+    late = (s["late_commands"], s["commands_not_applied"], s["emulator"]["slips"])
     for side in ("rig_step", "twin_step"):
-        assert TABLE4_OVERSHOOT_PCT[0] <= s[side]["overshoot_pct"] <= TABLE4_OVERSHOOT_PCT[1]
+        assert TABLE4_OVERSHOOT_PCT[0] <= s[side]["overshoot_pct"] <= TABLE4_OVERSHOOT_PCT[1], \
+            (side, s[side]["overshoot_pct"], "late, not applied, slips", late)
     # the twin is an observer of the rig: its step is the rig's to the noise of the gauges
     assert s["twin_step"]["overshoot_pct"] == pytest.approx(s["rig_step"]["overshoot_pct"],
                                                             abs=0.5)
