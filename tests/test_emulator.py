@@ -181,12 +181,12 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
     assert max(alpha_deg) > 45.0
     assert all(abs(a - 45.0) < 0.05 * 45.0 for a in alpha_deg[-50:])
     # the host's commands are applied, and said so: the frame after an answer names it when
-    # the answer came within the rig's window (99 % of them on this machine when it is quiet,
-    # 88 % with three busy processes on its two cores: the share is measured by
-    # benchmarks/lockstep_runs.py, here only that the echo works and the host counts the rest)
+    # the answer came within the rig's window (99.7-100 % of them on this machine when it is
+    # quiet, 99.5-99.7 % with three busy processes on its two cores; the share over long runs
+    # is measured by benchmarks/lockstep_runs.py), and the host counts the rest
     assert link.commands[0].command_bits == C.ENABLE | C.CLEAR_TRIP
     following, applied = echoes(frames, link.commands)
-    assert following >= 0.5 * len(frames) and applied >= 0.5 * following
+    assert following >= 0.9 * len(frames) and applied >= 0.9 * following
     assert 0 < timing.commands_not_applied + applied <= timing.n_commands
     # every applied code is the code of a command of the host; the stranger only counted
     sent = {c.sequence: c.dac_code for c in link.commands}
