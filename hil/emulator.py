@@ -224,12 +224,13 @@ class RigEmulator:
                 break
             t_k = t0 + k * self.tick_ns
             started = time.perf_counter_ns()
-            # The command window opens when the frame leaves (after a network fault's delay
-            # that is still the frame's own): a rig sends at t_k, the emulator at t_k unless
-            # it is late itself, and its lateness must not shorten the host's window.
+            # The frame leaves the rig at t_k, or now when the emulator is late: the command
+            # window (and a network fault's delay) runs from then, so the emulator's lateness
+            # neither shortens the host's window nor hides in the network's delay.
             self._window_ns = max(t_k, started)
-            self.outbox.submit(datagram, self.intake.peer.sockaddr, k * self.rig.tick_s, t_k)
-            self.outbox.flush(t_k)
+            self.outbox.submit(datagram, self.intake.peer.sockaddr, k * self.rig.tick_s,
+                               self._window_ns)
+            self.outbox.flush(self._window_ns)
             send_ns = time.perf_counter_ns() - started
             if self.mode == "control":
                 self._serve(self._window_ns + self._deadline_ns, pending, answering=k,

@@ -94,8 +94,9 @@ class FrameOutbox:
                    for f in (self.faults.silence, self.faults.packet_loss, self.faults.delay))
 
     def submit(self, datagram: bytes, peer: tuple, t_s: float, t_ns: int) -> None:
-        """Offer the frame of the tick at rig time ``t_s`` (s), clock ``t_ns`` (ns), to
-        ``peer`` (a socket address)."""
+        """Offer the frame of the tick at rig time ``t_s`` (s), leaving the rig at ``t_ns``
+        (ns, the emulator's ``perf_counter_ns``; a delay counts from then), to ``peer`` (a
+        socket address)."""
         silence, loss, delay = self.faults.silence, self.faults.packet_loss, self.faults.delay
         if silence is not None and silence.at_s - _TIME_EPS_S <= t_s < silence.until_s - \
                 _TIME_EPS_S:
