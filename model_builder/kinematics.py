@@ -6,8 +6,8 @@ angle is the direction of that vector.  The generalized coordinate of the ERLS i
 ``q`` (section 2.1 of [Trevisani 2003]).
 
 The scalar kernels (:func:`closure_angles`, :func:`closure_trig`, :func:`closure_derivatives`,
-:func:`closure_rates`, :func:`point_rates`) are numba-compiled so that the ERLS kernels can call them from compiled code; they take the plain
-floats of :attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with
+:func:`closure_rates`, :func:`point_rates`) are numba-compiled so that the ERLS kernels can
+call them from compiled code; they take the plain floats of :attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with
 checked arguments.  This module knows geometry only; the masses are in
 :mod:`model_builder.rigid`.
 """
@@ -72,8 +72,9 @@ def closure_rates(q, l1, l2, l3, xd, yd, branch):
     """Link angles and their first and second derivatives with respect to q.
 
     Returns three 3-tuples: theta (rad), dtheta/dq (-), d2theta/dq2 (1/rad), from
-    differentiating the loop closure B + l2 e2 = D + l3 e3 once and twice (no allocation:
-    the ERLS step calls this at every Newton iteration).
+    differentiating the loop closure B + l2 e2 = D + l3 e3 once and twice (no allocation: the
+    sensors call this every tick; the ERLS step calls its two parts at every Newton iteration,
+    keeping the cosines and sines).
     """
     th, c, s = closure_trig(q, l1, l2, l3, xd, yd, branch)
     return th, *closure_derivatives(c, s, l1, l2, l3)

@@ -16,6 +16,7 @@ import time
 import zlib
 from collections import Counter, deque
 from dataclasses import replace
+from types import SimpleNamespace
 
 import pytest
 
@@ -23,6 +24,7 @@ from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.adapter import HOST_SILENCE_S, RESET_TIMEOUT_S, RigAdapter, RigTimeoutError
 from hil.endpoints import AuthKey, ProtocolConfigError, parse_rig_url
+import hil.link as link_module
 from hil.link import LinkCounters, RigError, RigLink
 from hil.protocol import (REJECT_REASONS, Command, CommandBits, Frame, FrameStatus, Reject,
                           decode_command, decode_frame, encode_frame)
@@ -351,11 +353,23 @@ def test_link_drain_returns_the_newest_and_counts_the_rest():
     assert counters.last_drop.reason == "source"
 
 
-def test_receive_waits_no_longer_than_its_timeout_and_never_raises_on_junk():
+def test_receive_waits_its_timeout_and_no_longer(monkeypatch):
+    """On a quiet socket ``receive(t)`` waits until its deadline and returns None.  Checked on a
+    fake clock that the wait advances (the wall clock is not measured): the waits add up to t,
+    and ``receive(0)`` does not wait."""
+    clock_ns, waits_s = [10**12], []
+
+    def wait(readable, writable, errors, timeout_s):
+        waits_s.append(timeout_s)
+        clock_ns[0] += round(timeout_s * 1e9)
+        return [], [], []
+
     with RigLink("udp://127.0.0.1:9") as link:
-        t0 = time.monotonic()
+        monkeypatch.setattr(link_module, "time", SimpleNamespace(monotonic_ns=lambda: clock_ns[0]))
+        monkeypatch.setattr(link_module, "select", SimpleNamespace(select=wait))
         assert link.receive(0.02) is None
-        assert time.monotonic() - t0 >= 0.02
+        assert waits_s == [pytest.approx(0.02, abs=1e-9)]
+        assert link.receive(0.0) is None and len(waits_s) == 1
     with pytest.raises(RigError, match="closed"):
         link.receive(0.0)
 

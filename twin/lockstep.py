@@ -293,6 +293,7 @@ class LockstepTwin:
                         float(applied), *o[K_TWIN:K_TWIN + 4], tuple(o[K_FREQ:K_FREQ + 3]),
                         tracking)
 
+
 @njit
 def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks, lowpass,
               obs, measured, grid, gains, covs, freqs, quant, out):
@@ -338,6 +339,7 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
             obs[OB_D] += dz
         else:
             obs[OB_ALPHA_F] = alpha_f + dz
+    # the twin's alpha after the correction: q + phi_A (the hub's slot of x, FR_HUB)
     obs[OB_ALPHA_PREV] = st[0, n - 1] + st[0, int(friction[FR_HUB])]
     for c in range(3):
         out[K_NU + c] = nu[c]

@@ -3,8 +3,9 @@
 The plant's input is the motor torque it is given plus the spec's motor friction
 (:mod:`model_builder.friction`) at the hub's rate at the start of the interval, held over it:
 :func:`driven` is that input and the compiled tick in one, used by :meth:`ErlsPlant.advance`
-and the observer's :meth:`ErlsPlant.advance_signals` (through :func:`driven_tick`) and by the
-compiled loop of :mod:`twin.fast_loop`, so every loop sees the friction the same way.
+and :meth:`ErlsPlant.advance_signals` (through :func:`driven_tick`), by the compiled loop of
+:mod:`twin.fast_loop` and by the lockstep twin's :func:`twin.lockstep.observe_k`, so every loop
+sees the friction the same way.
 """
 
 from __future__ import annotations

@@ -142,6 +142,7 @@ def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
     frames = run_step(configuration, engine="erls", compiled=False).records[:n_frames]
     T = configuration.sampling_time_s
     schedule = None
+    first = frames[0]
     out = []
     for _ in range(passes):
         twin = LockstepTwin(configuration.linkage, configuration.signals, T,
@@ -149,7 +150,6 @@ def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
         schedule = twin.schedule
         monitor = DivergenceMonitor(configuration.monitor, T)
         controller = PaperController(configuration.controller, configuration.linkage)
-        first = frames[0]
         twin.warm_up(first.sensed, first.torque_nm)
         twin.reset(first.sensed, first.torque_nm)
         controller.reset(first.terms.reference_sectors, first.sensed.sectors,
