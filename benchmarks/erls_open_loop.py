@@ -27,8 +27,8 @@ import numpy as np  # noqa: E402
 from model_builder.engines import make_plant  # noqa: E402
 from model_builder.erls import ErlsPlant, build_erls, modes  # noqa: E402
 from model_builder.exudyn_model import ExudynPlant  # noqa: E402
-from twin.configuration import load_configuration  # noqa: E402
-from twin.experiments import RockingTorque, open_loop, warm_up  # noqa: E402
+from twin.loop.configuration import load_configuration  # noqa: E402
+from twin.loop.experiments import RockingTorque, open_loop, warm_up  # noqa: E402
 from validation.spectra import response_frequencies  # noqa: E402
 
 CONFIGURATION = load_configuration()

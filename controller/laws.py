@@ -2,7 +2,7 @@
 
 Written once, called by the Python classes of :mod:`controller.position`,
 :mod:`controller.vibration` and :mod:`controller.scheme` (the rig's loop) and by the compiled
-simulation loop (:mod:`twin.fast_loop`).  Parameters and state are flat float arrays laid out
+simulation loop (:mod:`twin.loop.compiled`).  Parameters and state are flat float arrays laid out
 by :func:`controller_parameters` and :func:`controller_state`; every law reads its slice.
 
 Parameter slots (:data:`P_*`): gains, filter coefficients, bounds, the gravity compensator's

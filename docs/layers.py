@@ -11,10 +11,16 @@ from pathlib import Path
 import grimp
 from matplotlib.figure import Figure
 
-LAYERS = ("twin.cli", "validation", "twin", "hil", "controller", "model_builder")
+LAYERS = ("twin.cli", "validation", "twin.calibration", "twin.studies", "twin.logs", "twin.view",
+          "twin.lockstep", "twin.loop", "hil", "controller", "model_builder")
 ROLES = {"twin.cli": "the command line, one module per command",
          "validation": "pure functions over records: features, spectra, comparisons, reports",
-         "twin": "the loop, experiments, lockstep observer, logs, viewer, studies",
+         "twin.calibration": "fits of the twin to a rig's logs",
+         "twin.studies": "sweeps and robust tuning on Dask",
+         "twin.logs": "MCAP schemas, writer, reader, replay and rerun",
+         "twin.view": "the scene's poses, the meshcat view, its server",
+         "twin.lockstep": "observer twin, gains, divergence monitor, the rig run",
+         "twin.loop": "configuration, the one 2 ms loop, experiments, metrics",
          "hil": "the rig's side of the wire: signal chain, protocol, adapter, emulator",
          "controller": "the paper's control scheme, in encoder sectors",
          "model_builder": "spec, kinematics, the ERLS and Exudyn engines"}
@@ -40,7 +46,7 @@ def layer_imports() -> dict[tuple[str, str], int]:
 
 def draw(path: Path) -> Path:
     counts = layer_imports()
-    fig = Figure(figsize=(9, 7.5))
+    fig = Figure(figsize=(10, 11))
     ax = fig.subplots()
     ax.set_xlim(0, 10)
     ax.set_ylim(-0.5, len(LAYERS) * 1.2)
@@ -54,7 +60,7 @@ def draw(path: Path) -> Path:
     for (a, b), n in counts.items():
         skip = LAYERS.index(b) - LAYERS.index(a)
         upward = skip < 0
-        x = 5.8 + 0.5 * (abs(skip) - 1) + 0.12 * LAYERS.index(a)
+        x = 5.8 + 0.35 * (abs(skip) - 1) + 0.06 * LAYERS.index(a)
         start, end = y[a] + (0.3 if upward else -0.3), y[b] + (-0.3 if upward else 0.3)
         ax.plot([5.5, x], [start + (0.25 if not upward else -0.25)] * 2, color="0.6", lw=0.6)
         ax.annotate("", xy=(x, end), xytext=(x, start + (0.25 if not upward else -0.25)),

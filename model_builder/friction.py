@@ -14,7 +14,7 @@ or below :data:`FRICTION_SAMPLING_LIMIT` for the sampled law never to reverse th
 (:func:`sampling_divisions` splits a longer interval).
 
 The compiled :func:`friction_torque_k` is what every caller runs: the ERLS plant
-(:mod:`model_builder.erls.plant`, also inside the compiled loop of :mod:`twin.fast_loop`) and
+(:mod:`model_builder.erls.plant`, also inside the compiled loop of :mod:`twin.loop.compiled`) and
 the emulated rig (:mod:`hil.emulated_rig`).
 """
 

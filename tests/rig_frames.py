@@ -10,10 +10,10 @@ from hil.emulated_rig import EmulatedRig
 from hil.faults import parse_faults
 from hil.rig_profile import load_rig_profile
 from hil.signals import DecodedSensors, dac_to_torque, decode_sensors, rad_to_sectors, torque_to_dac
-from twin.configuration import load_configuration
-from twin.events import Event
-from twin.rig_run import LockstepWatch
-from twin.experiments import LOCKSTEP_REFERENCE
+from twin.loop.configuration import load_configuration
+from twin.lockstep.events import Event
+from twin.lockstep.rig_run import LockstepWatch
+from twin.loop.experiments import LOCKSTEP_REFERENCE
 
 CONFIG = load_configuration()
 

@@ -34,7 +34,7 @@ from model_builder.errors import ArgumentError, PlantStateError
 from model_builder.plant import Plant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from controller.references import StepReference
-from twin.loop import ControlLoop
+from twin.loop.discrete import ControlLoop
 
 SIGNALS = load_signal_config(DEFAULT_SPEC_PATH)
 T = 2e-3

@@ -42,10 +42,10 @@ from twin.calibration.parameters import (DEFAULT_PARAMETERS, fit_parameters, imp
 from twin.calibration.session import finish, prepare
 from twin.calibration.spec_writer import edited_spec_text
 from twin.calibration.table4 import step_features
-from twin.configuration import load_configuration
-from twin.experiments import LOCKSTEP_REFERENCE, PAPER_STEP, run_step
-from twin.rig_run import LockstepWatch
-from twin.run_log import RunLogger
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP, run_step
+from twin.lockstep.rig_run import LockstepWatch
+from twin.logs.run_log import RunLogger
 from twin.studies.document import configuration_from_text
 
 CONFIG = load_configuration()
@@ -161,7 +161,7 @@ def _hub_rate(plant: ErlsPlant) -> float:
 
 
 def test_the_compiled_loop_and_the_python_loop_agree_with_friction():
-    """The paper's step on a plant with friction: the compiled loop (twin.fast_loop) gives the
+    """The paper's step on a plant with friction: the compiled loop (twin.loop.compiled) gives the
     Python loop's ticks (as tests/test_fast_paths.py checks without friction), and the friction
     lowers the overshoot."""
     spec = _friction_spec(0.05, 1e-3)

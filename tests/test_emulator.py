@@ -40,9 +40,9 @@ from hil.rig_profile import load_rig_profile
 from hil.signals import adc_to_curvature, dac_to_torque, rad_to_sectors
 from model_builder.errors import PlantStateError
 from model_builder.rigid import gravity_torque_nm
-from twin.configuration import load_configuration
-from twin.experiments import PAPER_STEP, warm_up
-from twin.loop import ControlLoop
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import PAPER_STEP, warm_up
+from twin.loop.discrete import ControlLoop
 
 CONFIGURATION = load_configuration()
 SIGNALS = CONFIGURATION.signals

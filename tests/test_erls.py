@@ -11,7 +11,7 @@ from model_builder.erls import ErlsPlant, build_erls, modes, static_equilibrium
 from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
-from twin.experiments import RockingTorque
+from twin.loop.experiments import RockingTorque
 from validation.paper import TABLE2_NUMERICAL_HZ
 
 SPEC = load_spec()

@@ -26,10 +26,10 @@ from model_builder.erls.kernels import system
 from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.stepper import W_R, evaluate
 from model_builder.errors import PlantStateError
-from twin import fast_loop
-from twin.configuration import load_configuration
-from twin.experiments import StepExperiment, run_step
-from twin.lockstep import LockstepTwin
+from twin.loop import compiled as compiled_loop
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import StepExperiment, run_step
+from twin.lockstep.observer import LockstepTwin
 
 CFG = load_configuration()
 SPEC = CFG.linkage
@@ -91,7 +91,7 @@ def test_compiled_loop_gives_the_python_loops_ticks(vibration_control):
                      vibration_control=vibration_control, compiled=c) for c in (True, False)]
     fast, slow = (r.columns() for r in runs)
     assert runs[0].status == runs[1].status == "completed"
-    assert list(fast) == list(slow) == list(fast_loop.COLUMNS)
+    assert list(fast) == list(slow) == list(compiled_loop.COLUMNS)
     for key in fast:
         assert np.array_equal(fast[key], slow[key]), key
 

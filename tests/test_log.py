@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from twin.log import STATS_METADATA, LogError, McapLog, Topic
-from twin.log_reader import JsonDecoderFactory, LogFormatError, read_log
-from twin.log_schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
+from twin.logs.writer import STATS_METADATA, LogError, McapLog, Topic
+from twin.logs.reader import JsonDecoderFactory, LogFormatError, read_log
+from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
                               log_event, record_schema, scene_update, stamp)
 
 T_S = 2e-3
@@ -196,8 +196,8 @@ def test_measurements_past_the_hard_cap_are_refused_and_counted(tmp_path):
 CHILD = """
 import math, os, sys, time
 import numpy as np
-from twin.log import McapLog, Topic
-from twin.log_schemas import RunClock, SCENE_UPDATE_SCHEMA, SceneBody, record_schema, scene_update
+from twin.logs.writer import McapLog, Topic
+from twin.logs.schemas import RunClock, SCENE_UPDATE_SCHEMA, SceneBody, record_schema, scene_update
 
 path, rate_hz = sys.argv[1], float(sys.argv[2])
 fields = [f"x{j}_rad" for j in range(25)]                    # ~750 bytes of JSON a message

@@ -12,7 +12,7 @@ from model_builder.rigid import gravity_torque_nm
 from model_builder.plant import Measurement, Plant, SteppedPlant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from controller.references import StepReference
-from twin.loop import ControlLoop, ticks_for
+from twin.loop.discrete import ControlLoop, ticks_for
 
 SPEC = load_spec()
 SIGNALS = load_signal_config(DEFAULT_SPEC_PATH)

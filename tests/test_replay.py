@@ -28,9 +28,9 @@ from model_builder.kinematics import pose
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from rig_frames import CONFIG, record, watch
 from twin.cli import main
-from twin.log_reader import read_log
-from twin.replay import LoggedFrame, match_events, rerun
-from twin.viz_scene import BACKGROUND_RGB, layout_for
+from twin.logs.reader import read_log
+from twin.logs.replay import LoggedFrame, match_events, rerun
+from twin.view.scene import BACKGROUND_RGB, layout_for
 
 T_S = CONFIG.sampling_time_s
 PER_TICK_STEP_TOPICS = ("/rig/measurement", "/plant/measurement", "/controller/command")

@@ -23,7 +23,7 @@ import pytest
 from mcap.reader import make_reader
 
 from cli_process import REPO, twin_command
-from twin.log_reader import read_log
+from twin.logs.reader import read_log
 from twin.cli import main
 from validation.paper import TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from twin.side_process import PIPE_BYTES, SideProcess, SideProcessError
+from twin.lockstep.side_process import PIPE_BYTES, SideProcess, SideProcessError
 
 
 def collect(messages, path: str, gate: str) -> None:

@@ -14,10 +14,10 @@ from hil.signals import load_signal_config
 from model_builder.engines import make_plant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from twin.cli import main
-from twin.loop import ControlLoop, ticks_for
-from twin.configuration import load_configuration
-from twin.experiments import PAPER_STEP, record_columns, run_step
-from twin.metrics import (curvature_decay_s, detrended_rms, first_crossing_s,
+from twin.loop.discrete import ControlLoop, ticks_for
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import PAPER_STEP, record_columns, run_step
+from twin.loop.metrics import (curvature_decay_s, detrended_rms, first_crossing_s,
                                 settling_instant_s, step_features, step_run_features)
 from validation.paper import MOTOR_TORQUE_LIMIT_NM, SAMPLING_TIME_S, TABLE4_NUMERICAL
 

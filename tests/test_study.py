@@ -24,7 +24,7 @@ import pytest
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.spec import DEFAULT_SPEC_PATH
 from twin.cli import main
-from twin.configuration import load_configuration
+from twin.loop.configuration import load_configuration
 from twin.studies.criteria import HYSTERESIS_SECTORS, band_crossings, sustained_oscillation
 from twin.studies.document import configuration_from_text, number_at, toml_text, with_numbers
 from twin.studies.plan import Experiment, draw_parameters, load_study

@@ -11,7 +11,7 @@ import pytest
 
 from model_builder.errors import SpecError
 from twin.cli import main
-from twin.configuration import load_configuration
+from twin.loop.configuration import load_configuration
 from twin.studies.document import configuration_from_text
 from twin.studies.tune_file import Constraints, load_tune
 from twin.studies.tune_run import tuned_spec_text

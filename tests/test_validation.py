@@ -13,8 +13,8 @@ from model_builder.exudyn_system import build_exudyn, solve_static
 from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
-from twin.configuration import load_configuration
-from twin.experiments import open_loop
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import open_loop
 from validation.campaign import OpenLoopCase, full_config, validate
 from validation.engine_response import erls_damping, exudyn_damping, nrmse
 from validation.report import FIGURES

@@ -7,7 +7,7 @@ independent Exudyn model (:mod:`model_builder.exudyn_system`) of the same spec:
   and on a converged mesh, Exudyn, and Table 2 of [Trevisani 2003];
 * static holding torques of both engines and the rigid kinetostatic torque;
 * open loop from the static equilibrium at alpha = 0: holding torque plus a 0.3 N m step at
-  t = 0.1 s, 0.6 s of ticks of T through the Plant protocol (:func:`twin.experiments.open_loop`);
+  t = 0.1 s, 0.6 s of ticks of T through the Plant protocol (:func:`twin.loop.experiments.open_loop`);
   NRMSE of ERLS against Exudyn;
 * mesh convergence of the first three frequencies of both engines;
 * the mass-proportional Rayleigh term, which Exudyn's elements lack, measured on the ERLS model.
@@ -26,8 +26,8 @@ from model_builder.erls import ErlsPlant
 from model_builder.errors import TwinError
 from model_builder.exudyn_model import DEFAULT_STEP_S as EXUDYN_STEP_S
 from model_builder.exudyn_model import ExudynPlant
-from twin.configuration import Configuration
-from twin.experiments import OpenLoopRun, Stop, TorqueStep, open_loop, warm_up
+from twin.loop.configuration import Configuration
+from twin.loop.experiments import OpenLoopRun, Stop, TorqueStep, open_loop, warm_up
 from validation.engine_modes import (PAPER_MESH, ConvergencePoint, HoldingTorque,
                                      ModeComparison, compare_modes, holding_torques,
                                      max_mode_rel_diff, mesh_convergence)

@@ -1,6 +1,6 @@
 """ERLS against Exudyn in motion: open-loop NRMSE, damping ratios, the mass-proportional term.
 
-Pure functions over :class:`~twin.experiments.OpenLoopRun` records and linearised matrices.
+Pure functions over :class:`~twin.loop.experiments.OpenLoopRun` records and linearised matrices.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from model_builder.errors import TwinError
 from model_builder.exudyn_system import build_exudyn, linearize, release_crank, solve_static
 from model_builder.modal import RIGID_CUTOFF_HZ
 from model_builder.spec import LinkageSpec
-from twin.experiments import OpenLoopRun
+from twin.loop.experiments import OpenLoopRun
 from validation.engine_modes import N_MODES
 
 SIGNALS = ("alpha", "C1", "C2", "C3")

@@ -1,6 +1,6 @@
 """What a lockstep run says: the rig's and the twin's step features, residuals, events, timing.
 
-Pure functions over a :class:`~twin.rig_run.RigRun` and the counters of the link.
+Pure functions over a :class:`~twin.lockstep.rig_run.RigRun` and the counters of the link.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from twin.rig_run import RigRun
-from twin.metrics import response_features
+from twin.lockstep.rig_run import RigRun
+from twin.loop.metrics import response_features
 from validation.paper import table4_rows
 
 STEP_WINDOW_S = (0.0, 2.1)       # the first +45 deg step, until the reference goes back

@@ -24,7 +24,7 @@ TABLE2_EXPERIMENTAL_HZ = {"crank": 75.92, "follower": 35.88}
 TABLE4_NUMERICAL = StepFeatures(5.78, 12.84, 0.718, 0.180, 0.122)
 TABLE4_EXPERIMENTAL = StepFeatures(2.88, 6.4, 0.482, 0.186, 0.116)
 
-# Section 5: the rig (the step experiment itself is twin.experiments.PAPER_STEP).
+# Section 5: the rig (the step experiment itself is twin.loop.experiments.PAPER_STEP).
 MOTOR_TORQUE_LIMIT_NM = 11.0
 SAMPLING_TIME_S = 2e-3
 
@@ -51,7 +51,7 @@ def table4_verdict(features) -> dict[str, dict]:
 def table4_rows(features: dict) -> list[tuple[str, float, float | None, float | None]]:
     """(feature name with unit, this run, Table 4 numerical, Table 4 experimental).
 
-    ``features`` maps the names of :class:`~twin.metrics.StepResponseFeatures` to values.
+    ``features`` maps the names of :class:`~twin.loop.metrics.StepResponseFeatures` to values.
     """
     num, exp = TABLE4_NUMERICAL, TABLE4_EXPERIMENTAL
     f = features

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from twin.log_reader import RunLog
-from twin.replay import topic_columns
+from twin.logs.reader import RunLog
+from twin.logs.replay import topic_columns
 from validation.paper import MOTOR_TORQUE_LIMIT_NM
 
 RIG = {"color": "black", "lw": 1.0}

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from twin.experiments import PAPER_STEP, StepRun
-from twin.metrics import RISE_LEVELS, SETTLING_BAND, first_crossing_s, step_run_features
+from twin.loop.experiments import PAPER_STEP, StepRun
+from twin.loop.metrics import RISE_LEVELS, SETTLING_BAND, first_crossing_s, step_run_features
 from validation.paper import MOTOR_TORQUE_LIMIT_NM, TABLE4_NUMERICAL
 
 STEP_AMPLITUDE_DEG = PAPER_STEP.amplitude_deg

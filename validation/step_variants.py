@@ -18,9 +18,9 @@ from hil.signals import SensorFrame, SignalConfig
 from model_builder.engines import make_plant
 from model_builder.plant import Measurement, Plant
 from model_builder.spec import LinkageSpec
-from twin.configuration import Configuration
-from twin.experiments import StepRun, run_step
-from twin.metrics import StepResponseFeatures, step_run_features
+from twin.loop.configuration import Configuration
+from twin.loop.experiments import StepRun, run_step
+from twin.loop.metrics import StepResponseFeatures, step_run_features
 
 Setup = tuple[LinkageSpec, ControllerConfig, SignalConfig]
 

@@ -4,7 +4,7 @@ The plant's input is the motor torque it is given plus the spec's motor friction
 (:mod:`model_builder.friction`) at the hub's rate at the start of the interval, held over it:
 :func:`driven` is that input and the compiled tick in one, used by :meth:`ErlsPlant.advance`
 and :meth:`ErlsPlant.advance_signals` (through :func:`driven_tick`), by the compiled loop of
-:mod:`twin.fast_loop` and by the lockstep twin's :func:`twin.lockstep.observe_k`, so every loop
+:mod:`twin.loop.compiled` and by the lockstep twin's :func:`twin.lockstep.observer.observe_k`, so every loop
 sees the friction the same way.
 """
 

@@ -41,7 +41,7 @@ from twin.calibration.evaluate import (FitProblem, evaluate_batch, n_nuisance, r
                                        row_labels, truncated)
 from twin.calibration.identifiability import Assessment, assess, mesh_shift
 from twin.calibration.parameters import bounds_of, implausible, interior_start
-from twin.experiments import Stop, never
+from twin.loop.experiments import Stop, never
 from twin.studies.runner import Stopped, results_in_order
 
 Evaluate = Callable[[FitProblem, Sequence[np.ndarray]], list[np.ndarray]]

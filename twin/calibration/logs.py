@@ -28,9 +28,9 @@ import numpy as np
 
 from hil.signals import SignalConfig
 from model_builder.errors import ArgumentError
-from twin.configuration import Configuration
-from twin.log_reader import read_log
-from twin.replay import (FRAME_TOPIC, LoggedFrame, logged_configuration, logged_frames,
+from twin.loop.configuration import Configuration
+from twin.logs.reader import read_log
+from twin.logs.replay import (FRAME_TOPIC, LoggedFrame, logged_configuration, logged_frames,
                          sampling_time_s)
 
 DEFAULT_HORIZON_S = 0.5
@@ -121,7 +121,7 @@ def load_log(path: str | Path, spec: Path | None = None) -> LoadedLog:
     ArgumentError
         The log holds no rig frames (``/rig/measurement``: a ``twin simulate`` log) or no T.
     LogFormatError, SpecError
-        As :func:`twin.log_reader.read_log` and :func:`twin.replay.logged_configuration`.
+        As :func:`twin.logs.reader.read_log` and :func:`twin.logs.replay.logged_configuration`.
     """
     log = read_log(path, topics=(FRAME_TOPIC,))
     frames = tuple(logged_frames(log))

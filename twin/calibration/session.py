@@ -6,7 +6,7 @@ the figures, and the lockstep twin's residuals on the same logs before and after
 caller chooses where the twin runs: Dask or this process); :func:`finish` turns the result into
 the calibrated spec's text and the report, and :func:`write_outputs` writes them with the
 figures.  :func:`lockstep_residuals` reruns the logs' frames through the lockstep twin and its
-monitor (:func:`twin.replay.rerun`, the live run's own per-frame code) on a configuration.
+monitor (:func:`twin.logs.replay.rerun`, the live run's own per-frame code) on a configuration.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from twin.calibration.logs import DEFAULT_HORIZON_S, LoadedLog, calibration_data
 from twin.calibration.parameters import DEFAULT_PARAMETERS, fit_parameters, with_motor_paths
 from twin.calibration.report import report
 from twin.calibration.spec_writer import checked_spec_text
-from twin.configuration import Configuration, load_configuration
-from twin.jsonio import dumps
-from twin.replay import rerun
+from twin.loop.configuration import Configuration, load_configuration
+from twin.loop.jsonio import dumps
+from twin.logs.replay import rerun
 from twin.studies.document import configuration_from_text
 
 LOCKSTEP_CHANNELS = ("alpha_sectors", "c1_per_m", "c3_per_m", "torque_disturbance_nm")

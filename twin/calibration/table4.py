@@ -8,7 +8,7 @@ different holding torques.  The fit varies chosen numbers of the *plant* -- by d
 motor's Coulomb and viscous friction of the ``[motor]`` table -- while the controller, its
 gravity compensator included, stays the one built on the base spec, as the prototype's
 controller was built on the paper's model.  The paper's step experiment
-(:func:`twin.experiments.run_step`, the ERLS plant of ``twin step``) is one task per point
+(:func:`twin.loop.experiments.run_step`, the ERLS plant of ``twin step``) is one task per point
 (:func:`step_features`, on Dask or in this process); scipy's least squares drives the four
 features to the row in relative terms, with forward differences of :data:`STEP` (the settling
 time moves in jumps where the response's last excursion leaves the +-5 % band: small steps
@@ -31,9 +31,9 @@ from twin.calibration.evaluate import spec_with
 from twin.calibration.parameters import (bounds_of, fit_parameters, interior_start, values_of,
                                          with_motor_paths)
 from twin.calibration.spec_writer import checked_spec_text
-from twin.configuration import load_configuration
-from twin.experiments import Stop, never, run_step
-from twin.metrics import step_run_features
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import Stop, never, run_step
+from twin.loop.metrics import step_run_features
 from twin.studies.document import configuration_from_text
 from twin.studies.runner import Stopped, results_in_order
 

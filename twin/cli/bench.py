@@ -8,7 +8,7 @@ In one run, one thread:
    within 0.5 % on all three is the engine's step on that mesh.  Table 4 features of the
    closed-loop step there against the engine's reference step (ERLS 0.25 ms, Exudyn 0.125 ms).
 2. **Speed.**  The paper's closed-loop step (1.5 s) at that step, best of five runs each: the ERLS
-   in the compiled loop (:mod:`twin.fast_loop`), Exudyn in the Python loop with its faster
+   in the compiled loop (:mod:`twin.loop.compiled`), Exudyn in the Python loop with its faster
    linear solver of the run (dense or sparse LU, modified Newton, one thread).  Ratios of the
    two engines on the same mesh.
 3. **Cost against elements per link** (k, k, k), k = 1..16, at the 2,3,3 ERLS step.
@@ -37,10 +37,10 @@ from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
 from twin.cli.checks import load_checked
 from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
-from twin.divergence import DivergenceMonitor
-from twin.experiments import RockingTorque, open_loop, run_step, warm_up
-from twin.lockstep import LockstepTwin
-from twin.metrics import step_run_features
+from twin.lockstep.divergence import DivergenceMonitor
+from twin.loop.experiments import RockingTorque, open_loop, run_step, warm_up
+from twin.lockstep.observer import LockstepTwin
+from twin.loop.metrics import step_run_features
 from validation.spectra import response_frequencies
 
 MESHES = ((1, 2, 2), (2, 3, 3))

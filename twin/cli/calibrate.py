@@ -20,9 +20,9 @@ from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Conso
                              HelpFormatter, add_common, count_type, number_type,
                              stop_on_sigint)
 from twin.cli.sweep import add_cluster_options, warn_cluster_options
-from twin.configuration import load_configuration
-from twin.experiments import warm_up
-from twin.outputs import OutputDir, check_output_dir
+from twin.loop.configuration import load_configuration
+from twin.loop.experiments import warm_up
+from twin.loop.outputs import OutputDir, check_output_dir
 from twin.studies.runner import study_client
 from validation.paper import TABLE4_EXPERIMENTAL
 

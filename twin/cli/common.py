@@ -24,8 +24,8 @@ from model_builder.engines import ENGINES
 from model_builder.errors import ArgumentError
 from model_builder.link_mesh import MAX_ELEMENTS_PER_LINK, check_mesh
 from model_builder.spec import DEFAULT_SPEC_PATH
-from twin.configuration import Configuration, load_configuration
-from twin.jsonio import dumps
+from twin.loop.configuration import Configuration, load_configuration
+from twin.loop.jsonio import dumps
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_CODES_HELP = ("exit status: 0 done and every check passed; 1 ran but a check failed or the "

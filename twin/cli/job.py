@@ -20,9 +20,9 @@ from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_
 from twin.cli.run import Session, lockstep_session
 from twin.cli.run import format_summary as format_lockstep
 from twin.cli.step import step_summary
-from twin.experiments import OPEN_LOOP_COLUMNS, RockingTorque, open_loop, run_step, warm_up
-from twin.outputs import CsvStream, OutputDir, write_dict_rows
-from twin.metrics import step_run_features
+from twin.loop.experiments import OPEN_LOOP_COLUMNS, RockingTorque, open_loop, run_step, warm_up
+from twin.loop.outputs import CsvStream, OutputDir, write_dict_rows
+from twin.loop.metrics import step_run_features
 from validation.paper import (TABLE2_NUMERICAL_HZ, TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL,
                               table4_verdict)
 from validation.spectra import response_frequencies

@@ -10,12 +10,12 @@ from pathlib import Path
 from model_builder.errors import ArgumentError
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, exit_code,
                              stop_on_sigint)
-from twin.log_reader import RunLog, read_log
-from twin.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_configuration,
+from twin.logs.reader import RunLog, read_log
+from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_configuration,
                          logged_events, logged_frames, match_events, plant_frames, rerun,
                          residual_differences, sampling_time_s)
-from twin.viz import MAX_RATE_HZ, export_html
-from twin.viz_scene import layout_for
+from twin.view.meshcat_view import MAX_RATE_HZ, export_html
+from twin.view.scene import layout_for
 from validation.run_figures import EventMark, write_run_figure
 
 # Topics read back (the scene only to draw a log without a twin).
@@ -163,7 +163,7 @@ def _title(log: RunLog, path: Path) -> str:
 
 def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool) -> Path:
     """The animation: the rerun twin and the rig's ghost, or the simulated plant (see
-    :func:`twin.replay.plant_frames`)."""
+    :func:`twin.logs.replay.plant_frames`)."""
     if lockstep:
         solid, ghost = list(result.twin_frames), list(result.rig_frames)
     else:

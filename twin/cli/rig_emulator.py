@@ -17,14 +17,13 @@ from pathlib import Path
 from typing import NoReturn
 
 from hil.emulated_rig import EmulatedRig, OnboardController
-from controller.references import BackAndForth
 from hil.emulator import EmulatorSummary, RigEmulator
 from hil.endpoints import check_endpoint, load_key, parse_rig_url
 from hil.faults import parse_faults
 from hil.rig_profile import DEFAULT_PROFILE_PATH, load_rig_profile
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
                              count_type, load, number_type)
-from twin.experiments import LOCKSTEP_REFERENCE, PAPER_STEP
+from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP
 
 PARENT_POLL_S = 0.1
 """How often the emulator checks that its parent process is still there (s)."""

@@ -18,12 +18,12 @@ from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
-from twin.configuration import Configuration
-from twin.emulator_process import EmulatorProcess
-from twin.log_process import LockstepLog
-from twin.outputs import OutputDir, write_dict_rows
-from twin.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
-from twin.view_feed import ViewFeed
+from twin.loop.configuration import Configuration
+from twin.lockstep.emulator_process import EmulatorProcess
+from twin.logs.process import LockstepLog
+from twin.loop.outputs import OutputDir, write_dict_rows
+from twin.lockstep.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
+from twin.view.feed import ViewFeed
 from validation.lockstep_report import compute_ms, residual_rms, step_features_of, step_table
 
 DEFAULT_DURATION_S = 10.0

@@ -12,10 +12,10 @@ from model_builder.rigid import gravity_torque_nm
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
-from twin.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
-from twin.outputs import CsvStream, OutputDir
-from twin.run_log import RunLogger
-from twin.torque_file import read_torque_file
+from twin.loop.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
+from twin.loop.outputs import CsvStream, OutputDir
+from twin.logs.run_log import RunLogger
+from twin.loop.torque_file import read_torque_file
 
 DEFAULT_DURATION_S = 0.5
 MAX_DURATION_S = 1e6

@@ -13,11 +13,11 @@ from model_builder.engines import make_plant
 from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
-from twin.experiments import StepRun, run_step, warm_up
-from twin.outputs import OutputDir, write_dict_rows
-from twin.run_log import RunLogger
-from twin.view_feed import ViewFeed
-from twin.metrics import step_run_features
+from twin.loop.experiments import StepRun, run_step, warm_up
+from twin.loop.outputs import OutputDir, write_dict_rows
+from twin.logs.run_log import RunLogger
+from twin.view.feed import ViewFeed
+from twin.loop.metrics import step_run_features
 from validation.paper import table4_rows, table4_verdict
 from validation.step_figures import step_figures
 

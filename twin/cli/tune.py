@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, stop_on_sigint)
 from twin.cli.sweep import add_cluster_options, warn_cluster_options
-from twin.outputs import OutputDir
+from twin.loop.outputs import OutputDir
 from twin.studies.task import run_one
 from twin.studies.tune_file import load_tune
 from twin.studies.runner import study_client

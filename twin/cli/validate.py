@@ -6,7 +6,7 @@ import argparse
 
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, load, stop_on_sigint)
-from twin.outputs import OutputDir
+from twin.loop.outputs import OutputDir
 from validation.campaign import MODE_TOLERANCE, Interrupted, validate
 from validation.report import text_tables, write_report
 

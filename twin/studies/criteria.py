@@ -3,7 +3,7 @@
 A *limit cycle* here is an oscillation the run ends in instead of coming to rest: the crank
 hunting about its final position (at least two periods in the last :data:`WINDOW_S` of the run,
 above the encoder's one-sector dither, not decaying), or a link still vibrating when the run
-ends (its detrended curvature not decayed, :func:`twin.metrics.curvature_decay_s` NaN).  A slow
+ends (its detrended curvature not decayed, :func:`twin.loop.metrics.curvature_decay_s` NaN).  A slow
 creep towards the target (the integral action finishing its work) is not one: the crank angle is
 detrended by a straight line over the window first.
 """

@@ -4,7 +4,7 @@ A study varies "any number of the spec by its TOML path" (``links.follower.flexu
 ``joints.mass_b_kg``, ``damping.mass_proportional_1_per_s``, ``sensors.follower_gauge_fraction``,
 ``controller.kp_nm_per_sector``, ...).  Rather than a second list of what may be varied, the
 parsed document is changed at the path and written back as TOML text, and that text is read by
-:func:`twin.configuration.load_configuration` like any spec file: every number the spec's readers
+:func:`twin.loop.configuration.load_configuration` like any spec file: every number the spec's readers
 know is reachable, and every changed value is checked by the same code and messages.
 
 The rig profile (``hil/profiles/*.toml``: drive friction, torque gain, gauge noise) is not part
@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from model_builder.errors import SpecError
-from twin.configuration import Configuration, load_configuration
+from twin.loop.configuration import Configuration, load_configuration
 
 Number = int | float
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -131,7 +131,7 @@ def _value(value: Any) -> str:
 
 
 def configuration_from_text(text: str, source: str = "<spec text>") -> Configuration:
-    """Read a spec's TOML ``text`` with :func:`~twin.configuration.load_configuration`.
+    """Read a spec's TOML ``text`` with :func:`~twin.loop.configuration.load_configuration`.
 
     The text is written to a private temporary file for the reader.
 

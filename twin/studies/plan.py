@@ -41,7 +41,7 @@ from model_builder.errors import SpecError
 from model_builder.modal import CRANK_CASES
 from model_builder.spec import DEFAULT_SPEC_PATH
 from model_builder.tables import TableReader, read_toml
-from twin.configuration import load_configuration
+from twin.loop.configuration import load_configuration
 from twin.studies.document import (Number, configuration_from_text, number_at, text_sha256,
                                    toml_text, with_numbers)
 
@@ -62,7 +62,7 @@ class Experiment:
     Attributes
     ----------
     kind : {"step", "modes"}
-        ``"step"``: the paper's closed-loop step (:func:`twin.experiments.run_step`), Table 4
+        ``"step"``: the paper's closed-loop step (:func:`twin.loop.experiments.run_step`), Table 4
         features; ``"modes"``: only the linearised modes (cheap, no time integration).
     engine : {"erls", "exudyn"}
     mesh : tuple of int or None

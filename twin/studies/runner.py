@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from model_builder.errors import ArgumentError
-from twin.experiments import Stop, never
+from twin.loop.experiments import Stop, never
 from twin.studies.plan import Experiment, RunSpec
 from twin.studies.task import run_batch
 

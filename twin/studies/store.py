@@ -1,6 +1,6 @@
 """The folder of a resumable study: results streamed to Parquet part files that survive a crash.
 
-A study's ``--out`` folder is stable (not :class:`twin.outputs.OutputDir`'s hidden folder renamed
+A study's ``--out`` folder is stable (not :class:`twin.loop.outputs.OutputDir`'s hidden folder renamed
 at the end, which a killed study would lose): every file in it is written whole under a hidden
 temporary name and renamed into place, so at any instant it holds only complete files::
 
@@ -31,8 +31,8 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from model_builder.errors import ArgumentError
-from twin.jsonio import dumps
-from twin.outputs import check_output_dir
+from twin.loop.jsonio import dumps
+from twin.loop.outputs import check_output_dir
 from twin.studies.plan import Study
 from twin.studies.task import BOOL_COLUMNS, FLOAT_COLUMNS, STRING_COLUMNS
 

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from twin.experiments import Stop, never
+from twin.loop.experiments import Stop, never
 from twin.studies.figures import histograms, scatters
 from twin.studies.plan import Study
 from twin.studies.runner import (Execution, Rows, auto_runs_per_task, execute, n_workers_of)

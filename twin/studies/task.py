@@ -1,7 +1,7 @@
 """The task of a study: (spec, parameters, seed) -> one result row, a pure function.
 
 :func:`run_one` reads the spec text with the parameters set (:mod:`twin.studies.document`),
-runs the experiment through :mod:`twin.experiments` and measures it with :mod:`twin.metrics`;
+runs the experiment through :mod:`twin.loop.experiments` and measures it with :mod:`twin.loop.metrics`;
 :func:`run_batch` does that for several runs (one Dask task) and adds each run's id, seed,
 parameter values and the spec's hash.  Nothing here knows about Dask: a worker needs only the
 installed package, and a serial loop over :func:`run_batch` gives the same rows bit for bit.
@@ -26,9 +26,9 @@ from model_builder.engines import compute_modes
 from model_builder.errors import TwinError
 from model_builder.kinematics import LINK_NAMES
 from model_builder.modal import ModalResult
-from twin.configuration import Configuration
-from twin.experiments import StepRun, run_step
-from twin.metrics import step_run_features
+from twin.loop.configuration import Configuration
+from twin.loop.experiments import StepRun, run_step
+from twin.loop.metrics import step_run_features
 from twin.studies.criteria import limit_cycle
 from twin.studies.document import Number, configuration_from_text, toml_text, with_numbers
 from twin.studies.plan import Experiment, RunSpec

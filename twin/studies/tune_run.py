@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 from matplotlib.figure import Figure
 
-from twin.experiments import Stop, never
+from twin.loop.experiments import Stop, never
 from twin.studies.document import text_sha256, toml_text, with_numbers
 from twin.studies.plan import RunSpec
 from twin.studies.runner import execute

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.experiments import Stop, never
+from twin.loop.experiments import Stop, never
 from twin.studies.tune_file import Constraints, TuneProblem
 
 INFEASIBLE_S = 10.0          # above any settling time of the 1.5 s experiment

@@ -1,7 +1,7 @@
 """The meshcat view of the bending four-bar: live beside a running loop, and as an HTML replay.
 
 The scene (built by :func:`build_static_scene` and :func:`build_body` from the poses of
-:mod:`twin.viz_scene`): the twin's links as tubes coloured by the residual of an open divergence
+:mod:`twin.view.scene`): the twin's links as tubes coloured by the residual of an open divergence
 event, bearings at B and C, the ground with pivots A and D, the rig as a translucent ghost, a
 caption with the deflection magnification, and a camera framing the motion face on.
 
@@ -9,7 +9,7 @@ caption with the deflection magnification, and a camera framing the motion face 
 only stores the newest frames, a worker thread draws at most :data:`MAX_RATE_HZ` times a second.
 :func:`export_html` writes a self-contained replay of a run (three.js inlined, no network),
 decimated to at most :data:`MAX_RATE_HZ` frames a second.  Both run their meshcat server on
-127.0.0.1 only (:mod:`twin.viz_server`).
+127.0.0.1 only (:mod:`twin.view.server`).
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ from PIL import Image, ImageDraw, ImageFont
 
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import LINK_NAMES
-from twin.viz_scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, TWIN, LinkageFrame,
+from twin.view.scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, TWIN, LinkageFrame,
                             NodePose, SceneLayout, body_poses, colour_keys, decimate,
                             ghost_matrix, joint_path, residual_rgb, root_matrix, segment_path)
-from twin.viz_server import REPLY_TIMEOUT_S, MeshcatServer
+from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer
 
 MAX_RATE_HZ = 30.0
 _GHOST_RGB = (0.25, 0.25, 0.28)
@@ -188,7 +188,7 @@ def _check_rate(name: str, rate_hz: float) -> float:
 class LiveView:
     """The live meshcat view of a running loop: the twin solid, the rig as a ghost.
 
-    Starts a :class:`~twin.viz_server.MeshcatServer` on loopback, draws the static scene and
+    Starts a :class:`~twin.view.server.MeshcatServer` on loopback, draws the static scene and
     prints the viewer's URL on stderr.  :meth:`push` only stores the newest frames; a worker
     thread draws them, starting draws at least 1 / ``max_rate_hz`` apart.  The thread and the
     server stop on every exit path of the ``with`` block.  When drawing fails (the server gone)
@@ -197,7 +197,7 @@ class LiveView:
     Parameters
     ----------
     layout : SceneLayout
-        Framing and sizes, from :func:`twin.viz_scene.layout_for`.
+        Framing and sizes, from :func:`twin.view.scene.layout_for`.
     max_rate_hz : float
         Upper bound on draws per second, at most :data:`MAX_RATE_HZ`.
     reply_timeout_s : float
@@ -327,7 +327,7 @@ def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneL
     ----------
     frames : sequence of LinkageFrame
         The twin, in time order, at any rate, all with the same points per link; shown at
-        ``fps`` (:func:`twin.viz_scene.decimate`).  The page shows the first frame, then plays.
+        ``fps`` (:func:`twin.view.scene.decimate`).  The page shows the first frame, then plays.
     path : str or Path
         The HTML file to write.
     layout : SceneLayout

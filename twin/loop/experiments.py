@@ -4,7 +4,7 @@
   programme, one zero-order-hold interval of T per tick, through the Plant protocol.
 * :func:`run_step`: the paper's closed-loop step experiment (sections 5-6 of [Trevisani 2003]):
   equilibrium at alpha = 0 held by the gravity compensator, +45 deg step of the reference at
-  t = 0.1 s, run to 1.5 s through the shared :class:`~twin.loop.ControlLoop`.
+  t = 0.1 s, run to 1.5 s through the shared :class:`~twin.loop.discrete.ControlLoop`.
 
 Every run ends with a ``status``: ``"completed"``, ``"failed"`` (a plant raised; ``message`` says
 why, and everything up to the failure is kept) or ``"interrupted"`` (the caller's ``stop()``
@@ -28,9 +28,9 @@ from hil.sensors import Sensors
 from model_builder.engines import make_plant
 from model_builder.errors import TwinError
 from model_builder.plant import Plant
-from twin import fast_loop
-from twin.configuration import Configuration
-from twin.loop import ControlLoop, TickRecord, ticks_for
+from twin.loop import compiled as compiled_loop
+from twin.loop.configuration import Configuration
+from twin.loop.discrete import ControlLoop, TickRecord, ticks_for
 
 RUN_STATUSES = ("completed", "failed", "interrupted")
 OPEN_LOOP_COLUMNS = ("t_s", "torque_nm", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m")
@@ -259,7 +259,7 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
 
     ``vibration_control=False`` zeroes Kc1 and Kc3 (the paper's comparison case); ``sensors``
     replaces the simulated signal chain on the plant.  An ERLS plant on the simulated chain
-    without a ``sink`` runs in the compiled loop (:mod:`twin.fast_loop`, the same ticks) unless
+    without a ``sink`` runs in the compiled loop (:mod:`twin.loop.compiled`, the same ticks) unless
     ``compiled`` is false; ``wall_time_s`` is then the compiled loop's.
     """
     warm_up(configuration)
@@ -272,11 +272,11 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
                        configuration.signals, reference, sensors=sensors, sink=sink)
     loop.reset(reference.initial_rad)
     n_ticks = ticks_for(experiment.duration_s, gains.sampling_time_s)
-    if compiled and sink is None and fast_loop.compilable(loop):
+    if compiled and sink is None and compiled_loop.compilable(loop):
         t0 = time.perf_counter()
-        rows, status, message = fast_loop.run(loop, n_ticks, stop)
+        rows, status, message = compiled_loop.run(loop, n_ticks, stop)
         wall = time.perf_counter() - t0
-        return StepRun(plant.name, vibration_control, experiment, fast_loop.records(rows),
+        return StepRun(plant.name, vibration_control, experiment, compiled_loop.records(rows),
                        gains.n_detrend_samples, wall, status, message)
     records: list[TickRecord] = []
     status, message = "completed", ""
@@ -317,6 +317,6 @@ def warm_up(configuration: Configuration) -> float:
     loop.reset(0.0)
     loop.tick()
     loop.reset(0.0)
-    fast_loop.run(loop, 2)
+    compiled_loop.run(loop, 2)
     _WARM.add("erls")
     return time.perf_counter() - t0

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,68 +23,10 @@ from model_builder.erls.kernels import assemble
 from model_builder.erls.kernels import measure as measure_kernel
 from model_builder.jit import cache_root, njit, source_hash
 from model_builder.spec import LinkageSpec
-from model_builder.tables import TableReader
+from twin.loop.configuration import ObserverSettings
 
 CHANNELS = ("alpha", "C1", "C3")
 """The measured channels, in the order of every innovation vector."""
-
-
-@dataclass(frozen=True)
-class ObserverSettings:
-    """How the lockstep twin is built and tuned (the spec's ``[monitor.observer]`` table).
-
-    Attributes
-    ----------
-    mesh : tuple of int
-        ERLS elements per link of the twin.  The default equals the emulator's 2,3,3 mesh: both
-        engines interpolate the links by cubic Hermite functions on the same elements, so their
-        gauge curvatures share the discretisation error (static C3 within 1 ADC count of each
-        other, 4 % off the converged value); a real rig calls for a finer mesh.
-    max_step_s : float
-        Largest integration step of the twin (s).
-    grid_step_deg, grid_margin_deg : float
-        Poses of the gain schedule: every ``grid_step_deg`` over the spec's operating range
-        widened by ``grid_margin_deg`` on both sides.
-    torque_walk_nm_per_sqrt_s : float
-        Random-walk intensity of the torque disturbance (how fast ``d`` may change).
-    torque_noise_nm : float
-        White torque noise per tick (unmodelled torque: friction, ripple).
-    force_noise_n : float
-        White force noise per elastic DOF per tick (elastic model error).
-    gauge_noise_per_m : tuple of float
-        Noise of C1 and C3 (1/m RMS) before the ADC; the ADC's and the encoder's quantisation
-        are added from the signal chain.
-    """
-
-    mesh: tuple[int, int, int] = (2, 3, 3)
-    max_step_s: float = 5e-4
-    grid_step_deg: float = 5.0
-    grid_margin_deg: float = 25.0
-    torque_walk_nm_per_sqrt_s: float = 0.5
-    torque_noise_nm: float = 0.01
-    force_noise_n: float = 0.005
-    gauge_noise_per_m: tuple[float, float] = (1e-4, 1e-4)
-
-
-def observer_settings_from_table(r: TableReader) -> ObserverSettings:
-    """Read a ``[monitor.observer]`` table (every field optional, defaults above)."""
-    d = ObserverSettings()
-    r.only([f for f in asdict(d)])
-    mesh = r.mesh("mesh") if r.has("mesh") else d.mesh
-    noise = r.value("gauge_noise_per_m", list, list(d.gauge_noise_per_m))
-    if len(noise) != 2 or not all(isinstance(v, (int, float)) and v >= 0 for v in noise):
-        raise r.error("gauge_noise_per_m", f"expected two noise levels >= 0 (C1, C3), "
-                      f"got {noise!r}")
-    return ObserverSettings(
-        mesh=mesh,
-        max_step_s=r.number("max_step_s", positive=True, default=d.max_step_s),
-        grid_step_deg=r.number("grid_step_deg", positive=True, default=d.grid_step_deg),
-        grid_margin_deg=r.number("grid_margin_deg", minimum=0.0, default=d.grid_margin_deg),
-        torque_walk_nm_per_sqrt_s=r.number("torque_walk_nm_per_sqrt_s", positive=True,
-                                           default=d.torque_walk_nm_per_sqrt_s),
-        torque_noise_nm=r.number("torque_noise_nm", minimum=0.0, default=d.torque_noise_nm),
-        force_noise_n=r.number("force_noise_n", minimum=0.0, default=d.force_noise_n),
-        gauge_noise_per_m=(float(noise[0]), float(noise[1])))
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,6 +1,6 @@
 """The divergence monitor: when the rig stops behaving like its twin, on which channel, and why.
 
-It reads the lockstep twin's residuals frame by frame (:class:`~twin.lockstep.TwinTick`): the
+It reads the lockstep twin's residuals frame by frame (:class:`~twin.lockstep.observer.TwinTick`): the
 measured minus the predicted frame, like for like (the prediction through the rig's encoder and
 ADCs): crank angle in whole encoder sectors, curvatures C1, C3 (1/m), and the estimated torque
 disturbance (N m).  It never sees the wire, so it runs unchanged on a live rig
@@ -40,14 +40,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from model_builder.tables import TableReader
-from twin.detectors import Cusum, FrequencyTracker
-from twin.events import Event
-from twin.lockstep import CHANNELS, TwinTick
+from twin.lockstep.detectors import Cusum, FrequencyTracker
+from twin.lockstep.events import Event
+from twin.lockstep.observer import CHANNELS, TwinTick
+from twin.loop.configuration import MonitorSettings
 
 RESIDUALS = (*CHANNELS, "torque")
 # Excitations (torque jumps) whose vibration frequencies set each gauge's nominal ratio.
@@ -80,74 +80,6 @@ class OffsetCorrection:
     delta: float
 
 
-@dataclass(frozen=True)
-class MonitorSettings:
-    """Thresholds and windows of the divergence monitor (the spec's ``[monitor]`` table).
-
-    Attributes
-    ----------
-    learn_s : float
-        Seconds at the start of a run from which noise levels and baselines are learned.
-    noise_floor : tuple of float
-        Smallest noise level per residual: alpha (sectors), C1, C3 (1/m), torque (N m).
-    excitation_memory_s : float
-        Decay time of the torque-increment memory that widens the noise levels (s).
-    spike_sigma : float
-        A single frame beyond this many noise levels is a spike.
-    average_ticks : tuple of int
-        Frames averaged before the CUSUM, per channel (alpha, C1, C3): the crank angle's whole
-        sectors are not averaged; the gauges' oscillating model error is.
-    cusum_drift, cusum_threshold : float
-        CUSUM parameters in units of the averaged residual's noise level.
-    torque_threshold_nm, torque_hold_s : float
-        The torque disturbance's departure from its baseline that counts, and how long it must
-        last.
-    frequency_tolerance : float
-        Relative change of a link's vibration frequency (against the learned ratio) that counts.
-    classify_s : float
-        Evidence gathered after an alarm before the cause is named.
-    hold_s : float
-        How long the channels of an event raise no new alarm.
-    """
-
-    learn_s: float = 1.0
-    noise_floor: tuple[float, float, float, float] = (0.5, 1e-4, 5e-5, 0.005)
-    excitation_memory_s: float = 0.03
-    spike_sigma: float = 25.0
-    average_ticks: tuple[int, int, int] = (1, 8, 8)
-    cusum_drift: float = 1.0
-    cusum_threshold: float = 60.0
-    torque_threshold_nm: float = 0.06
-    torque_hold_s: float = 0.05
-    frequency_tolerance: float = 0.03
-    classify_s: float = 0.15
-    hold_s: float = 2.5
-
-
-def monitor_settings_from_table(r: TableReader) -> MonitorSettings:
-    """Read the scalar fields of a ``[monitor]`` table (every field optional)."""
-    d = MonitorSettings()
-    names = [f for f in asdict(d) if f not in ("noise_floor", "average_ticks")]
-    r.only([*names, "noise_floor", "average_ticks", "observer"])
-    values = {}
-    for name in names:
-        default = getattr(d, name)
-        if isinstance(default, int):
-            values[name] = r.integer(name, minimum=1, default=default)
-        else:
-            values[name] = r.number(name, positive=True, default=default)
-    floor = r.value("noise_floor", list, list(d.noise_floor))
-    if len(floor) != 4 or not all(isinstance(v, (int, float)) and v > 0 for v in floor):
-        raise r.error("noise_floor", f"expected four positive levels (alpha sectors, C1, C3 "
-                      f"1/m, torque N m), got {floor!r}")
-    ticks = r.value("average_ticks", list, list(d.average_ticks))
-    if len(ticks) != 3 or not all(isinstance(v, int) and 1 <= v <= 100 for v in ticks):
-        raise r.error("average_ticks", f"expected three frame counts in [1, 100] (alpha, C1, "
-                      f"C3), got {ticks!r}")
-    return MonitorSettings(noise_floor=tuple(float(v) for v in floor),
-                           average_ticks=tuple(ticks), **values)
-
-
 @dataclass
 class _Learned:
     """What the first seconds taught: noise level, excitation gain, baseline per residual."""
@@ -165,7 +97,7 @@ class DivergenceMonitor:
 
     After an event on a channel, that channel is held for ``hold_s`` (no new alarm from it) and
     then re-armed at its new level; a sensor offset or a drive gain that the twin accommodates
-    (:meth:`~twin.lockstep.LockstepTwin.accommodate`) brings its residual back instead.
+    (:meth:`~twin.lockstep.observer.LockstepTwin.accommodate`) brings its residual back instead.
 
     Parameters
     ----------

@@ -22,7 +22,6 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from controller.references import StepReference
 from controller.scheme import PaperController, TorqueTerms
 from hil.sensors import Sensors, SimulatedSensors
 from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torque,
@@ -174,7 +173,7 @@ class ControlLoop:
 
     def adopt(self, k: int, sectors: int, measurement: Measurement) -> None:
         """Continue from tick ``k`` after a compiled run of the same loop
-        (:mod:`twin.fast_loop`) advanced its plant, sensors and controller in place."""
+        (:mod:`twin.loop.compiled`) advanced its plant, sensors and controller in place."""
         self.k, self._sectors, self._measurement = k, sectors, measurement
 
     def tick(self) -> TickRecord:

@@ -22,7 +22,7 @@ topic                      schema                       one message
 Metadata records: ``run`` (command line, package version, start time), ``spec`` (the spec
 file's text), ``controller`` (its parameters), ``rig_profile`` (the emulator's profile text,
 when there is one).  Log and publish times are epoch nanoseconds of the run's time axis
-(:class:`~twin.log_schemas.RunClock`; the rig's clock where there is one).
+(:class:`~twin.logs.schemas.RunClock`; the rig's clock where there is one).
 """
 
 from __future__ import annotations
@@ -40,13 +40,13 @@ from model_builder.erls.statics import measure
 from model_builder.kinematics import pose
 from model_builder.spec import LinkageSpec
 from twin import package_version
-from twin.configuration import Configuration
-from twin.events import Event
-from twin.lockstep import TwinTick
-from twin.log import SCENE, McapLog, Topic
-from twin.log_schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
+from twin.loop.configuration import Configuration
+from twin.lockstep.events import Event
+from twin.lockstep.observer import TwinTick
+from twin.logs.writer import SCENE, McapLog, Topic
+from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
                               log_event, record_schema, scene_update)
-from twin.loop import TickRecord
+from twin.loop.discrete import TickRecord
 
 SCENE_RATE_HZ = 30.0
 # Messages a simulation may have queued before it waits for the writer (~10 ms of writing).

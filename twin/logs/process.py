@@ -1,9 +1,9 @@
 """The lockstep run's MCAP log, written by a process of its own.
 
 ``twin run`` is paced by the rig: its loop must not share the interpreter with a writer thread
-(:mod:`twin.side_process` says why).  :class:`LockstepLog` sends each fresh frame -- the frame, its
+(:mod:`twin.lockstep.side_process` says why).  :class:`LockstepLog` sends each fresh frame -- the frame, its
 decoding, the twin's tick, the command's terms, and 30 times a second a copy of the twin's ERLS
-state for the scene -- to a child process in which a :class:`~twin.run_log.RunLogger` writes
+state for the scene -- to a child process in which a :class:`~twin.logs.run_log.RunLogger` writes
 ``run.mcap`` exactly as it does in process for a simulation.  A parent killed even by SIGKILL
 closes the pipe, and the child then closes the file whole: only the frames of the last
 :data:`BATCH_S`, not yet written to the pipe, are lost.
@@ -16,12 +16,12 @@ from functools import partial
 from pathlib import Path
 
 from model_builder.erls.mesh import build_erls
-from twin.configuration import Configuration
-from twin.events import Event
-from twin.log_schemas import RunClock
-from twin.rig_run import FrameRecord
-from twin.run_log import SCENE_RATE_HZ, RunLogger, link_points
-from twin.side_process import SideProcess
+from twin.loop.configuration import Configuration
+from twin.lockstep.events import Event
+from twin.logs.schemas import RunClock
+from twin.lockstep.rig_run import FrameRecord
+from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
+from twin.lockstep.side_process import SideProcess
 
 BATCH_S = 0.05
 """Frames collected before a write to the log's process (what a SIGKILL of the run may lose:
@@ -35,7 +35,7 @@ class LockstepLog:
     ----------
     path : Path
     configuration : Configuration
-        As for :class:`~twin.run_log.RunLogger`; its observer mesh is the twin's, whose deformed
+        As for :class:`~twin.logs.run_log.RunLogger`; its observer mesh is the twin's, whose deformed
         links the scene draws.
     profile_text : str
         The rig profile's text.

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.vibration import detrend_previous_mean
-from twin.experiments import StepRun
+from twin.loop.experiments import StepRun
 
 SETTLING_BAND = 0.05        # +-5 % of the step
 RISE_LEVELS = (0.1, 0.9)    # 10-90 %
@@ -136,7 +136,7 @@ def response_features(t_s: np.ndarray, alpha_rad: np.ndarray, c1_per_m: np.ndarr
 
 
 def step_run_features(run: StepRun) -> StepResponseFeatures:
-    """The features of a :class:`~twin.experiments.StepRun`, from the plant's true signals."""
+    """The features of a :class:`~twin.loop.experiments.StepRun`, from the plant's true signals."""
     cols = run.columns()
     reference = run.experiment.reference()
     return response_features(cols["t_s"], cols["alpha_rad"], cols["c1_per_m"], cols["c3_per_m"],

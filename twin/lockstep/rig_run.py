@@ -1,16 +1,16 @@
 """The lockstep experiment: the rig (or its emulator) driven at 500 Hz, the twin beside it.
 
 In ``control`` mode the paper's controller runs here, in the shared
-:class:`~twin.loop.ControlLoop`, on the frames the rig adapter hands it (the frames the rig's
+:class:`~twin.loop.discrete.ControlLoop`, on the frames the rig adapter hands it (the frames the rig's
 cards read) and commands the rig's drive through the adapter.  In ``observe`` mode the rig runs
 its own controller and the host only listens.  Either way, every fresh frame goes to the
-lockstep twin (:class:`~twin.lockstep.LockstepTwin`) with the torque the rig says it applied,
-and the twin's residuals go to the divergence monitor (:class:`~twin.divergence.DivergenceMonitor`),
+lockstep twin (:class:`~twin.lockstep.observer.LockstepTwin`) with the torque the rig says it applied,
+and the twin's residuals go to the divergence monitor (:class:`~twin.lockstep.divergence.DivergenceMonitor`),
 whose sensor and drive diagnoses the twin then accommodates: per frame in one
-:class:`LockstepWatch`, which the offline rerun of a run's log (:mod:`twin.replay`) uses too.
+:class:`LockstepWatch`, which the offline rerun of a run's log (:mod:`twin.logs.replay`) uses too.
 
 The reference is the paper's +45 deg step at 0.1 s, then back and forth every 2 s
-(:data:`twin.experiments.LOCKSTEP_REFERENCE`).  The run ends after ``duration_s`` of rig time, when ``stop()`` says so
+(:data:`twin.loop.experiments.LOCKSTEP_REFERENCE`).  The run ends after ``duration_s`` of rig time, when ``stop()`` says so
 (Ctrl-C), or when the rig is lost for good; its record keeps every frame up to there.
 """
 
@@ -29,12 +29,12 @@ from hil.protocol import Frame, FrameStatus
 from hil.realtime import frozen_heap
 from hil.signals import DecodedSensors, decode_sensors, sectors_to_rad
 from model_builder.errors import TwinError
-from twin.configuration import Configuration
-from twin.divergence import DivergenceMonitor
-from twin.events import Event
-from twin.experiments import LOCKSTEP_REFERENCE, Stop, never, warm_up
-from twin.lockstep import LockstepTwin, TwinTick
-from twin.loop import ControlLoop, TickRecord
+from twin.loop.configuration import Configuration
+from twin.lockstep.divergence import DivergenceMonitor
+from twin.lockstep.events import Event
+from twin.loop.experiments import LOCKSTEP_REFERENCE, Stop, never, warm_up
+from twin.lockstep.observer import LockstepTwin, TwinTick
+from twin.loop.discrete import ControlLoop, TickRecord
 
 # Columns of the per-frame record (rig time, what the rig read, what the twin predicted).
 FRAME_COLUMNS = ("t_s", "reference_rad", "rig_alpha_rad", "rig_c1_per_m", "rig_c3_per_m",
@@ -94,7 +94,7 @@ class RigRun:
 class LockstepWatch:
     """The lockstep twin and the divergence monitor over a run's fresh frames, one at a time.
 
-    What the live run (:func:`run_lockstep`) and its offline rerun (:mod:`twin.replay`) both do
+    What the live run (:func:`run_lockstep`) and its offline rerun (:mod:`twin.logs.replay`) both do
     per frame, so that the two raise the same events on the same frames: the twin predicts the
     frame and is corrected by it, the monitor reads the twin's residuals, and the twin takes in
     every sensor offset or drive gain the monitor diagnoses, and every correction of an offset

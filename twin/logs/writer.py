@@ -25,7 +25,7 @@ with a 1 s timer up to 1 s was lost whatever the chunk size).  Chunks are also c
 ``chunk_size_bytes`` (uncompressed), which bounds one chunk's work when a backlog drains; the
 50 ms chunks cost ~2 % of file size against 256 KiB ones.  The writer sleeps briefly after each
 0.2 ms of work so the tick thread gets the GIL without waiting out the interpreter's 5 ms switch
-interval.  :func:`twin.log_reader.read_log` reads a file cut off this way.
+interval.  :func:`twin.logs.reader.read_log` reads a file cut off this way.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from model_builder.errors import TwinError
-from twin.log_schemas import EPOCH_FLOOR_NS, encode_json
+from twin.logs.schemas import EPOCH_FLOOR_NS, encode_json
 
 MEASUREMENT = "measurement"
 SCENE = "scene"
@@ -207,7 +207,7 @@ class McapLog:
             only data that no longer changes).  The log keeps a reference until it is written:
             do not mutate it afterwards.
         log_time_ns, publish_time_ns : int
-            Epoch nanoseconds (see :class:`~twin.log_schemas.RunClock`); publish time defaults
+            Epoch nanoseconds (see :class:`~twin.logs.schemas.RunClock`); publish time defaults
             to the log time.
 
         Raises

@@ -1,11 +1,11 @@
 """The live meshcat view, drawn by a process of its own.
 
 A drawing thread in the loop's process takes the interpreter's lock from the loop for
-milliseconds at a time (:mod:`twin.side_process`); :class:`ViewProcess` instead sends a copy of
+milliseconds at a time (:mod:`twin.lockstep.side_process`); :class:`ViewProcess` instead sends a copy of
 the twin's ERLS state, the rig's measured angle and the residual colour to a child process, at
 most 30 times a second and dropped rather than queued when the child is behind.  The child keeps
 its own model of the same spec and mesh, turns each state into frames through the element shape
-functions and draws the newest on a :class:`~twin.viz.LiveView` (whose meshcat server and page it
+functions and draws the newest on a :class:`~twin.view.meshcat_view.LiveView` (whose meshcat server and page it
 owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death, stops it.
 """
 
@@ -19,9 +19,9 @@ import numpy as np
 from model_builder.erls.mesh import build_erls
 from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
-from twin.side_process import SideProcess
-from twin.viz import LiveView
-from twin.viz_scene import LinkageFrame, layout_for, rigid_frame
+from twin.lockstep.side_process import SideProcess
+from twin.view.meshcat_view import LiveView
+from twin.view.scene import LinkageFrame, layout_for, rigid_frame
 
 
 class ViewProcess:

@@ -3,7 +3,7 @@
 meshcat-python 0.3.2 binds its zmq port on the host it is given (127.0.0.1 by default) but its
 web port on every interface (tornado's ``listen(port)`` without an address).
 :class:`MeshcatServer` runs meshcat's own server class with the web port bound to 127.0.0.1 as
-well (``python -m twin.viz_server``), stops it on every exit path, and the server stops by itself
+well (``python -m twin.view.server``), stops it on every exit path, and the server stops by itself
 when its owner dies (its stdin closes).  The clients speak meshcat's zmq protocol on sockets with
 reply timeouts, so a dead server raises :class:`ViewerError` instead of blocking for ever.
 """
@@ -130,7 +130,7 @@ class MeshcatServer:
         self._timeout_ms = int(reply_timeout_s * 1000)
         self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(
-            [sys.executable, "-u", "-m", "twin.viz_server"], stdin=subprocess.PIPE,
+            [sys.executable, "-u", "-m", "twin.view.server"], stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, stderr=self._stderr, start_new_session=True)
         self._context = zmq.Context()
         self._windows: list[_Window] = []

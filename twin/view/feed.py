@@ -2,8 +2,8 @@
 
 :class:`ViewFeed` is called once per tick; at most 30 times per second of run time it takes a
 copy of the twin's ERLS state and the rig's measured angle and hands them to the live view,
-drawn by a process of its own (:class:`~twin.view_process.ViewProcess`, which never blocks the
-loop), and/or keeps them for an HTML export, whose :class:`~twin.viz_scene.LinkageFrame` s (the
+drawn by a process of its own (:class:`~twin.view.process.ViewProcess`, which never blocks the
+loop), and/or keeps them for an HTML export, whose :class:`~twin.view.scene.LinkageFrame` s (the
 twin through the element shape functions, :func:`model_builder.erls.shapes.link_shapes`, the rig
 as a rigid pose at its measured angle) are built when the feed closes.  So the tick pays for a
 state copy 30 times a second, nothing else.
@@ -16,9 +16,9 @@ from pathlib import Path
 
 from model_builder.erls import ErlsPlant
 from model_builder.spec import LinkageSpec
-from twin.view_process import ViewProcess, frames
-from twin.viz import export_html
-from twin.viz_scene import layout_for
+from twin.view.process import ViewProcess, frames
+from twin.view.meshcat_view import export_html
+from twin.view.scene import layout_for
 
 FRAME_RATE_HZ = 30.0
 RESIDUAL_SHOWN_S = 1.0          # how long an event colours the twin's links (s)

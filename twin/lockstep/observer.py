@@ -12,7 +12,7 @@ around the full nonlinear ERLS model:
   filter, C1 and C3 in 1/m) moves the ERLS state, ``d`` and the filter state by a Kalman gain.
 
 The gain is the steady-state gain of the ERLS model *linearised about the current pose*
-(:mod:`twin.observer_gains`), interpolated in the measured crank angle.  Why this
+(:mod:`twin.lockstep.gains`), interpolated in the measured crank angle.  Why this
 filter: the full nonlinear model predicts (large motions, Coriolis and centripetal terms), a
 Jacobian per tick would cost ~50 extra ERLS ticks, and the linearised gain changes slowly with
 the pose; the torque-disturbance state makes a torque error (friction beyond the spec's
@@ -43,8 +43,8 @@ from model_builder.erls.plant import FR_HUB, driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
 from model_builder.spec import LinkageSpec
-from twin.observer_gains import (CHANNELS, GainSchedule, ObserverSettings, gain_schedule,
-                                 schedule_pose)
+from twin.lockstep.gains import CHANNELS, GainSchedule, gain_schedule, schedule_pose
+from twin.loop.configuration import ObserverSettings
 
 # Slots of the observer's state array: torque disturbance d (N m), drive-filtered alpha of the
 # twin and its unfiltered alpha at the last frame (rad).
@@ -195,7 +195,7 @@ class LockstepTwin:
                 "c3_per_m": float(self._offset[2])}
 
     def correct_offset(self, correction) -> str:
-        """Add a monitor's :class:`~twin.divergence.OffsetCorrection` to the offset of its
+        """Add a monitor's :class:`~twin.lockstep.divergence.OffsetCorrection` to the offset of its
         channel taken out so far; returns what changed."""
         total = self._add_offset(correction.channel, correction.delta)
         return f"{correction.channel} offset corrected by {correction.delta:+.4g} to {total:+.4g}"
@@ -303,7 +303,7 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
 
     ``lowpass`` = (a, b0, b1) of the drive filter; ``obs`` the OB_* state, in place;
     ``measured`` = (alpha rad, C1, C3 1/m, alpha in whole sectors); ``grid``, ``gains``,
-    ``covs``, ``freqs`` the :class:`~twin.observer_gains.GainSchedule` arrays; ``quant`` as in
+    ``covs``, ``freqs`` the :class:`~twin.lockstep.gains.GainSchedule` arrays; ``quant`` as in
     :func:`describe_k`.  The ERLS state, d and the filtered alpha move by the gain at the
     measured pose times the innovation.  On a failed tick ``out[K_OK]`` is 0 and the state is
     where the plant stopped.

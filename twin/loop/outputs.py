@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from model_builder.errors import ArgumentError
-from twin.jsonio import dumps
+from twin.loop.jsonio import dumps
 
 
 def check_output_dir(path: Path, argument: str = "--out") -> Path:

@@ -2,7 +2,7 @@
 
 The rerun feeds the recorded ``/rig/measurement`` frames (decoded sectors, alpha, C1, C3, the
 applied torque, drive enabled) to a fresh lockstep twin and divergence monitor through the live
-run's own per-frame code (:class:`~twin.rig_run.LockstepWatch`: predict, correct, monitor,
+run's own per-frame code (:class:`~twin.lockstep.rig_run.LockstepWatch`: predict, correct, monitor,
 accommodate), so on the same log and spec it raises the live run's events; with a changed spec
 or ``[monitor]`` table it shows what that model or those thresholds would have said.
 
@@ -34,21 +34,21 @@ from model_builder.erls.shapes import link_shapes
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.kinematics import FourBarGeometry
 from model_builder.tables import TableReader, read_toml
-from twin.configuration import Configuration, load_configuration
-from twin.divergence import MonitorSettings, monitor_settings_from_table
-from twin.events import Event
-from twin.experiments import Stop, never
-from twin.log_reader import RunLog
-from twin.observer_gains import observer_settings_from_table
-from twin.rig_run import LockstepWatch
-from twin.viz_scene import LinkageFrame, decimate, rigid_frame
+from twin.loop.configuration import Configuration, load_configuration
+from twin.loop.configuration import MonitorSettings, monitor_settings_from_table
+from twin.lockstep.events import Event
+from twin.loop.experiments import Stop, never
+from twin.logs.reader import RunLog
+from twin.loop.configuration import observer_settings_from_table
+from twin.lockstep.rig_run import LockstepWatch
+from twin.view.scene import LinkageFrame, decimate, rigid_frame
 
 FRAME_TOPIC = "/rig/measurement"
 RESIDUAL_TOPIC = "/twin/residual"
 EVENT_TOPIC = "/twin/events"
 RESIDUAL_FIELDS = ("residual_alpha_sectors", "residual_c1_per_m", "residual_c3_per_m",
                    "torque_disturbance_nm")
-# What the run logger writes for an event (twin.run_log.RunLogger.event over log_event).
+# What the run logger writes for an event (twin.logs.run_log.RunLogger.event over log_event).
 _EVENT_TEXT = re.compile(r"(?P<kind>\S+) on (?P<channel>\S+) at t = (?P<t>\S+) s: magnitude "
                          r"(?P<magnitude>\S+) \((?P<cause>[^)]*)\)(?:; (?P<where>[^;]*))?"
                          r"(?:; (?P<detail>.*))?$", re.DOTALL)
@@ -303,7 +303,7 @@ def rerun(frames: Sequence[LoggedFrame], configuration: Configuration, *,
         The fresh frames of a run, in order.
     configuration : Configuration
     animate_fps : float, optional
-        Also keep the twin's and the rig's drawings at this rate (:func:`twin.viz_scene.decimate`
+        Also keep the twin's and the rig's drawings at this rate (:func:`twin.view.scene.decimate`
         of the frames' rig times), the twin coloured by :func:`event_residual` while an event is
         open.
     stop : callable
@@ -357,7 +357,7 @@ def event_residual(event: Event, residuals: np.ndarray, learned, settings: Monit
 
     ``residuals`` are the rows (alpha sectors, C1, C3 1/m, torque disturbance N m) of the frames
     so far, the last one now; ``learned`` is the monitor's
-    :attr:`~twin.divergence.DivergenceMonitor.learned`.  A spike: this frame's residual from its
+    :attr:`~twin.lockstep.divergence.DivergenceMonitor.learned`.  A spike: this frame's residual from its
     baseline over ``spike_sigma`` noise levels.  A shift on alpha, C1 or C3: the residual
     averaged over the monitor's ``average_ticks`` frames, over three noise levels of that
     average (where the monitor confirms a shift).  A torque event: the disturbance from its

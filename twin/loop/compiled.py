@@ -1,17 +1,17 @@
-"""The control loop of :mod:`twin.loop` compiled whole, for pure simulation and studies.
+"""The control loop of :mod:`twin.loop.discrete` compiled whole, for pure simulation and studies.
 
-Each tick does what :meth:`twin.loop.ControlLoop.tick` does, by the same compiled step
+Each tick does what :meth:`twin.loop.discrete.ControlLoop.tick` does, by the same compiled step
 functions the Python loop reaches through its objects: the signal chain
 (:func:`hil.signals.sense_k`, :func:`hil.signals.actuate_k`), the controller
 (:func:`controller.laws.controller_step`) and the ERLS plant under the motor torque plus the
 spec's shaft friction (:func:`model_builder.erls.plant.driven`), over the arrays those
-objects own.  A run is set up and reset by a :class:`~twin.loop.ControlLoop` (so both paths
+objects own.  A run is set up and reset by a :class:`~twin.loop.discrete.ControlLoop` (so both paths
 start from the same state), advanced here in chunks of ticks (between which ``stop()`` is
 polled), and handed back to the loop; ``tests/test_fast_paths.py`` checks that both paths
 give the same ticks.
 
 Each tick writes one row of :data:`COLUMNS`, the scalar fields of
-:meth:`twin.loop.TickRecord.as_row` in order.
+:meth:`twin.loop.discrete.TickRecord.as_row` in order.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from model_builder.erls.plant import driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
 from model_builder.plant import Measurement
-from twin.loop import ControlLoop, TickRecord
+from twin.loop.discrete import ControlLoop, TickRecord
 
 COLUMNS = ("k", "t_s", "reference_rad", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m",
            "drive_alpha_rad", "encoder_count", "adc_c1", "adc_c3", "sensed_sectors",
@@ -142,7 +142,7 @@ def run(loop: ControlLoop, n_ticks: int, stop: Callable[[], bool] = lambda: Fals
 
 
 def records(rows: np.ndarray) -> tuple[TickRecord, ...]:
-    """The :class:`~twin.loop.TickRecord` of every row (as the Python loop makes them, without
+    """The :class:`~twin.loop.discrete.TickRecord` of every row (as the Python loop makes them, without
     drawing points)."""
     out = []
     for r in rows.tolist():
