@@ -7,8 +7,11 @@ drive and the rig's cards:
 2. the drive takes this tick's command, if one arrived (its requests first, then its DAC code),
    or keeps the last one; with no valid command for the watchdog timeout it trips;
 3. the torque it delivers over the tick is ``dac_to_torque(code) * gain``, plus the motor's
-   friction at the crank rate of the tick's start (the profile's numbers in the one friction
-   law, :func:`model_builder.friction.friction_torque_nm`, which the twin's plant runs too);
+   friction (the profile's numbers in the one friction law,
+   :func:`model_builder.friction.friction_torque_nm`, which the twin's plant runs too) at the
+   crank rate of the start of each of the fewest equal parts of the tick whose held sample
+   removes at most half the hub's speed (:func:`model_builder.friction.sampling_divisions`,
+   as the twin's plant divides its intervals: one part for the default profile);
    when the drive is not enabled it delivers no torque and the holding brake (the brake at A of
    section 3 of [Trevisani 2003]) holds the crank where it is;
 4. the plant advances one tick; the drive's low-pass and encoder, the strain-gauge amplifiers
@@ -36,14 +39,14 @@ from controller.config import ControllerConfig
 from controller.scheme import PaperController
 from model_builder.errors import ArgumentError, PlantStateError, SpecError, TwinError
 from model_builder.exudyn_model import ExudynPlant
-from model_builder.friction import friction_torque_nm
+from model_builder.friction import friction_torque_nm, sampling_divisions
 from model_builder.plant import Measurement
 from model_builder.spec import LinkageSpec
 
 from hil.faults import (NO_FAULTS, EncoderGlitchFault, FaultPlan, GaugeBiasFault,
                         PhysicalFault, StiffnessFault, TipMassFault, TorqueGainFault,
                         check_tip_mass)
-from hil.rig_profile import RigProfile, check_friction_sampling, motor_friction, rig_spec
+from hil.rig_profile import RigProfile, motor_friction, rig_spec
 from hil.sensors import SimulatedSensors
 from hil.signals import (DecodedSensors, SensorFrame, SignalConfig, dac_to_torque,
                          decode_sensors, encoder_count, encoder_sectors, rad_to_sectors,
@@ -80,7 +83,8 @@ class RigSample:
     crank_rate_rad_per_s : float
         True angular rate of hub A at ``t_s`` (rad/s).
     motor_torque_nm, friction_torque_nm : float
-        Torque the motor delivered and the friction torque on the shaft over the tick (N m).
+        Torque the motor delivered and the friction torque on the shaft over the tick (N m;
+        the mean of its held samples).
     """
 
     k: int
@@ -190,6 +194,9 @@ class EmulatedRig:
         Ticks since the reset.
     friction : MotorFriction
         The shaft friction the drive adds (the profile's numbers).
+    friction_parts : int
+        Held samples of the friction law per tick
+        (:func:`model_builder.friction.sampling_divisions` on the rig's hub inertia).
     """
 
     def __init__(self, spec: LinkageSpec, profile: RigProfile, signals: SignalConfig, *,
@@ -202,8 +209,9 @@ class EmulatedRig:
         self.seed = profile.seed if seed is None else int(seed)
         self.onboard = onboard
         self.rig_spec = rig_spec(spec, profile)
-        check_friction_sampling(self.rig_spec, profile)
         self.friction = motor_friction(profile)
+        self.friction_parts = sampling_divisions(self.friction, self.rig_spec.inertia_a_kgm2,
+                                           profile.tick_s)
         check_tip_mass(faults, self.rig_spec.mass_c_kg)
         if onboard is not None and abs(onboard.sampling_time_s - profile.tick_s) > _TIME_EPS_S:
             raise SpecError("plant.tick_s", f"expected the onboard controller's sampling time "
@@ -303,15 +311,20 @@ class EmulatedRig:
         elif self._enabled:
             code = self._code
         motor = dac_to_torque(code, self.signals) * self._gain
-        friction = friction_torque_nm(self._rate, self.friction)
+        friction = 0.0
+        part_s = self.tick_s / self.friction_parts
+        lk = self.plant.linkage
         try:
-            m = self.plant.advance(motor + friction, self.tick_s)
+            for _ in range(self.friction_parts):
+                held = friction_torque_nm(self._rate, self.friction)
+                m = self.plant.advance(motor + held, part_s)
+                friction += held / self.friction_parts
+                self._rate = float(lk.mbs.GetNodeOutput(
+                    lk.hub_a, exu.OutputVariableType.Coordinates_t)[2])
         except TwinError as exc:
             self.status = "failed"
             self.message = f"tick {self.k} (t = {t_s:.4f} s): {exc}"
             raise
-        lk = self.plant.linkage
-        self._rate = float(lk.mbs.GetNodeOutput(lk.hub_a, exu.OutputVariableType.Coordinates_t)[2])
         self._frame = self._read(m, first=False)
         self.k += 1
         applied = self._enabled and self.onboard is None
