@@ -27,20 +27,21 @@ from controller.scheme import PaperController
 from hil.emulated_rig import EmulatedRig
 from hil.faults import parse_faults
 from hil.protocol import Frame, FrameStatus
-from hil.rig_profile import load_rig_profile, motor_friction, rig_modes
+from hil.rig_modes import rig_modes
+from hil.rig_profile import load_rig_profile, motor_friction
 from hil.signals import dac_to_torque, decode_sensors, rad_to_sectors, torque_to_dac
 from model_builder.engines import compute_modes
 from model_builder.erls import ErlsPlant
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.friction import MotorFriction, friction_torque_nm, sampling_divisions
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
+from model_builder.spec_text import edited_spec_text
 from twin.calibration.evaluate import residual_vector
 from twin.calibration.fit import fit, serial_evaluator
 from twin.calibration.identifiability import assess
 from twin.calibration.parameters import (DEFAULT_PARAMETERS, fit_parameters, implausible,
                                          parse_names)
 from twin.calibration.session import finish, prepare
-from twin.calibration.spec_writer import edited_spec_text
 from twin.calibration.table4 import step_features
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP, run_step

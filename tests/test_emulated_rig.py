@@ -2,6 +2,7 @@
 physically, determinism, the one signal chain, and observe mode."""
 
 import math
+import tomllib
 from dataclasses import replace
 
 import numpy as np
@@ -12,16 +13,17 @@ from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.emulated_rig import EmulatedRig, OnboardController
 from hil.faults import FaultError, parse_faults
-from hil.rig_profile import (DEFAULT_PROFILE_PATH, fit_stiffness_scales,
-                             integrator_frequency_ratio, load_rig_profile, motor_friction,
-                             played_frequencies, rig_frequencies, rig_spec, with_ej_scaled)
+from hil.rig_modes import (fit_stiffness_scales, integrator_frequency_ratio, played_frequencies,
+                           rig_frequencies)
+from hil.rig_profile import (DEFAULT_PROFILE_PATH, load_rig_profile, motor_friction, rig_spec,
+                             rig_spec_text, with_ej_scaled)
 from hil.sensors import SimulatedSensors
 from hil.signals import (curvature_to_adc, dac_to_torque, decode_sensors, encoder_count,
                          encoder_sectors, load_signal_config, rad_to_sectors, torque_to_dac)
 from model_builder.engines import compute_modes
 from model_builder.errors import ArgumentError, PlantStateError, SpecError
 from model_builder.friction import friction_torque_nm
-from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
+from model_builder.spec import DEFAULT_SPEC_PATH, load_spec, spec_from_dict
 from validation.spectra import peak_frequency
 
 SPEC = load_spec()
@@ -114,9 +116,80 @@ def test_profile_errors_name_the_field(tmp_path):
         rig_spec(SPEC, replace(PROFILE, mass_c_delta_kg=-1.0))
 
 
-def test_too_steep_friction_is_refused():
-    with pytest.raises(SpecError, match="friction_smoothing_rad_per_s.*at least 0.16"):
-        EmulatedRig(SPEC, replace(PROFILE, friction_smoothing_rad_per_s=0.01), SIGNALS)
+# --- a rig of its own: the profile's base spec ------------------------------------------------
+
+def _profile_file(tmp_path, text, name="rig.toml"):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_a_profile_names_its_base_spec_by_name_or_path(tmp_path):
+    """``base_spec`` is a built-in name or a path relative to the profile; the rig's spec is
+    that spec with the profile's differences, whatever spec a host runs."""
+    text = DEFAULT_PROFILE_PATH.read_text()
+    assert PROFILE.base_spec == DEFAULT_SPEC_PATH and PROFILE.linkage == "trevisani2003"
+    stiff = DEFAULT_SPEC_PATH.read_text().replace('name = "trevisani2003"', 'name = "bench"')
+    (tmp_path / "specs").mkdir()
+    _profile_file(tmp_path / "specs", stiff, "bench.toml")
+    local = load_rig_profile(_profile_file(tmp_path, text.replace(
+        'base_spec = "trevisani2003"', 'base_spec = "specs/bench.toml"')))
+    assert local.base_spec == tmp_path / "specs" / "bench.toml" and local.linkage == "bench"
+    for bad, problem in (('base_spec = "nowhere"', "base_spec.*built-in spec name"),
+                         ('base_spec = "specs/missing.toml"', "base_spec.*no file"),
+                         ('base_spec = "trevisani2003"\nlinkage = "other"',
+                          "linkage.*expected the base spec's name 'trevisani2003'")):
+        with pytest.raises(SpecError, match=problem):
+            load_rig_profile(_profile_file(tmp_path, text.replace(
+                'base_spec = "trevisani2003"', bad)))
+
+
+def test_an_old_profile_is_a_difference_from_the_built_in_spec(tmp_path):
+    """A profile written before ``base_spec`` (``linkage = NAME`` only) keeps working: its base
+    is the built-in spec, whose name it must carry."""
+    old = DEFAULT_PROFILE_PATH.read_text().replace('base_spec = "trevisani2003"',
+                                                   'linkage = "trevisani2003"')
+    profile = load_rig_profile(_profile_file(tmp_path, old))
+    assert profile.base_spec == DEFAULT_SPEC_PATH
+    assert rig_spec_text(profile) == rig_spec_text(PROFILE)
+    with pytest.raises(SpecError, match="linkage.*the built-in spec"):
+        load_rig_profile(_profile_file(tmp_path, old.replace('"trevisani2003"', '"mine"')))
+    with pytest.raises(SpecError, match="linkage"):
+        load_rig_profile(_profile_file(tmp_path, old.replace('linkage = "trevisani2003"', "")))
+
+
+def test_the_rig_spec_text_is_the_base_text_with_the_profiles_changes():
+    """The text the rig's SHA-256 is taken of reads back as the spec its plant is built from,
+    to the last bit; only the changed numbers' lines differ from the base file (each with its
+    old value); a profile that changes nothing plays the base text itself."""
+    text = rig_spec_text(PROFILE)
+    rig = rig_spec(SPEC, PROFILE)
+    assert replace(spec_from_dict(tomllib.loads(text)), source="") == replace(rig, source="")
+    assert rig.motor_friction == motor_friction(PROFILE)
+    base = DEFAULT_SPEC_PATH.read_text().splitlines()
+    changed = [b for a, b in zip(base, text.splitlines()) if a != b]
+    assert len(text.splitlines()) == len(base) and len(changed) == 4    # 2 EJ, Tc, b
+    assert all(line.endswith("(rig profile default)") for line in changed)
+    same = replace(PROFILE, ej_scales=(1.0, 1.0, 1.0), coulomb_friction_nm=0.0,
+                   viscous_friction_nm_s_per_rad=0.0)
+    assert rig_spec_text(same) == DEFAULT_SPEC_PATH.read_text()
+
+
+def test_steep_friction_is_sampled_in_parts_not_refused():
+    """A held friction sample removes (Tc / w_s + b) dt / J_A of the hub's speed; the drive
+    samples the law at the start of the fewest equal parts of a tick that keep this at or
+    below 0.5, as the twin's plant does (model_builder.friction.sampling_divisions).  The
+    default profile: 0.41, one part; Coulomb 0.03 N m and viscous 3e-4 at w_s = 0.2 rad/s
+    (0.61, once refused): two; w_s = 0.01 rad/s (8.2): seventeen."""
+    for coulomb, viscous, smoothing, parts in ((0.02, 2e-4, 0.2, 1), (0.03, 3e-4, 0.2, 2),
+                                               (0.02, 2e-4, 0.01, 17)):
+        profile = replace(PROFILE, coulomb_friction_nm=coulomb,
+                          viscous_friction_nm_s_per_rad=viscous,
+                          friction_smoothing_rad_per_s=smoothing)
+        rig = EmulatedRig(SPEC, profile, SIGNALS)
+        fraction = (coulomb / smoothing + viscous) * T / SPEC.inertia_a_kgm2
+        assert rig.friction_parts == parts
+        assert fraction / parts <= 0.5 < fraction / max(parts - 1, 1e-9)
 
 
 # --- the drive -----------------------------------------------------------------------------------

@@ -23,6 +23,9 @@ import pytest
 from mcap.reader import make_reader
 
 from cli_process import REPO, twin_command
+from hil.rig_profile import load_rig_profile, rig_spec_text
+from model_builder.spec import DEFAULT_SPEC_PATH
+from model_builder.spec_text import edited_spec_text, text_sha256
 from twin.logs.reader import read_log
 from twin.cli import main
 from validation.paper import TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL
@@ -89,6 +92,24 @@ def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path):
                                                             abs=0.5)
     assert s["emulator"]["commands"]["rejected"] == dict.fromkeys(
         s["emulator"]["commands"]["rejected"], 0)
+
+
+def test_the_hosts_spec_changes_the_twin_never_the_rig(tmp_path):
+    """``twin run --spec`` is the twin's model: the emulator plays the rig of its profile (the
+    profile's base spec and its differences), so a twin 3 % stiffer in the crank runs beside
+    the same rig, and the report says which spec each ran (SHA-256 of each one's text)."""
+    text = edited_spec_text(DEFAULT_SPEC_PATH.read_text(encoding="utf-8"),
+                            {"links.crank.flexural_stiffness_nm2": 21.6 * 1.03}, "test")
+    spec = tmp_path / "stiffer.toml"
+    spec.write_text(text, encoding="utf-8")
+    s = lockstep("--spec", str(spec), duration_s=0.5)
+    assert s["twin_spec_sha256"] == text_sha256(text)
+    assert s["emulator"]["rig_spec_sha256"] == text_sha256(rig_spec_text(load_rig_profile()))
+    assert s["emulator"]["profile"] == "default"
+    assert s["emulator"]["base_spec"] == str(DEFAULT_SPEC_PATH)
+    done = twin_command("rig-emulator", "--spec", str(spec), "--duration", "1")
+    assert done.returncode == 2 and "--spec: the emulated rig is described by its profile" \
+        in done.stderr
 
 
 FAULTS = [

@@ -123,11 +123,13 @@ def join_negative_values(argv: list[str]) -> list[str]:
 
 # --- shared options ---------------------------------------------------------------------------
 
-def add_common(p: argparse.ArgumentParser, *, model: bool = True, out: str | None = None
-               ) -> None:
-    """--spec, --json, --progress, and optionally --model/--mesh and --out (``out``: its help)."""
-    p.add_argument("--spec", type=Path, default=DEFAULT_SPEC_PATH, metavar="FILE.toml",
-                   help="linkage spec with its [controller] and [signals] tables")
+def add_common(p: argparse.ArgumentParser, *, model: bool = True, out: str | None = None,
+               spec: bool = True) -> None:
+    """--spec (unless not ``spec``), --json, --progress, and optionally --model/--mesh and --out
+    (``out``: its help)."""
+    if spec:
+        p.add_argument("--spec", type=Path, default=DEFAULT_SPEC_PATH, metavar="FILE.toml",
+                       help="linkage spec with its [controller] and [signals] tables")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object on stdout and nothing else (progress off)")
     p.add_argument("--progress", action="store_true",

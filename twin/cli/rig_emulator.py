@@ -2,7 +2,8 @@
 
 The emulated rig (:class:`hil.emulated_rig.EmulatedRig`: Exudyn plant, drive, brake, friction,
 gauges, faults) behind the rig wire protocol (docs/protocol.md, section 10), paced by the wall
-clock at the rig's 500 Hz.
+clock at the rig's 500 Hz.  The rig is described completely by its profile (its base spec and
+its differences, :mod:`hil.rig_profile`); no host spec enters.
 """
 
 from __future__ import annotations
@@ -20,9 +21,12 @@ from hil.emulated_rig import EmulatedRig, OnboardController
 from hil.emulator import EmulatorSummary, RigEmulator
 from hil.endpoints import check_endpoint, load_key, parse_rig_url
 from hil.faults import parse_faults
-from hil.rig_profile import DEFAULT_PROFILE_PATH, load_rig_profile
+from hil.rig_profile import DEFAULT_PROFILE_PATH, RigProfile, load_rig_profile, rig_spec_text
+from model_builder.errors import ArgumentError
+from model_builder.spec_text import text_sha256
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
-                             count_type, load, number_type)
+                             count_type, number_type)
+from twin.loop.configuration import load_configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP
 
 PARENT_POLL_S = 0.1
@@ -35,6 +39,12 @@ protocol, paced by the wall clock at 500 Hz: one frame per 2 ms tick to the host
 session (a hello, docs/protocol.md section 7.1); a command answered within 1 ms acts on its tick,
 a later one (counted late) on the next.  The rig's clock starts when the first host opens a
 session: rig time, --duration and fault times count from there.
+
+The rig is its profile (--profile): its base linkage spec (the profile's base_spec, the built-in
+spec when it names none; its [controller] and [signals] tables are the rig's controller and
+cards) and its differences from it.  There is no --spec: a host's spec is its twin's model, not
+the rig.  The summary names the profile and the rig_spec_sha256 of the spec the rig played (the
+base spec's text with the profile's changes).
 
 stdout: one line 'ready udp://IP:PORT' once bound (start it with --port 0 and read the port),
 then, with --json, the summary as one JSON object on one line; without --json the summary goes
@@ -55,7 +65,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("rig-emulator", formatter_class=HelpFormatter,
                        help="the prototype played by Exudyn on UDP, a rig for `twin run`",
                        description=DESCRIPTION)
-    add_common(p, model=False)
+    add_common(p, model=False, spec=False)
+    p.add_argument("--spec", default=None, help=argparse.SUPPRESS)
     where = p.add_mutually_exclusive_group()
     where.add_argument("--port", type=count_type(0, 65535), default=0, metavar="P",
                        help="UDP port on 127.0.0.1 (0: any free port, printed on the ready line)")
@@ -64,7 +75,7 @@ def add_parser(sub) -> None:
     p.add_argument("--mode", choices=("control", "observe"), default="control",
                    help="control: obey the host's codes; observe: run the paper's controller")
     p.add_argument("--profile", type=Path, default=DEFAULT_PROFILE_PATH, metavar="FILE.toml",
-                   help="rig profile: the rig's differences from the spec, mesh, step")
+                   help="rig profile: its base spec, its differences from it, mesh, step")
     p.add_argument("--fault", action="append", default=[], metavar="TEXT",
                    help="a fault to inject, e.g. follower-stiffness=-10%%@1.5, packet-loss=5%%, "
                         "delay=3ms, silence=0.3s@2 (repeatable)")
@@ -116,9 +127,14 @@ class ProcessLife:
 
 def run(args: argparse.Namespace) -> NoReturn:
     console = Console(args)
+    if args.spec is not None:
+        raise ArgumentError("--spec", "the emulated rig is described by its profile (its "
+                            "base_spec and its differences), not by a host's spec: give "
+                            "--profile FILE (a profile's base_spec names its linkage spec)")
     with ProcessLife() as life:
-        configuration = load(args)
         profile = load_rig_profile(args.profile)
+        configuration = load_configuration(profile.base_spec)
+        identity = rig_identity(profile)
         faults = parse_faults(args.fault)
         key = load_key(args.key_file) if args.key_file is not None else None
         argument = "--bind" if args.bind is not None else "--port"
@@ -134,10 +150,11 @@ def run(args: argparse.Namespace) -> NoReturn:
         with RigEmulator(rig, bind=bind, key=key, seed=args.seed,
                          alpha0_rad=step.initial_rad) as emulator:
             print(f"ready {emulator.local.url}", flush=True)
-            console.note(f"rig emulator ({args.mode} mode, profile {profile.name}, mesh "
-                         f"{','.join(map(str, profile.mesh))}) on {emulator.local.url}")
+            console.note(f"rig emulator ({args.mode} mode, profile {profile.name} on base spec "
+                         f"{profile.linkage}, rig spec sha256 {identity['rig_spec_sha256'][:12]}, "
+                         f"mesh {','.join(map(str, profile.mesh))}) on {emulator.local.url}")
             summary = emulator.run(duration_s=args.duration, stop=life)
-    _report(summary, args.json, console)
+    _report(summary, identity, args.json, console)
     if summary.status != "completed":
         console.warn(f"the plant failed: {summary.message}")
         _leave(EXIT_CHECK_FAILED)
@@ -160,14 +177,26 @@ def _leave(code: int) -> NoReturn:
     os._exit(code)
 
 
-def _report(summary: EmulatorSummary, as_json: bool, console: Console) -> None:
-    """The summary on stdout (JSON) or stderr; nothing if its reader is gone (a parent that
-    exited with the pipe: stdout then goes to /dev/null, so the exit does not fail on it)."""
+def rig_identity(profile: RigProfile) -> dict:
+    """Which rig this is: the profile (name, file), its base spec, and the SHA-256 of the rig's
+    spec text (:func:`hil.rig_profile.rig_spec_text`)."""
+    return {"profile": profile.name, "profile_file": str(profile.source),
+            "base_spec": str(profile.base_spec),
+            "rig_spec_sha256": text_sha256(rig_spec_text(profile))}
+
+
+def _report(summary: EmulatorSummary, identity: dict, as_json: bool, console: Console) -> None:
+    """The summary (with the rig's ``identity``) on stdout (JSON) or stderr; nothing if its
+    reader is gone (a parent that exited with the pipe: stdout then goes to /dev/null, so the
+    exit does not fail on it)."""
     try:
         if as_json:
-            console.emit_json(summary.as_dict())
+            console.emit_json({**summary.as_dict(), **identity})
         else:
             print(format_summary(summary), file=sys.stderr, flush=True)
+            print(f"  rig: profile {identity['profile']} ({identity['profile_file']}), base "
+                  f"spec {identity['base_spec']}, rig spec sha256 "
+                  f"{identity['rig_spec_sha256']}", file=sys.stderr, flush=True)
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -15,6 +15,7 @@ from hil.faults import parse_faults
 from hil.link import RigLink
 from hil.rig_profile import DEFAULT_PROFILE_PATH
 from model_builder.errors import ArgumentError
+from model_builder.spec_text import text_sha256
 from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
@@ -39,7 +40,11 @@ def add_parser(sub) -> None:
                     "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
                     "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
                     "model of the rig, a separate process on 127.0.0.1) is started and stopped "
-                    "with the run.\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
+                    "with the run: it plays the rig of its --profile (the profile's base spec "
+                    "and its differences); --spec is the twin's model (and the host "
+                    "controller's) and never changes the rig. The report names both, with "
+                    "the SHA-256 of each one's spec text (twin_spec_sha256, "
+                    "emulator.rig_spec_sha256).\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
                     "rig, twin, residuals), DIR/run.mcap (every frame, prediction, residual, "
                     "command and event; Foxglove opens it), DIR/events.json and "
                     "DIR/summary.json.")
@@ -128,7 +133,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         if session.rig is None:
             console.note("starting the rig emulator (Exudyn, a separate process)")
             emulator = stack.enter_context(EmulatorProcess(
-                session.spec, mode=session.mode, faults=session.faults,
+                mode=session.mode, faults=session.faults,
                 profile=session.profile, seed=session.seed, key_file=session.key_file))
             rig = parse_rig_url(emulator.url)
         link = stack.enter_context(RigLink(rig, key=key))
@@ -165,6 +170,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             console.note(f"wrote {feed.close()}")
         summary = lockstep_summary(configuration, result, timing, counters,
                                    emulator.summary if emulator else {}, adapter.first_sequence)
+        summary["rig"] = rig.url
         if logger is not None:
             logger.close()
             summary["log"] = {"dropped": logger.dropped, "failure": logger.failure}
@@ -199,6 +205,8 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
+        "twin_spec": configuration.linkage.source,
+        "twin_spec_sha256": text_sha256(configuration.text),
         "divergence_events": [e.as_dict() for e in result.events],
         "frames": frames,
         "tick_compute_ms": compute_ms(result, (timing.compute_p50_us, timing.compute_p99_us)),
@@ -227,7 +235,7 @@ def _learned(result: RigRun) -> dict:
 def format_summary(s: dict) -> str:
     """The human report of a lockstep run."""
     lines = [f"lockstep run ({s['mode']} mode): {s['status']} after {s['duration_s']:.2f} s"
-             + (f" -- {s['message']}" if s["message"] else "")]
+             + (f" -- {s['message']}" if s["message"] else ""), _identity_lines(s)]
     lines.append(step_table(s["rig_step"], s["twin_step"]))
     r = s["residual_rms"]
     lines.append(f"residual RMS: alpha {r['alpha_sectors']:.3g} sectors, C1 {r['c1_per_m']:.3g}"
@@ -251,6 +259,19 @@ def format_summary(s: dict) -> str:
     for e in s["rig_events"]:
         lines.append(f"  rig: {e['kind']} at {e['rig_t_s']:.3f} s {e['message']}")
     return "\n".join(lines)
+
+
+def _identity_lines(s: dict) -> str:
+    """Which spec the twin ran and which rig it ran beside."""
+    twin = f"twin: spec {s['twin_spec']} (sha256 {s['twin_spec_sha256'][:12]})"
+    e = s["emulator"]
+    if "rig_spec_sha256" not in e:
+        return f"{twin}\nrig: {s.get('rig', '-')} (a rig of its own: it reports no spec)"
+    same = (" -- the twin's spec is the rig's" if e["rig_spec_sha256"] == s["twin_spec_sha256"]
+            else "")
+    return (f"{twin}\nrig: the built-in emulator, profile {e['profile']} "
+            f"({e['profile_file']}) on base spec {e['base_spec']} (rig spec sha256 "
+            f"{e['rig_spec_sha256'][:12]}){same}")
 
 
 def _ms(value: float) -> str:

@@ -31,10 +31,11 @@ class EmulatorError(TwinError):
 class EmulatorProcess:
     """A running ``twin rig-emulator`` (context manager).
 
+    The rig is its profile (its base spec and its differences): the host's spec is the twin's
+    model and is not handed to the emulator.
+
     Parameters
     ----------
-    spec : Path
-        The spec file the emulator loads (the same as the host's).
     mode : str
         ``control`` or ``observe``.
     faults : sequence of str
@@ -52,11 +53,10 @@ class EmulatorProcess:
         The emulator's JSON summary after it stopped (empty if it printed none).
     """
 
-    def __init__(self, spec: Path, *, mode: str = "control", faults=(),
-                 profile: Path | None = None, seed: int | None = None,
-                 key_file: Path | None = None) -> None:
+    def __init__(self, *, mode: str = "control", faults=(), profile: Path | None = None,
+                 seed: int | None = None, key_file: Path | None = None) -> None:
         self.argv = [sys.executable, "-m", "twin.cli", "rig-emulator", "--port", "0",
-                     "--spec", str(spec), "--mode", mode, "--json"]
+                     "--mode", mode, "--json"]
         for fault in faults:
             self.argv += ["--fault", fault]
         if profile is not None:

@@ -15,7 +15,6 @@ are refused with a note saying so.
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import re
@@ -31,11 +30,6 @@ Number = int | float
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 # Tables of a rig profile (hil/rig_profile.py), named in the refusal of their fields.
 PROFILE_TABLES = ("plant", "stiffness", "masses", "drive", "gauges")
-
-
-def text_sha256(text: str) -> str:
-    """SHA-256 of a text's UTF-8 bytes (64 hex digits): the identity of a spec in result rows."""
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def number_at(document: Mapping[str, Any], path: str) -> Number:

@@ -40,10 +40,11 @@ from model_builder.engines import ENGINES
 from model_builder.errors import SpecError
 from model_builder.modal import CRANK_CASES
 from model_builder.spec import DEFAULT_SPEC_PATH
+from model_builder.spec_text import text_sha256
 from model_builder.tables import TableReader, read_toml
 from twin.loop.configuration import load_configuration
-from twin.studies.document import (Number, configuration_from_text, number_at, text_sha256,
-                                   toml_text, with_numbers)
+from twin.studies.document import (Number, configuration_from_text, number_at, toml_text,
+                                   with_numbers)
 
 EXPERIMENT_KINDS = ("step", "modes")
 METHODS = ("grid", "monte_carlo")
