@@ -1,14 +1,20 @@
-"""Streaming detectors of the divergence monitor: CUSUM and a vibration-frequency tracker."""
+"""Streaming detectors of the divergence monitor: one-frame spikes, CUSUM on persistent shifts,
+and the torque disturbance held beyond a threshold.
+
+Each works on residuals already taken from their expected values (:mod:`twin.lockstep.baseline`)
+and scaled by their noise levels (:mod:`twin.lockstep.noise`); each is a small object with its
+thresholds as attributes, so that it can be checked alone.
+"""
 
 from __future__ import annotations
 
-from collections import deque
-
-import numpy as np
+import math
 
 
 class Cusum:
-    """Two-sided CUSUM of a unit-variance signal: alarms when either sum passes ``threshold``."""
+    """Two-sided CUSUM (Page 1954) of a unit-variance signal: alarms when either sum passes
+    ``threshold``; ``drift`` is subtracted per sample (a shift smaller than it never alarms, a
+    shift of m > drift alarms after about threshold / (m - drift) samples)."""
 
     def __init__(self, drift: float, threshold: float) -> None:
         self.drift = drift
@@ -29,60 +35,47 @@ class Cusum:
         return 0
 
 
-class FrequencyTracker:
-    """The vibration frequency of one gauge after each excitation, against the twin's mode.
+class SpikeDetector:
+    """One frame far out: ``|e| > n_sigma * sigma + WIDENING * g * excitation``.
 
-    After a torque jump (an excitation), ``window_s`` of the measured curvature is analysed
-    (linear trend removed, Hann window, zero padding, parabolic peak interpolation) in a band of
-    +-25 % around the twin's mode; a peak counts when it stands ``prominence`` times above the
-    band's median.
+    ``sigma`` is the channel's noise level, ``g * excitation`` the model error the excitation
+    brings (:class:`~twin.lockstep.noise.NoiseLevels`): a spike is a jump far beyond the noise
+    *plus* a margin over the model error of the moment, not a multiple of that model error (the
+    crank angle's residual stays within 4 sectors through a move, the encoder's miscount of 20 is
+    a spike then too).
     """
 
-    def __init__(self, tick_s: float, window_s: float = 0.3, prominence: float = 3.0) -> None:
-        self.n = int(round(window_s / tick_s))
-        self.tick_s = tick_s
-        self.prominence = prominence
-        self.samples: deque[float] = deque(maxlen=self.n)
-        self.remaining = -1
+    WIDENING = 3.0
 
-    def excite(self) -> None:
-        """An excitation happened now: measure once the window has filled."""
-        self.remaining = self.n
+    def __init__(self, n_sigma: float) -> None:
+        self.n_sigma = n_sigma
 
-    def abandon(self) -> None:
-        """Forget the samples and any measurement in progress (the signal was interrupted)."""
-        self.samples.clear()
-        self.remaining = -1
+    def limit(self, sigma: float, model_error: float) -> float:
+        """The level a frame must pass (the channel's unit)."""
+        return self.n_sigma * sigma + self.WIDENING * model_error
 
-    def update(self, curvature: float, twin_hz: float, n_ticks: int = 1) -> float | None:
-        """Feed the sample ``n_ticks`` ticks after the last one (the frames between were not
-        seen: superseded or lost), the ticks between filled by linear interpolation so the
-        window keeps its time axis; returns (measured / twin) frequency when a measurement
-        completes."""
-        last = self.samples[-1] if self.samples else curvature
-        ratio = None
-        for j in range(1, n_ticks + 1):
-            ratio = self._sample(last + (curvature - last) * j / n_ticks, twin_hz) or ratio
-        return ratio
+    def fires(self, e: float, sigma: float, model_error: float) -> bool:
+        return abs(e) > self.limit(sigma, model_error)
 
-    def _sample(self, curvature: float, twin_hz: float) -> float | None:
-        self.samples.append(curvature)
-        if self.remaining < 0:
+
+class TorqueDetector:
+    """The torque disturbance off its expected value by more than ``threshold_nm`` (widened in
+    quadrature by the model error of the moment) for ``hold_s``; :meth:`update` returns the
+    time the departure began once it has lasted that long."""
+
+    def __init__(self, threshold_nm: float, hold_s: float) -> None:
+        self.threshold_nm = threshold_nm
+        self.hold_s = hold_s
+        self._since: float | None = None
+
+    def reset(self) -> None:
+        self._since = None
+
+    def update(self, t: float, deviation_nm: float, model_error_nm: float = 0.0
+               ) -> float | None:
+        if abs(deviation_nm) < math.hypot(self.threshold_nm, model_error_nm):
+            self._since = None
             return None
-        self.remaining -= 1
-        if self.remaining > 0 or len(self.samples) < self.n:
-            return None
-        self.remaining = -1
-        y = np.asarray(self.samples)
-        t = np.arange(y.size) * self.tick_s
-        y = y - np.polyval(np.polyfit(t, y, 1), t)
-        pad = 16 * y.size
-        spectrum = np.abs(np.fft.rfft(y * np.hanning(y.size), pad))
-        freqs = np.fft.rfftfreq(pad, self.tick_s)
-        band = np.flatnonzero((freqs > 0.75 * twin_hz) & (freqs < 1.25 * twin_hz))
-        k = int(band[np.argmax(spectrum[band])])
-        if spectrum[k] < self.prominence * np.median(spectrum[band]) or k in (band[0], band[-1]):
-            return None
-        a, b, c = np.log(spectrum[k - 1:k + 2] + 1e-300)
-        peak = freqs[k] + 0.5 * (a - c) / (a - 2.0 * b + c) * (freqs[1] - freqs[0])
-        return float(peak / twin_hz)
+        if self._since is None:
+            self._since = t
+        return self._since if t - self._since >= self.hold_s - 1e-9 else None

@@ -1,36 +1,37 @@
-"""The divergence monitor: when the rig stops behaving like its twin, on which channel, and why.
+"""The divergence monitor: when the rig stops behaving like its twin, on which channel, and why
+-- and when the twin's model was never the rig's.
 
-It reads the lockstep twin's residuals frame by frame (:class:`~twin.lockstep.observer.TwinTick`): the
-measured minus the predicted frame, like for like (the prediction through the rig's encoder and
-ADCs): crank angle in whole encoder sectors, curvatures C1, C3 (1/m), and the estimated torque
-disturbance (N m).  It never sees the wire, so it runs unchanged on a live rig
-and on a log of frames.
+It reads the lockstep twin's residuals frame by frame (:class:`~twin.lockstep.observer.TwinTick`):
+the measured minus the predicted frame, like for like (the prediction through the rig's encoder
+and ADCs): crank angle in whole encoder sectors, curvatures C1, C3 (1/m), and the estimated
+torque disturbance (N m).  It never sees the wire, so it runs unchanged on a live rig and on a
+log of frames.  A run has three phases:
 
-* **Noise levels** are learned on the first ``learn_s`` seconds of a run (robust: median absolute
-  deviation) unless configured, floored at the quantisation of each channel.  Model error grows
-  with excitation -- a torque jump of the derivative kick rings the rig's 200 Hz second crank
-  mode, 0.5 % off the twin's -- so each channel's level is widened by ``g * e`` with ``e`` a
-  decaying memory of torque increments (N m) and ``g`` learned on the same first seconds.
-* **Detectors** on each normalised residual z: a *spike* threshold (one frame beyond
-  ``spike_sigma``: a miscount, a glitch), *CUSUM* (Page 1954) on z averaged over
-  ``average_ticks`` frames (oscillations of model error average out, persistent shifts do not)
-  with hysteresis on re-arming, and a *torque* threshold on the disturbance's departure from its
-  learned baseline held for ``torque_hold_s``.  A *frequency tracker* measures the vibration
-  frequency in C1 and C3 after each excitation and compares it with the twin's mode at that
-  pose, relative to the ratio seen after the run's first three excitations (vibration control
-  shifts the closed-loop frequencies from the open-loop modes: measured here 0.87 for the
-  follower), judged by the median of the last three (:data:`TRACKED_GAUGES`: the follower).
-* **Isolation** once a detector fires, over ``classify_s`` of evidence: the mean shift of every
-  residual since the alarm against the second before it.
-  One channel alone: that sensor -- unless a gauge's shift is what a softer or stiffer link
-  would do to its static curvature (the ratio to the twin's static curvature of that link), then
-  the link's stiffness.  A torque disturbance with the other channels consistent: the actuator.
-  A torque disturbance together with a crank-angle or C1 shift: a load (mass) change.  A
-  frequency shift: the stiffness of that link.
-* **Confirmation** of a sensor spike: its offset is the one frame's residual, taken into the twin
-  at once; over the ``classify_s`` after it, the median of that channel's residual (what the
-  one-frame estimate missed: the gauge's noise on that frame, or all of it for a glitch that
-  went away) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
+1. **Noise** (the first ``learn_s``): each residual's noise level and how far model error widens
+   it with the excitation (:mod:`twin.lockstep.noise`).
+2. **Mismatch** (up to ``mismatch_s``): what the residuals are when nothing has changed, as a
+   function of the pose (:mod:`twin.lockstep.baseline`).  A divergence present from the start
+   is the twin's *model*, not a fault: it is reported once, as ``kind: "model-mismatch"``, with
+   the parameter it points to and its size and the advice to calibrate, and it becomes the
+   expected value the detectors judge against.  One-frame spikes are flagged from ``learn_s``
+   on.
+3. **Detection**: on each residual minus its expected value, a *spike* detector (one frame far
+   out: a miscount, a glitch), *CUSUM* (Page 1954) on an average over ``average_ticks`` frames
+   (oscillations of model error average out, persistent shifts do not), a *torque* detector
+   (the disturbance off its expected value for ``torque_hold_s``), and a *frequency watch* on
+   the follower's ringing after each excitation (:mod:`twin.lockstep.frequency`).  Once a
+   detector fires, ``classify_s`` of evidence name the cause (:mod:`twin.lockstep.isolation`).
+
+After any event the monitor stays sighted: the twin takes a diagnosed sensor offset or drive
+gain in (:meth:`~twin.lockstep.observer.LockstepTwin.accommodate`), and every other diagnosis
+re-baselines the channels it moved (a stiffness change scales that gauge's expected value, a
+load or an unexplained change shifts them); the detectors re-arm at once on every channel, so a
+second fault is flagged with its own cause.  The same diagnosis (cause and place) is not
+reported again within ``hold_s``: a load that the controller's integral action works off moves
+the residuals for a while.  A sensor offset, however diagnosed, is confirmed over the next
+``classify_s``: the median of that channel's residual then (what the first estimate missed:
+the gauge's noise on a spike's frame, the part the observer had absorbed before the offset was
+taken in) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
 
 An event is ``{"t", "channel", "kind", "magnitude", "cause", ...}``; ``t`` is when the monitor
 knew (s from the run's start).
@@ -40,18 +41,20 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from twin.lockstep.detectors import Cusum, FrequencyTracker
+from twin.lockstep.baseline import (QUIET_AFTER_S, RESIDUALS, Regressors, ResidualModel,
+                                    mismatches)
+from twin.lockstep.detectors import Cusum, SpikeDetector, TorqueDetector
 from twin.lockstep.events import Event
+from twin.lockstep.frequency import FrequencyTracker, FrequencyWatch
+from twin.lockstep.isolation import ALONG, SHOWN, cause_of
+from twin.lockstep.noise import Excitation, NoiseLevels, learn_noise
 from twin.lockstep.observer import CHANNELS, TwinTick
 from twin.loop.configuration import MonitorSettings
 
-RESIDUALS = (*CHANNELS, "torque")
-# Excitations (torque jumps) whose vibration frequencies set each gauge's nominal ratio.
-LEARN_EXCITATIONS = 3
 # After the twin stops tracking (the drive disabled and braked, or the twin re-initialised), the
 # rig restarts from a braked, ringing state and the twin from rest, and the re-enabling torque
 # jump rings the links unlike the closed-loop steps the frequency ratios were learned on: for
@@ -64,7 +67,8 @@ RETRACK_SETTLE_S = 0.5
 # and bent quasi-statically by the 45 deg motion in the same window), too much to tell a 10 %
 # stiffness change (-5 % in frequency) from; the crank's stiffness shows in C1's static shift.
 TRACKED_GAUGES = ("C3",)
-LINK_OF_GAUGE = {"C1": "crank", "C3": "follower"}
+# A change of the holding torque (N m) that is another rest pose (0 and 45 deg: 1.23, 0.8 N m).
+POSE_CHANGE_NM = 0.1
 
 
 @dataclass(frozen=True)
@@ -81,56 +85,86 @@ class OffsetCorrection:
 
 
 @dataclass
-class _Learned:
-    """What the first seconds taught: noise level, excitation gain, baseline per residual."""
+class Learned:
+    """What the first seconds taught, for reports and views: noise levels (alpha sectors, C1,
+    C3 1/m, torque N m), the averaged residual's spread, the expected value's constant part,
+    and the follower's nominal frequency ratio and spread per direction."""
 
-    sigma: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
-    gain: np.ndarray = field(default_factory=lambda: np.zeros(4))
-    averaged_sigma: np.ndarray = field(default_factory=lambda: np.ones(3))
-    baseline: np.ndarray = field(default_factory=lambda: np.zeros(4))
-    frequency_ratio: dict[str, tuple[float, float]] = field(default_factory=dict)
-    """Nominal (measured / twin) frequency ratio and its spread, per gauge and direction."""
+    sigma: np.ndarray
+    averaged_sigma: np.ndarray
+    baseline: np.ndarray
+    frequency_ratio: dict[str, tuple[float, float]]
 
 
 class DivergenceMonitor:
     """Watch the lockstep twin's residuals and raise :class:`Event` s (see the module docstring).
-
-    After an event on a channel, that channel is held for ``hold_s`` (no new alarm from it) and
-    then re-armed at its new level; a sensor offset or a drive gain that the twin accommodates
-    (:meth:`~twin.lockstep.observer.LockstepTwin.accommodate`) brings its residual back instead.
 
     Parameters
     ----------
     settings : MonitorSettings
     tick_s : float
         T, the frame period (s).
+
+    Attributes
+    ----------
+    events : list of Event
+    corrections : list of OffsetCorrection
+    noise : NoiseLevels
+    model : ResidualModel
+        The residuals' expected values (fitted at ``mismatch_s``, re-baselined after events).
     """
 
     def __init__(self, settings: MonitorSettings, tick_s: float) -> None:
         self.settings = settings
         self.tick_s = tick_s
-        self.learned = _Learned()
+        self.noise = NoiseLevels()
+        self.model = ResidualModel()
         self.events: list[Event] = []
-        self._history: deque[np.ndarray] = deque(maxlen=int(round(1.0 / tick_s)))
-        self._learning: list[np.ndarray] = []
+        self.corrections: list[OffsetCorrection] = []
+        self._excitation = Excitation(settings.excitation_memory_s, tick_s)
+        self._regressors = Regressors(tick_s)
+        self._samples: list[np.ndarray] = []
         self._avg = [deque(maxlen=n) for n in settings.average_ticks]
         self._cusum = [Cusum(settings.cusum_drift, settings.cusum_threshold) for _ in CHANNELS]
+        self._spike = SpikeDetector(settings.spike_sigma)
+        self._torque = TorqueDetector(settings.torque_threshold_nm, settings.torque_hold_s)
         self._trackers = {g: FrequencyTracker(tick_s) for g in TRACKED_GAUGES}
-        self._excitation = 0.0
-        self._last_torque = math.nan
-        self._torque_since: float | None = None
+        self._watches = {g: FrequencyWatch(settings.frequency_tolerance) for g in TRACKED_GAUGES}
         self._alarm: dict | None = None
-        self._held_until = dict.fromkeys(RESIDUALS, -math.inf)
+        self._spike_held = dict.fromkeys(CHANNELS, -math.inf)
         self._confirming: dict[str, tuple[float, list[float]]] = {}
-        self.corrections: list[OffsetCorrection] = []
-        self._off_nominal: set[tuple[str, float]] = set()
-        self._ratios: dict[tuple[str, float], list[float]] = {}
-        self._recent_ratios: dict[tuple[str, float], deque[float]] = {}
-        self._excitation_sign = 0.0
+        self._diagnoses: list[tuple[float, str, str, frozenset, float]] = []
+        self._provisional = np.zeros(4)
         self._t0: float | None = None
+        self._last_t = math.nan
+        self._last_jump_t = 0.0
         self._settle_until = -math.inf
         self._tracked = False
-        self._last_t = math.nan
+
+    @property
+    def learned(self) -> Learned:
+        """What the first seconds taught (see :class:`Learned`)."""
+        ratios = {f"{g} {'up' if d > 0 else 'down'}": v for g, w in self._watches.items()
+                  for d, v in w.nominal.items()}
+        baseline = self.model.offset if self.model.fitted else self._provisional
+        return Learned(self.noise.sigma.copy(), self.noise.averaged_sigma.copy(),
+                       baseline.copy(), ratios)
+
+    def spike_gate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the next frame's residuals are expected (alpha sectors, C1, C3 1/m) and how
+        far from there one is a spike (infinite: not armed): the twin must not correct itself
+        with a frame the monitor will call a sensor's jump
+        (:attr:`~twin.lockstep.observer.LockstepTwin.gate`)."""
+        limit = np.full(3, np.inf)
+        if not self.noise.learned or not self._tracked or self._last_t < self._settle_until:
+            return np.zeros(3), limit
+        x = self._regressors.x
+        center = (self.model.expected(x) if self.model.fitted else self._provisional)[:3]
+        model_error = self.noise.gain * self._excitation.level
+        for j, name in enumerate(CHANNELS):
+            if self._last_t >= self._spike_held[name]:
+                limit[j] = self._spike.limit(self.noise.sigma[j], model_error[j])
+        return center, limit
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
         """One frame; returns the events raised on it."""
@@ -141,8 +175,14 @@ class DivergenceMonitor:
         n_ticks = 1 if math.isnan(self._last_t) else max(1, round((t - self._last_t) /
                                                                    self.tick_s))
         self._last_t = t
-        self._excite(tick.applied_torque_nm, counts=t >= self._settle_until)
+        if self._excitation.update(tick.applied_torque_nm):
+            self._last_jump_t = t
+            if t >= self._settle_until:
+                for tracker in self._trackers.values():
+                    tracker.excite()
         raw = np.array([*tick.residual, tick.torque_disturbance_nm])
+        x = self._regressors.update(tick.applied_torque_nm, tick.twin_c1_per_m,
+                                    tick.twin_c3_per_m, n_ticks)
         if not tick.tracking:
             if self._tracked:                  # not the drive's first enabling at the start
                 for tracker in self._trackers.values():
@@ -152,140 +192,122 @@ class DivergenceMonitor:
         self._tracked = True
         if t < self._settle_until:
             return []
-        if t < self.settings.learn_s:
-            self._learning.append(np.array([*raw, self._excitation, tick.applied_torque_nm]))
-            self._feed_trackers(tick, measured_c1, measured_c3, t, n_ticks)
-            return []
-        if np.isnan(self.learned.sigma).all():
-            self._finish_learning()
-        r = raw - self.learned.baseline
-        self._confirm(t, r)
-        sigma = self._sigma()
+        quiet = t - self._last_jump_t >= QUIET_AFTER_S
         events: list[Event] = []
-        events += self._spikes(t, r, r[:3] / sigma[:3])
-        self._shifts(t, r[:3] / sigma[:3])
-        self._torque(t, r[3])
-        events += self._feed_trackers(tick, measured_c1, measured_c3, t, n_ticks)
-        sample = np.append(r, tick.applied_torque_nm)
+        if not self.model.fitted:
+            self._samples.append(np.concatenate([raw, x, [self._excitation.level, quiet]]))
+            if t >= self.settings.learn_s:
+                if not self.noise.learned:
+                    self._learn_noise()
+                events += self._spikes(t, raw - self._provisional)
+            events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
+            if t >= self.settings.mismatch_s:
+                events += self._fit_model(t)
+            self.events += events
+            return events
+        e = raw - self.model.expected(x)
+        self._confirm(t, e)
+        events += self._spikes(t, e)
+        self._shifts(t, e)
+        since = self._torque.update(t, e[3], self.noise.gain[3] * self._excitation.level)
+        if since is not None:
+            self._raise_alarm(t, "torque", "disturbance", since)
+        events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
         if self._alarm is not None:
-            self._alarm["after"].append(sample)
-            if t >= self._alarm["t"] + self.settings.classify_s:
-                events += self._classify(t, tick)
-        else:
-            self._history.append(sample)
+            self._alarm["after"].append(np.append(e, tick.applied_torque_nm))
+            if t >= self._alarm["raised"] + self.settings.classify_s:
+                events += self._classify(t, x)
         self.events += events
         return events
 
-    # --- noise levels ---------------------------------------------------------------------
+    # --- the first seconds ------------------------------------------------------------------
 
-    def _excite(self, torque_nm: float, counts: bool = True) -> None:
-        """Update the excitation memory; a torque jump starts the trackers' measurement
-        when it ``counts``."""
-        decay = math.exp(-self.tick_s / self.settings.excitation_memory_s)
-        jump = 0.0 if math.isnan(self._last_torque) else abs(torque_nm - self._last_torque)
-        quiet_before = self._excitation < 0.2
-        self._excitation = max(jump, self._excitation * decay)
-        if jump > 0.2 and counts:
-            if quiet_before:            # the first jump of an excitation gives its direction
-                self._excitation_sign = math.copysign(1.0, torque_nm - self._last_torque)
-            for tracker in self._trackers.values():
-                tracker.excite()
-        self._last_torque = torque_nm
+    def _learn_noise(self) -> None:
+        data = np.array(self._samples)
+        self._provisional = np.median(data[:, :4], axis=0)
+        self.noise = learn_noise(data[:, :4] - self._provisional, data[:, 8], self.settings)
 
-    def _finish_learning(self) -> None:
-        data = np.array(self._learning) if self._learning else np.zeros((1, 6))
-        floor = np.array(self.settings.noise_floor)
-        resid, excitation = data[:, :4], data[:, 4]
-        quiet = excitation < 0.05
-        sample = resid[quiet] if quiet.sum() > 20 else resid
-        med = np.median(sample, axis=0)
-        self.learned.sigma = np.maximum(1.4826 * np.median(np.abs(sample - med), axis=0), floor)
-        self.learned.baseline = med
-        busy = excitation > 0.2
-        if busy.any():
-            excess = np.abs(resid[busy] - med) / excitation[busy, None]
-            self.learned.gain = 1.5 * np.percentile(excess, 99, axis=0)
-        # The spread of each channel's averaged, normalised residual on the quiet frames (it is
-        # 1/sqrt(n) only if the residual is white; quantisation and model error are not).
-        sigma = np.sqrt(self.learned.sigma**2 + (self.learned.gain * excitation[:, None]) ** 2)
-        z = (resid - med) / sigma
-        for j, n in enumerate(self.settings.average_ticks):
-            if z.shape[0] < 4 * n:
-                continue
-            m = np.convolve(z[:, j], np.ones(n) / n, mode="valid")
-            q = quiet[n - 1:]
-            m = m[q] if q.sum() > 20 else m
-            self.learned.averaged_sigma[j] = max(1.4826 * np.median(np.abs(m - np.median(m))),
-                                                 1.0 / math.sqrt(n))
-        self._history.extend(np.column_stack([resid - med, data[:, 5]])[-self._history.maxlen:])
+    def _fit_model(self, t: float) -> list[Event]:
+        """Fit the residuals' expected values on the first seconds; the mismatch they show."""
+        if not self.noise.learned:
+            self._learn_noise()
+        data = np.array(self._samples)
+        self.model.fit(data[:, :4], data[:, 4:8], data[:, 9] > 0.5)
+        self._samples.clear()
+        found = mismatches(self.model, self.settings.mismatch_tolerance,
+                           self.settings.torque_threshold_nm)
+        if not found:
+            return []
+        first = found[0]
+        estimate = {(f"{m.parameter}_change" if m.relative else f"{m.parameter}_nm"): m.change
+                    for m in found}
+        return [Event(t, first.channel, "model-mismatch", first.change, "model", first.where,
+                      estimate,
+                      "from the start of the run, the twin's spec differs from the rig: "
+                      + ", ".join(m.text for m in found) + " (rig against twin); taken as "
+                      "the twin's model error, not a fault.  Run `twin calibrate` on this "
+                      "run's log (or `twin commission`) for a spec that fits this rig")]
 
-    def _sigma(self) -> np.ndarray:
-        s = self.learned
-        return np.sqrt(s.sigma**2 + (s.gain * self._excitation) ** 2)
+    # --- detectors --------------------------------------------------------------------------
 
-    def _held(self, channel: str, t: float) -> bool:
-        return t < self._held_until[channel]
-
-    # --- detectors ------------------------------------------------------------------------
-
-    def _spikes(self, t: float, r: np.ndarray, z: np.ndarray) -> list[Event]:
+    def _spikes(self, t: float, e: np.ndarray) -> list[Event]:
+        model_error = self.noise.gain * self._excitation.level
         for j, name in enumerate(CHANNELS):
-            if not self._held(name, t) and abs(z[j]) > self.settings.spike_sigma:
-                where = "encoder" if name == "alpha" else name
-                event = Event(t, name, "spike", float(r[j]), "sensor", where,
-                              {"offset": float(r[j])},
-                              f"{name} jumped by {r[j]:+.4g} ({z[j]:+.0f} sigma) in one frame")
-                self._held_until[name] = t + self.settings.classify_s
-                self._confirming[name] = (t + self.settings.classify_s, [])
-                self._alarm = None
-                return [event]
+            if t < self._spike_held[name] or not self._spike.fires(e[j], self.noise.sigma[j],
+                                                                   model_error[j]):
+                continue
+            z = e[j] / self.noise.sigma[j]
+            where = "encoder" if name == "alpha" else name
+            offset = float(round(e[j])) if name == "alpha" else float(e[j])   # whole sectors
+            event = Event(t, name, "spike", float(e[j]), "sensor", where, {"offset": offset},
+                          f"{name} jumped by {e[j]:+.4g} ({z:+.0f} sigma) in one frame")
+            self._spike_held[name] = t + self.settings.classify_s
+            self._confirming[name] = (t + self.settings.classify_s, [])
+            self._alarm = None
+            return [event]
         return []
 
-    def _confirm(self, t: float, r: np.ndarray) -> None:
-        """Gather each spiked channel's residual after its spike; at the window's end, the
-        median is the correction of the offset taken in (whole sectors for the encoder)."""
+    def _confirm(self, t: float, e: np.ndarray) -> None:
+        """Gather each spiked channel's residual after its offset was taken in; at the window's
+        end the median of its second half is the correction of that offset (whole sectors for
+        the encoder) -- if the residual has settled: the twin had corrected its state with the
+        spike's frame before the offset was known, and returns over the first frames after it;
+        a remainder that still moves between the window's halves is that return, not an error
+        of the offset, and is left alone."""
         for name in list(self._confirming):
             until, values = self._confirming[name]
-            values.append(float(r[CHANNELS.index(name)]))
+            values.append(float(e[CHANNELS.index(name)]))
             if t < until:
                 continue
             del self._confirming[name]
-            delta = float(np.median(values))
-            if name == "alpha":
-                delta = float(round(delta))
+            half = len(values) // 2
+            first, second = float(np.median(values[:half])), float(np.median(values[half:]))
+            j = CHANNELS.index(name)
+            level = self.noise.sigma[j] * self.noise.averaged_sigma[j]
+            if abs(second - first) > SHOWN * level:
+                continue
+            delta = float(round(second)) if name == "alpha" else second
             if delta:
                 self.corrections.append(OffsetCorrection(t, name, delta))
+                # the twin takes it in before the next frame: its residual then moves by
+                # -delta, the monitor's own doing, not a jump of the sensor
+                self._spike_held[name] = t + 1.5 * self.tick_s
 
-    def _shifts(self, t: float, z: np.ndarray) -> None:
+    def _shifts(self, t: float, e: np.ndarray) -> None:
+        widened = self.noise.widened(self._excitation.level)
         for j, name in enumerate(CHANNELS):
-            self._avg[j].append(z[j])
-            if self._held(name, t) or len(self._avg[j]) < self._avg[j].maxlen:
+            self._avg[j].append(e[j] / widened[j])
+            if name in self._confirming or len(self._avg[j]) < self._avg[j].maxlen:
                 continue
-            mean = math.fsum(self._avg[j]) / len(self._avg[j]) / self.learned.averaged_sigma[j]
+            mean = math.fsum(self._avg[j]) / len(self._avg[j]) / self.noise.averaged_sigma[j]
             if self._cusum[j].update(mean):
                 self._raise_alarm(t, name, "shift")
                 self._cusum[j].reset()
 
-    def _torque(self, t: float, dev: float) -> None:
-        limit = math.hypot(self.settings.torque_threshold_nm,
-                           self.learned.gain[3] * self._excitation)
-        if abs(dev) < limit or self._held("torque", t):
-            self._torque_since = None
-            return
-        if self._torque_since is None:
-            self._torque_since = t
-        if t - self._torque_since >= self.settings.torque_hold_s:
-            self._raise_alarm(self._torque_since, "torque", "disturbance")
-
-    def _feed_trackers(self, tick: TwinTick, c1: float, c3: float, t: float, n_ticks: int
-                       ) -> list[Event]:
-        """Feed the frequency trackers (the frame ``n_ticks`` ticks after the last one seen).
-
-        Each gauge's measurements are kept apart by the direction of the excitation that rang
-        the link (a step up ends at the other pose than a step down): the first
-        ``LEARN_EXCITATIONS`` of each direction set its nominal ratio and spread, later ones
-        are judged by the median of the last ``LEARN_EXCITATIONS`` of that direction.
-        """
+    def _frequency(self, tick: TwinTick, c1: float, c3: float, t: float, n_ticks: int
+                   ) -> list[Event]:
+        """Feed the frequency trackers (the frame ``n_ticks`` ticks after the last one seen)
+        and judge what they measured."""
         out = []
         twin_hz = {"C1": tick.link_frequencies_hz[0], "C3": tick.link_frequencies_hz[2]}
         for gauge, value in (("C1", c1), ("C3", c3)):
@@ -294,100 +316,112 @@ class DivergenceMonitor:
             ratio = self._trackers[gauge].update(value, twin_hz[gauge], n_ticks)
             if ratio is None:
                 continue
-            key = (gauge, self._excitation_sign)
-            seen = self._ratios.setdefault(key, [])
-            if len(seen) < LEARN_EXCITATIONS:
-                seen.append(ratio)
-                if len(seen) == LEARN_EXCITATIONS:
-                    self.learned.frequency_ratio[f"{gauge} {'up' if key[1] > 0 else 'down'}"] = (
-                        float(np.median(seen)), float(np.ptp(seen)))
+            verdict = self._watches[gauge].judge(ratio, self._excitation.sign)
+            if verdict is None or not self.model.fitted:
                 continue
-            recent = self._recent_ratios.setdefault(key, deque(maxlen=LEARN_EXCITATIONS))
-            recent.append(ratio)
-            nominal, spread = float(np.median(seen)), float(np.ptp(seen))
-            change = float(np.median(recent)) / nominal - 1.0
-            # The learned spread widens the tolerance: the crank's closed-loop ringing, damped
-            # by Kc1 and bent quasi-statically by the 45 deg motion, scatters by +-3.5 % from
-            # one excitation to the next (so a 5 % shift cannot be told from it), the
-            # follower's by 0.5 %.
-            tolerance = max(self.settings.frequency_tolerance, 3.0 * spread / nominal)
-            if abs(change) <= tolerance:
-                self._off_nominal.discard(key)
-            elif len(recent) == recent.maxlen and key not in self._off_nominal:
-                self._off_nominal.add(key)
-                link = LINK_OF_GAUGE[gauge]
-                out.append(Event(t, gauge, "frequency", change, "stiffness", link,
-                                 {"ej_factor": (1.0 + change) ** 2},
-                                 f"{link} vibration {change:+.1%} from its nominal ratio to "
-                                 f"the twin's mode ({twin_hz[gauge]:.2f} Hz; median of the "
-                                 f"last {recent.maxlen} like excitations, tolerance "
-                                 f"{tolerance:.1%})"))
+            change, tolerance = verdict
+            link = "follower" if gauge == "C3" else "crank"
+            if self._explained("stiffness", link, frozenset({gauge}), t,
+                               float(self._regressors.x[0])):
+                continue
+            out.append(Event(t, gauge, "frequency", change, "stiffness", link,
+                             {"ej_factor": (1.0 + change) ** 2},
+                             f"{link} vibration {change:+.1%} from its nominal ratio to the "
+                             f"twin's mode ({twin_hz[gauge]:.2f} Hz; median of the last like "
+                             f"excitations, tolerance {tolerance:.1%})"))
         return out
 
-    # --- isolation ------------------------------------------------------------------------
+    # --- isolation and re-baselining ---------------------------------------------------------
 
-    def _raise_alarm(self, t: float, channel: str, kind: str) -> None:
+    def _raise_alarm(self, t: float, channel: str, kind: str, onset: float | None = None
+                     ) -> None:
+        """A detector fired at ``t`` (on a departure that began at ``onset``): gather
+        ``classify_s`` of evidence from now."""
         if self._alarm is None:
-            self._alarm = {"t": t, "channel": channel, "kind": kind,
-                           "before": np.array(self._history), "after": []}
+            self._alarm = {"t": t if onset is None else onset, "raised": t, "channel": channel,
+                           "kind": kind, "after": []}
 
-    def _classify(self, t: float, tick: TwinTick) -> list[Event]:
+    def _repeated(self, cause: str, where: str, t: float) -> bool:
+        """Whether the same diagnosis was reported within ``hold_s``."""
+        return any((e.cause, e.where) == (cause, where) and t - e.t < self.settings.hold_s
+                   for e in self.events)
+
+    def _explained(self, cause: str, where: str, strong: frozenset, t: float, pose: float
+                   ) -> bool:
+        """Whether a diagnosis (its ``strong`` residuals: those shifted beyond
+        :data:`~twin.lockstep.isolation.SHOWN`) is a change already reported, seen again: the
+        same cause and place within ``hold_s``, or a load or stiffness change re-baselined at
+        one pose and seen again within ``hold_s`` on no residual it did not move (a load the
+        controller's integral action works off over a second or two) or at another pose (the
+        re-baselining is linear in the regressors, the change is not exactly).  Actuator
+        diagnoses, taken into the twin, are never explained away."""
+        if cause == "actuator":
+            return False
+        if cause != "sensor" and self._repeated(cause, where, t):
+            return True
+        return any(c in ("load", "stiffness") and t - t0 < self.settings.hold_s
+                   and (strong <= m or abs(pose - x0) > POSE_CHANGE_NM)
+                   for t0, c, _, m, x0 in self._diagnoses)
+
+    def _shift_noise(self) -> np.ndarray:
+        """The noise of a shift, the median over the evidence window: half the spread of the
+        averaged residual the CUSUM reads (the median of the window's 75 frames is three times
+        as precise as an average of 8 for white noise; quantisation and model error that
+        wander over many frames keep it to two); for the torque disturbance, a state that
+        wanders slowly (+-0.04 N m at rest on the emulator, against 0.013 N m frame to frame),
+        a third of the torque threshold at least."""
+        noise = self.noise.sigma * np.append(0.5 * self.noise.averaged_sigma, 1.0)
+        noise[3] = max(noise[3], self.settings.torque_threshold_nm / 3.0)
+        return noise
+
+    def _classify(self, t: float, x: np.ndarray) -> list[Event]:
         alarm, self._alarm = self._alarm, None
-        before = alarm["before"] if len(alarm["before"]) else np.zeros((1, 5))
         after = np.array(alarm["after"])
-        shift = np.median(after[:, :4], axis=0) - np.median(before[:, :4], axis=0)
-        noise = self.learned.sigma * np.append(self.learned.averaged_sigma, 1.0)
-        z = shift / noise
+        shift = np.median(after[:, :4], axis=0)         # against the expected values
+        z = shift / self._shift_noise()
         for c in self._cusum:
             c.reset()
-        if np.max(np.abs(z)) < 3.0:
+        self._torque.reset()
+        if np.max(np.abs(z)) < SHOWN:
             return []                                   # the alarm is not confirmed
-        channel, cause, where, estimate = self._cause(z, shift, tick, after)
+        channel, cause, where, estimate = cause_of(
+            shift, z, x, float(np.median(after[:, 4])), self.settings.torque_threshold_nm)
         j = RESIDUALS.index(channel)
-        if cause not in ("sensor", "actuator"):
-            # Hold every channel, then re-arm at the new level: what was just explained (and
-            # cannot be taken into the twin) is the new normal.
-            for name in RESIDUALS:
-                self._held_until[name] = t + self.settings.hold_s
-            self.learned.baseline = self.learned.baseline + np.median(after[:, :4], axis=0)
-            self._history.clear()
-            repeat = [e for e in self.events if (e.cause, e.where) == (cause, where)]
-            if repeat and t - repeat[-1].t < 4 * self.settings.hold_s:
-                return []                               # the same diagnosis, still standing
-        else:
-            self._held_until[channel] = t + self.settings.hold_s
+        self._rebaseline(cause, channel, shift, z, x, estimate, t)
+        # a tip mass loads every residual, by what the pose and the controller's integral
+        # action make of it over the next seconds
+        moved = (frozenset(RESIDUALS) if cause == "load" else
+                 frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= ALONG)))
+        strong = frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= SHOWN))
+        explained = self._explained(cause, where, strong, t, float(x[0]))
+        self._diagnoses.append((t, cause, where, moved, float(x[0])))
+        if explained:
+            return []                                   # the same change, still standing
         return [Event(t, channel, alarm["kind"] if channel == alarm["channel"] else "shift",
                       float(shift[j]), cause, where, estimate,
-                      "shifts since the alarm at " f"{alarm['t']:.3f} s: " + ", ".join(
+                      f"shifts since the alarm at {alarm['t']:.3f} s: " + ", ".join(
                           f"{n} {d:+.3g} ({v:+.1f} sigma)" for n, d, v in
                           zip(RESIDUALS, shift, z)))]
 
-    def _cause(self, z: np.ndarray, shift: np.ndarray, tick: TwinTick, after: np.ndarray
-               ) -> tuple[str, str, str, dict]:
-        za, z1, z3, zd = np.abs(z)
-        # A heavier (lighter) tip needs more (less) holding torque, sags the crank and bends it
-        # more (less): torque, crank angle and C1 residuals move together, with one sign.
-        same_sign = np.sign(shift[0]) == np.sign(shift[1]) == np.sign(shift[3]) != 0
-        if (zd >= 3.0 and (za >= 3.0 or z1 >= 3.0)) or (
-                z1 >= 3.0 and same_sign and max(za, zd) >= 1.5):
-            return "torque" if zd >= z1 else "C1", "load", "tip", {"torque_nm": float(shift[3])}
-        if zd >= 3.0 and abs(shift[3]) >= self.settings.torque_threshold_nm:
-            torque = float(np.median(after[:, 4]))
-            estimate = ({"torque_gain": 1.0 + shift[3] / torque}
-                        if abs(torque) > 0.1 else {"torque_offset_nm": float(shift[3])})
-            return "torque", "actuator", "drive", estimate
-        gauges = {"C1": z1, "C3": z3}
-        strongest = max(gauges, key=gauges.get)
-        others = [v for k, v in (("alpha", za), *gauges.items()) if k != strongest]
-        if gauges[strongest] >= 3.0 and max(others) < 0.5 * gauges[strongest]:
-            j = CHANNELS.index(strongest)
-            static = tick.twin_c1_per_m if strongest == "C1" else tick.twin_c3_per_m
-            ratio = shift[j] / static if static else math.inf
-            if -0.5 < ratio < 1.0:
-                return strongest, "stiffness", LINK_OF_GAUGE[strongest], {
-                    "ej_factor": 1.0 / (1.0 + ratio)}
-            return strongest, "sensor", strongest, {"offset": float(shift[j])}
-        if za >= 3.0 and max(z1, z3) < 0.5 * za:
-            return "alpha", "model", "crank angle alone", {}
-        strongest = RESIDUALS[int(np.argmax(np.abs(z)))]
-        return strongest, "model", "several channels", {}
+    def _rebaseline(self, cause: str, channel: str, shift: np.ndarray, z: np.ndarray,
+                    x: np.ndarray, estimate: dict, t: float) -> None:
+        """Make what an event explained the new normal (see the module): the twin takes a
+        drive gain in itself; a stiffness change scales its gauge's expected value (and the
+        frequency watch's nominal), a load every residual it moved (with their regressors);
+        a sensor offset seen as a shift (which the observer has partly absorbed by then) or an
+        unexplained change shifts every residual it moved."""
+        if cause == "actuator":
+            return
+        if cause == "stiffness":
+            j = RESIDUALS.index(channel)
+            self.model.scale(j, float(shift[j]), float(x[j]))
+            watch = self._watches.get(channel)
+            factor = estimate.get("ej_factor", math.nan)
+            if watch is not None and math.isfinite(factor) and factor > 0.0:
+                watch.rebase(math.sqrt(factor))
+            return
+        for j in np.flatnonzero(np.abs(z) >= ALONG):
+            if cause == "load":
+                self.model.scale(int(j), float(shift[j]), float(x[j]))
+            else:
+                self.model.shift(int(j), float(shift[j]))

@@ -126,6 +126,11 @@ class LockstepTwin:
         How often the twin re-initialised from the rig (drive disabled, or the twin failed).
     messages : list of str
         Why it re-initialised after a failure.
+    gate : ndarray, shape (2, 3)
+        Innovation gating: a channel whose innovation (alpha in rad, C1, C3 in 1/m) is off
+        ``gate[0]`` by more than ``gate[1]`` corrects nothing on that frame (the monitor sets
+        them to its spike limits: a frame it will call a sensor's jump must not move the twin;
+        infinite: no gate).
     """
 
     def __init__(self, spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
@@ -154,6 +159,7 @@ class LockstepTwin:
         self._lowpass = np.array([lp.a, lp.b0, lp.b1])
         self._measured = np.zeros(4)
         self._out = np.zeros(N_KERNEL_OUT)
+        self.gate = np.full((2, 3), np.inf)
         sch = self.schedule
         self._schedule = (sch.alpha_rad, sch.gain, sch.innovation_cov, sch.frequencies_hz)
 
@@ -172,12 +178,14 @@ class LockstepTwin:
     def accommodate(self, event) -> str:
         """Take a diagnosed sensor offset or drive gain into the twin; returns what changed.
 
-        A sensor offset (``event.cause == "sensor"`` with an ``offset`` estimate, in the
-        channel's unit: sectors or 1/m) is subtracted from that channel from now on; a drive gain
-        (``"actuator"`` with ``torque_gain``) multiplies the torque the rig reports.  Other
-        causes change nothing here (the monitor re-arms at the new level instead).
+        A sensor's one-frame jump (``event.kind == "spike"``, cause ``"sensor"``, with an
+        ``offset`` estimate in the channel's unit: sectors or 1/m) is subtracted from that
+        channel from now on; a drive gain (``"actuator"`` with ``torque_gain``) multiplies the
+        torque the rig reports.  Other events change nothing here: the monitor re-baselines
+        instead (a sensor offset found as a shift has been partly absorbed into the twin's
+        state by then, and is not its size).
         """
-        if event.cause == "sensor" and "offset" in event.estimate:
+        if event.kind == "spike" and event.cause == "sensor" and "offset" in event.estimate:
             self._add_offset(event.channel, event.estimate["offset"])
             return f"{event.channel} offset {event.estimate['offset']:+.4g} taken out"
         if event.cause == "actuator" and "torque_gain" in event.estimate:
@@ -186,6 +194,13 @@ class LockstepTwin:
             self._obs[OB_D] -= event.magnitude
             return f"drive gain x{gain:.3f} taken in"
         return ""
+
+    def set_gate(self, center: np.ndarray, limit: np.ndarray) -> None:
+        """Gate the next corrections (:attr:`gate`): ``center`` and ``limit`` per channel in the
+        monitor's units (alpha in encoder sectors, C1 and C3 in 1/m)."""
+        scale = np.array([1.0 / self._to_sectors, 1.0, 1.0])
+        self.gate[0] = center * scale
+        self.gate[1] = limit * scale
 
     @property
     def sensor_offsets(self) -> dict[str, float]:
@@ -252,7 +267,7 @@ class LockstepTwin:
         out = self._out
         done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
                          self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
-                         *self._schedule, self._quant, out)
+                         *self._schedule, self._quant, self.gate, out)
         plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
         if out[K_OK] != 1.0:
             return self._reinitialise(measured, applied_torque_nm,
@@ -296,7 +311,7 @@ class LockstepTwin:
 
 @njit
 def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks, lowpass,
-              obs, measured, grid, gains, covs, freqs, quant, out):
+              obs, measured, grid, gains, covs, freqs, quant, gate, out):
     """Predict ``n_ticks`` ticks of T under ``torque`` (N m), then correct once with the frame:
     :meth:`LockstepTwin.step` in one compiled call, into ``out`` (K_* slots); returns the
     ticks done.
@@ -304,9 +319,10 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
     ``lowpass`` = (a, b0, b1) of the drive filter; ``obs`` the OB_* state, in place;
     ``measured`` = (alpha rad, C1, C3 1/m, alpha in whole sectors); ``grid``, ``gains``,
     ``covs``, ``freqs`` the :class:`~twin.lockstep.gains.GainSchedule` arrays; ``quant`` as in
-    :func:`describe_k`.  The ERLS state, d and the filtered alpha move by the gain at the
-    measured pose times the innovation.  On a failed tick ``out[K_OK]`` is 0 and the state is
-    where the plant stopped.
+    :func:`describe_k`; ``gate`` (2, 3): a channel whose innovation is off ``gate[0]`` by more
+    than ``gate[1]`` is left out of the correction.  The ERLS state, d and the filtered alpha
+    move by the gain at the measured pose times the innovation.  On a failed tick
+    ``out[K_OK]`` is 0 and the state is where the plant stopped.
     """
     p = unpack(pf, pi)
     a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
@@ -325,12 +341,15 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
     alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[A_ALPHA])
     predicted = (alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3])
     nu = (measured[0] - predicted[0], measured[1] - predicted[1], measured[2] - predicted[2])
+    used = (0.0 if abs(nu[0] - gate[0, 0]) > gate[1, 0] else nu[0],
+            0.0 if abs(nu[1] - gate[0, 1]) > gate[1, 1] else nu[1],
+            0.0 if abs(nu[2] - gate[0, 2]) > gate[1, 2] else nu[2])
     j, wt = schedule_pose(grid, measured[0])
     n = st.shape[1]
     for i in range(2 * n + 2):
         dz = 0.0
         for c in range(3):
-            dz += ((1.0 - wt) * gains[j, i, c] + wt * gains[j + 1, i, c]) * nu[c]
+            dz += ((1.0 - wt) * gains[j, i, c] + wt * gains[j + 1, i, c]) * used[c]
         if i < n:
             st[0, i] += dz
         elif i < 2 * n:

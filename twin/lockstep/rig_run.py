@@ -96,9 +96,10 @@ class LockstepWatch:
 
     What the live run (:func:`run_lockstep`) and its offline rerun (:mod:`twin.logs.replay`) both do
     per frame, so that the two raise the same events on the same frames: the twin predicts the
-    frame and is corrected by it, the monitor reads the twin's residuals, and the twin takes in
-    every sensor offset or drive gain the monitor diagnoses, and every correction of an offset
-    it confirms, before the next frame.
+    frame and is corrected by it (but not by a channel the monitor will call a spike: its gate),
+    the monitor reads the twin's residuals, and the twin takes in every sensor offset or drive
+    gain the monitor diagnoses, and every correction of an offset it confirms, before the next
+    frame.
 
     Parameters
     ----------
@@ -136,6 +137,7 @@ class LockstepWatch:
         ``applied_torque_nm`` is the torque the frame says the drive applied (N m) over the
         tick that ended at it; ``t_s`` the frame's rig time (s since the first frame).
         """
+        self.twin.set_gate(*self.monitor.spike_gate())
         tick = self.twin.step(sensed, applied_torque_nm, drive_enabled, t_s)
         events = self.monitor.update(tick, sensed.c1_per_m, sensed.c3_per_m)
         for event in events:

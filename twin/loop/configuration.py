@@ -25,7 +25,15 @@ class MonitorSettings:
     Attributes
     ----------
     learn_s : float
-        Seconds at the start of a run from which noise levels and baselines are learned.
+        Seconds at the start of a run from which noise levels are learned.
+    mismatch_s : float
+        Seconds at the start of a run in which a difference between rig and twin is the twin's
+        model (reported once as a ``model-mismatch``), not a fault: the residuals' expected
+        values as functions of the pose are learned on them, so they must hold moves to two
+        poses (the lockstep reference's 45 deg at 0.1 s and 0 deg at 2.1 s).
+    mismatch_tolerance : float
+        Relative change of a parameter (a link's EJ, the holding torque) that the mismatch
+        report names.
     noise_floor : tuple of float
         Smallest noise level per residual: alpha (sectors), C1, C3 (1/m), torque (N m).
     excitation_memory_s : float
@@ -45,10 +53,13 @@ class MonitorSettings:
     classify_s : float
         Evidence gathered after an alarm before the cause is named.
     hold_s : float
-        How long the channels of an event raise no new alarm.
+        How long the same diagnosis (cause and place) is not reported again; the detectors
+        re-arm at once after every event.
     """
 
     learn_s: float = 1.0
+    mismatch_s: float = 2.8
+    mismatch_tolerance: float = 0.02
     noise_floor: tuple[float, float, float, float] = (0.5, 1e-4, 5e-5, 0.005)
     excitation_memory_s: float = 0.03
     spike_sigma: float = 25.0

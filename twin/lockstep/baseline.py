@@ -1,0 +1,197 @@
+"""What the residuals are when nothing has changed: a reference model of each residual, and the
+model mismatch it reveals.
+
+A twin whose spec is not the rig's (uncalibrated: a link a few percent stiffer, more mass or
+friction) leaves residuals that depend on the pose: a follower softer by 4 % bends 4 % more, so
+C3's residual is about 0.04 times the twin's own C3, which changes from one rest pose to the
+next.  Learned as one constant, it reads as a change -- a fault -- at the first move to another
+pose.  So each residual's expected value is linear in the quantity whose error it carries:
+
+* the crank angle (sectors) and the torque disturbance d (N m): the holding torque (the applied
+  torque, low-passed), which a heavier rig or a drive's gain scales;
+* C1 and C3 (1/m): the twin's own curvature at that gauge (low-passed), which a link's EJ error
+  scales;
+
+``expected = offset + slope * x``, fitted by least squares on the quiet frames (no torque jump
+for :data:`QUIET_AFTER_S`) of the first seconds of a run (``[monitor] mismatch_s``: the
+lockstep reference visits 45 deg and 0 deg by then).  The slopes *are* the mismatch: a gauge's
+curvature ratio is the link's EJ ratio (the static bending moment is the load's), and d's slope
+the difference of the torque the twin lacks at its rest poses.  :func:`mismatches` turns them
+into parameters, each with its standard error; those beyond ``mismatch_tolerance`` make the one
+``model-mismatch`` event of a run.  After a fault the model is re-baselined on the channel it changed
+(:meth:`ResidualModel.shift`, :meth:`ResidualModel.scale`), so the detectors stay armed on it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+RESIDUALS = ("alpha", "C1", "C3", "torque")
+QUIET_AFTER_S = 0.3
+"""A frame is quiet for the fit this long after the last torque jump (s): the links' ringing
+has decayed (C3: ~0.2 s after the paper's step) and the crank is at rest."""
+LOWPASS_S = 0.05
+"""Time constant of the regressors' low-pass (s): the expected residual follows the pose, not
+the twin's vibration, whose phase a mismatch of frequency scrambles."""
+MIN_SPREAD = (0.05, 1e-3, 5e-4, 0.05)
+"""Least spread of each regressor over the fit's frames for a slope to be fitted (holding
+torque N m, C1, C3 1/m, holding torque N m): below it, one pose was seen and only an offset is
+learned."""
+SIGNIFICANCE = 3.0
+"""A mismatch is reported when it exceeds this many of its standard errors (and the tolerance)."""
+
+
+class Regressors:
+    """The low-passed quantities each residual's expected value is linear in (see the module):
+    holding torque (N m), the twin's C1 and C3 (1/m), holding torque again."""
+
+    def __init__(self, tick_s: float) -> None:
+        self.a = math.exp(-tick_s / LOWPASS_S)
+        self.x = np.full(4, np.nan)
+
+    def update(self, applied_torque_nm: float, twin_c1: float, twin_c3: float,
+               n_ticks: int = 1) -> np.ndarray:
+        """This frame's regressors (``n_ticks`` ticks after the last frame seen)."""
+        now = np.array([applied_torque_nm, twin_c1, twin_c3, applied_torque_nm])
+        if np.isnan(self.x).any():
+            self.x = now
+        else:
+            a = self.a ** n_ticks
+            self.x = a * self.x + (1.0 - a) * now
+        return self.x.copy()
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """One thing the reference model says the twin's spec has wrong.
+
+    Attributes
+    ----------
+    parameter : str
+        ``crank_ej``, ``follower_ej`` (relative changes) or ``rest_torque`` (N m).
+    where : str
+        The part: ``crank``, ``follower``, ``drive``.
+    channel : str
+        The residual that shows it.
+    change : float
+        A link's EJ: the rig's over the twin's, minus one (e.g. -0.043: the rig's follower EJ
+        4.3 % below the twin's); the rest torque: how much more torque the twin lacks at one
+        rest pose than at the other (N m).
+    std : float
+        Its standard error.
+    """
+
+    parameter: str
+    where: str
+    channel: str
+    change: float
+    std: float
+
+    @property
+    def relative(self) -> bool:
+        return self.parameter.endswith("_ej")
+
+    @property
+    def text(self) -> str:
+        if self.relative:
+            name = self.parameter.removesuffix("_ej")
+            return f"{name} EJ {self.change:+.1%} (+-{self.std:.1%})"
+        return (f"the torque the twin lacks at rest differs by {self.change:+.3f} N m "
+                f"(+-{self.std:.3f}) between the poses (friction the spec lacks, the masses or "
+                f"the drive's gain)")
+
+
+class ResidualModel:
+    """Each residual's expected value, ``offset + slope * x`` (see the module).
+
+    Attributes
+    ----------
+    offset, slope : ndarray, shape (4,)
+        Per residual (alpha sectors, C1, C3 1/m, torque N m), ``slope`` per unit of its
+        regressor.
+    slope_std : ndarray, shape (4,)
+        Standard errors of the fitted slopes (NaN where no slope was fitted).
+    spread : ndarray, shape (4,)
+        The range of each regressor over the frames fitted on.
+    fitted : bool
+    """
+
+    def __init__(self) -> None:
+        self.offset = np.zeros(4)
+        self.slope = np.zeros(4)
+        self.slope_std = np.full(4, np.nan)
+        self.spread = np.zeros(4)
+        self.fitted = False
+
+    def expected(self, x: np.ndarray) -> np.ndarray:
+        """The residuals expected at regressors ``x``."""
+        return self.offset + self.slope * x
+
+    def fit(self, residuals: np.ndarray, x: np.ndarray, quiet: np.ndarray) -> None:
+        """Least squares on the ``quiet`` rows of ``residuals`` (n, 4) against ``x`` (n, 4);
+        a channel whose regressor spans less than :data:`MIN_SPREAD` gets an offset only (the
+        median)."""
+        self.fitted = True
+        if quiet.sum() < 10:
+            quiet = np.ones(len(residuals), bool)
+        r, X = residuals[quiet], x[quiet]
+        self.spread = np.ptp(X, axis=0)
+        for j in range(4):
+            xj, rj = X[:, j], r[:, j]
+            if self.spread[j] < MIN_SPREAD[j]:
+                self.offset[j], self.slope[j] = float(np.median(rj)), 0.0
+                continue
+            A = np.column_stack([np.ones_like(xj), xj])
+            (b, s), *_ = np.linalg.lstsq(A, rj, rcond=None)
+            e = rj - b - s * xj
+            # The quiet residuals are correlated over a few frames (quantisation, the observer's
+            # memory): the standard error counts one independent sample per 8 frames.
+            cov = np.var(e) * 8.0 * np.linalg.inv(A.T @ A)
+            self.offset[j], self.slope[j] = float(b), float(s)
+            self.slope_std[j] = float(math.sqrt(cov[1, 1]))
+
+    def shift(self, j: int, delta: float) -> None:
+        """Re-baseline residual ``j`` by a constant ``delta`` (its unit)."""
+        self.offset[j] += delta
+
+    def scale(self, j: int, delta: float, x_j: float) -> None:
+        """Re-baseline gauge ``j`` for a stiffness change seen as the shift ``delta`` at its
+        regressor ``x_j``: the curvature scales, so the slope takes ``delta / x_j``."""
+        if x_j:
+            self.slope[j] += delta / x_j
+        else:
+            self.offset[j] += delta
+
+
+def mismatches(model: ResidualModel, tolerance: float, torque_nm: float) -> list[Mismatch]:
+    """What the fitted model says the spec has wrong, beyond :data:`SIGNIFICANCE` standard
+    errors: a link's EJ off by more than ``tolerance`` (relative), the largest first, then the
+    rest torque if it differs between the poses by more than ``torque_nm``.
+
+    A gauge's residual ``s * kappa_twin`` means the rig's curvature is (1 + s) times the twin's:
+    its EJ is 1 / (1 + s) times the twin's.  The torque disturbance at rest is the torque the
+    twin lacks, which a mass, a drive's gain or a friction the spec lacks changes from one pose
+    to the other; on the lockstep reference the pose and the direction it was reached from go
+    together, so these are not told apart here (``twin commission`` does), and the report gives
+    the difference in N m.
+    """
+    out = []
+    for parameter, where, j in (("crank_ej", "crank", 1), ("follower_ej", "follower", 2)):
+        s, std = model.slope[j], model.slope_std[j]
+        if not math.isfinite(std) or s <= -1.0:
+            continue
+        change = 1.0 / (1.0 + s) - 1.0
+        change_std = std / (1.0 + s) ** 2
+        if abs(change) >= tolerance and abs(change) >= SIGNIFICANCE * change_std:
+            out.append(Mismatch(parameter, where, RESIDUALS[j], float(change),
+                                float(change_std)))
+    out.sort(key=lambda m: -abs(m.change))
+    s, std = model.slope[3], model.slope_std[3]
+    difference = float(s * model.spread[3])
+    if math.isfinite(std) and abs(difference) >= torque_nm and abs(s) >= SIGNIFICANCE * std:
+        out.append(Mismatch("rest_torque", "drive", "torque", difference,
+                            float(std * model.spread[3])))
+    return out
