@@ -40,3 +40,24 @@ class BackAndForth:
             return self.initial_rad
         n = math.floor((t_s - self.first_step_s + TIME_EPS_S) / self.hold_s)
         return self.final_rad if n % 2 == 0 else self.initial_rad
+
+
+@dataclass(frozen=True)
+class Staircase:
+    """``initial_rad`` until ``times_s[0]``, then ``angles_rad[i]`` from ``times_s[i]`` on: a
+    sequence of steps between poses (the commissioning excitation of ``twin commission``).
+
+    ``times_s`` must increase; both tuples have one entry per step.
+    """
+
+    initial_rad: float
+    times_s: tuple[float, ...]
+    angles_rad: tuple[float, ...]
+
+    def __call__(self, t_s: float) -> float:
+        angle = self.initial_rad
+        for time_s, step_rad in zip(self.times_s, self.angles_rad):
+            if t_s < time_s - TIME_EPS_S:
+                break
+            angle = step_rad
+        return angle

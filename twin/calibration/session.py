@@ -53,15 +53,22 @@ def prepare(log_paths: Sequence[Path], spec_path: Path | None = None,
     :func:`~twin.calibration.logs.load_log`, :func:`~twin.calibration.logs.calibration_data` and
     :func:`~twin.calibration.parameters.fit_parameters` raise.
     """
-    configuration = load_configuration(spec_path)
+    return prepare_loaded(tuple(load_log(p, spec_path) for p in log_paths),
+                          load_configuration(spec_path), parameters, horizon_s)
+
+
+def prepare_loaded(logs: Sequence[LoadedLog], configuration: Configuration,
+                   parameters: tuple[str, ...] = DEFAULT_PARAMETERS,
+                   horizon_s: float = DEFAULT_HORIZON_S) -> Prepared:
+    """:func:`prepare` on logs already read (or made: an unpaced run's frames) and the base
+    configuration."""
     document = with_motor_paths(tomllib.loads(configuration.text), parameters)
-    logs = tuple(load_log(p, spec_path) for p in log_paths)
     data = calibration_data(logs, horizon_s)
     problem = with_start_basis(FitProblem(document, configuration.linkage.source,
                                           fit_parameters(document, parameters), data,
                                           configuration.observer.mesh,
                                           configuration.observer.max_step_s))
-    return Prepared(problem, configuration, logs)
+    return Prepared(problem, configuration, tuple(logs))
 
 
 def calibrated_values(problem: FitProblem, result: FitResult) -> dict[str, float]:

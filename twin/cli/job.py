@@ -123,9 +123,8 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     console.note(f"[4/4] the twin in lockstep with the rig emulator for {LOCKSTEP_S:g} s")
     lock_dir = out.path / "lockstep"
     lock_dir.mkdir()
-    lockstep = lockstep_session(configuration, Session(spec=Path(spec.source),
-                                                       duration_s=LOCKSTEP_S),
-                                console, stop, lock_dir)
+    lockstep = lockstep_session(configuration, Session(duration_s=LOCKSTEP_S), console, stop,
+                                lock_dir)
     summary["lockstep"] = lockstep
     if lockstep["status"] != "completed":
         summary["status"] = lockstep["status"]

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,8 @@ from twin.loop.configuration import Configuration
 from twin.lockstep.emulator_process import EmulatorProcess
 from twin.logs.process import LockstepLog
 from twin.loop.outputs import OutputDir, write_dict_rows
-from twin.lockstep.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
+from twin.lockstep.rig_run import FRAME_COLUMNS, FrameRecord, RigRun, run_lockstep
+from twin.loop.experiments import LOCKSTEP_REFERENCE
 from twin.view.feed import ViewFeed
 from validation.lockstep_report import compute_ms, residual_rms, step_features_of, step_table
 
@@ -74,9 +76,9 @@ def add_parser(sub) -> None:
 
 @dataclass(frozen=True)
 class Session:
-    """What a lockstep session runs against and for how long (the options of ``twin run``)."""
+    """What a lockstep session runs against, for how long and on which reference (the options of
+    ``twin run``; the twin's spec is the configuration's)."""
 
-    spec: Path
     rig: str | None = None
     mode: str = "control"
     duration_s: float = DEFAULT_DURATION_S
@@ -86,11 +88,12 @@ class Session:
     key_file: Path | None = None
     view: bool = False
     html: Path | None = None
+    reference: Callable[[float], float] = LOCKSTEP_REFERENCE
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Session:
-        return cls(args.spec, args.rig, args.mode, args.duration, tuple(args.fault),
-                   args.profile, args.seed, args.key_file, args.view, args.html)
+        return cls(args.rig, args.mode, args.duration, tuple(args.fault), args.profile,
+                   args.seed, args.key_file, args.view, args.html)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,10 +118,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
-                     out_dir: Path | None = None) -> dict:
+                     out_dir: Path | None = None,
+                     on_frame: Callable[[FrameRecord], None] | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
-    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there;
+    ``on_frame`` gets every frame's record as it is made (it must not block).
     """
     key = load_key(session.key_file) if session.key_file is not None else None
     if session.rig is not None:
@@ -145,6 +150,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 if session.view or session.html else None)
 
         def sink(rec) -> None:
+            if on_frame is not None:
+                on_frame(rec)
             if logger is not None:
                 logger.lockstep_frame(rec)
             if feed is not None:
@@ -161,7 +168,9 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                              tick_s=configuration.sampling_time_s)
         console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
         result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
-                              sink=sink if logger or feed else None, on_event=on_event,
+                              reference=session.reference,
+                              sink=sink if logger or feed or on_frame else None,
+                              on_event=on_event,
                               stop=stop, progress=lambda t: console.note(f"  t = {t:.0f} s"))
         timing, counters = adapter.timing, link.counters
         if emulator is not None:
