@@ -1,7 +1,8 @@
 """The fit: scipy's trust-region least squares over the parameters the logs determine.
 
 1. The residuals and their forward-difference Jacobian at the base spec (x = 0) are assessed
-   (:func:`twin.calibration.identifiability.assess`): parameters the logs do not determine are
+   (:func:`twin.calibration.identifiability.assess`): parameters the logs do not determine, and
+   those the gauges cannot see (:data:`~twin.calibration.model_error.NOT_OBSERVABLE`), are
    fixed at the spec's value and reported, not fitted.
 2. **Growing horizons.**  The vibrations after a move last ~40 crank periods in a 0.5 s segment:
    a 3 % error of a link's EJ (1.5 % in frequency) puts the twin's oscillation half a cycle out
@@ -40,6 +41,7 @@ from scipy.optimize import least_squares
 from twin.calibration.evaluate import (FitProblem, evaluate_batch, n_nuisance, residual_vector,
                                        row_labels, truncated)
 from twin.calibration.identifiability import Assessment, assess, mesh_shift
+from twin.calibration.model_error import NOT_OBSERVABLE
 from twin.calibration.parameters import bounds_of, implausible, interior_start
 from twin.loop.experiments import Stop, never
 from twin.studies.runner import Stopped, results_in_order
@@ -228,9 +230,14 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
     try:
         J0 = objective.jacobian_full(x0, everything)
         r0 = objective.run([x0])[0]
-        before = assess(J0, r0, segments, names, n_nuisance=nuisance)
+        unobservable = {q.name: NOT_OBSERVABLE[q.path] for q in problem.parameters
+                        if q.path in NOT_OBSERVABLE}
+        before = assess(J0, r0, segments, names, n_nuisance=nuisance,
+                        candidates=np.array([q.name not in unobservable
+                                             for q in problem.parameters]))
+        before = replace(before, reasons={**unobservable, **before.reasons})
         fitted = before.determined.copy()
-        dropped: dict[str, str] = {}
+        dropped: dict[str, str] = dict(unobservable)
         lo, hi = bounds_of(problem.parameters)
         if fitted.any():
             x = _staged_start(problem, evaluate, fitted, (lo, hi), stop, progress)

@@ -11,6 +11,8 @@ import numpy as np
 from twin.calibration.evaluate import CHANNEL_UNITS, CHANNELS, FitProblem, row_labels
 from twin.calibration.fit import FitResult
 from twin.calibration.logs import CalibrationData
+from twin.calibration.model_error import (FIXED, MEASURED_ON, NOT_OBSERVABLE, model_form_std,
+                                          with_model_error)
 
 
 def channel_rms(data: CalibrationData, r: np.ndarray) -> dict[str, float]:
@@ -34,27 +36,42 @@ def segment_rms(data: CalibrationData, r: np.ndarray) -> list[dict[str, float]]:
 
 
 def estimates(problem: FitProblem, result: FitResult) -> list[dict]:
-    """One dict per requested parameter: start, estimate, uncertainty (1 s.d., from the fit's
-    Jacobian and the scatter between segments), whether it was fitted and why not."""
+    """One dict per requested parameter: start, estimate, uncertainty (1 s.d.: the statistical
+    one, from the fit's Jacobian and the scatter between segments, with the twin's model-form
+    error in quadrature, :mod:`twin.calibration.model_error`), whether it was fitted, whether
+    the gauges can see it, and why not."""
     out = []
     after = result.after
     for i, p in enumerate(problem.parameters):
         value = p.value(result.x[i])
-        std = float(after.uncertainty_x[i] * p.scale)
+        statistical = float(after.uncertainty_x[i] * p.scale)
+        std = with_model_error(p.path, value, statistical)
         out.append({
             "name": p.name, "path": p.path, "start": p.start, "estimate": value,
             "change": (value / p.start - 1.0) if p.start else math.nan,
             "std": std if math.isfinite(std) else math.nan,
+            "std_statistical": statistical if math.isfinite(statistical) else math.nan,
+            "std_model_form": model_form_std(p.path, value),
             "std_jacobian": float(after.std_x[i] * p.scale),
             "std_between_segments": float(after.std_jackknife_x[i] * p.scale),
             "mesh_shift": (float(after.mesh_shift_x[i] * p.scale)
                            if after.mesh_shift_x is not None else math.nan),
             "relative_std": std / abs(value) if value and math.isfinite(std) else math.nan,
             "fitted": bool(result.fitted[i]),
+            "not_observable": p.path in NOT_OBSERVABLE,
             "not_determined": result.before.reasons.get(p.name)
             or after.reasons.get(p.name, ""),
         })
     return out
+
+
+def fixed_numbers(problem: FitProblem) -> dict[str, dict]:
+    """The friction law's numbers the fit holds at the spec's value, with the reason
+    (:data:`~twin.calibration.model_error.FIXED`)."""
+    spec = problem.spec_at(np.zeros(len(problem.parameters)))
+    values = {"motor.friction_smoothing_rad_per_s": spec.motor_friction.smoothing_rad_per_s}
+    return {path: {"value": float(values[path]), "fitted": False, "reason": reason}
+            for path, reason in FIXED.items()}
 
 
 def report(problem: FitProblem, result: FitResult) -> dict:
@@ -63,6 +80,8 @@ def report(problem: FitProblem, result: FitResult) -> dict:
     return {
         "status": result.status, "message": result.message,
         "parameters": estimates(problem, result),
+        "fixed": fixed_numbers(problem),
+        "model_form_error": {"measured_on": MEASURED_ON},
         "identifiability": {"before": result.before.as_dict(),
                             "after": result.after.as_dict()},
         "residual_rms": {"before": channel_rms(data, result.residuals_start),
@@ -87,6 +106,9 @@ def report_table(summary: dict) -> str:
                      f"{change:>9}")
         if not p["fitted"]:
             lines.append(f"    not fitted: {p['not_determined']}")
+    for path, fixed in summary.get("fixed", {}).items():
+        lines.append(f"{path.split('.')[-1]:<20}{fixed['value']:>12.5g}{'fixed':>12}")
+        lines.append(f"    {fixed['reason']}")
     ident = summary["identifiability"]["after"]
     lines.append(f"collinearity index {ident['collinearity_index']:.3g}, residual / noise "
                  f"(Birge ratio) {ident['birge_ratio']:.3g}")
