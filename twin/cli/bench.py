@@ -35,6 +35,7 @@ from controller.scheme import PaperController
 from hil.realtime import frozen_heap
 from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
+from twin.cli import bench_campaign
 from twin.cli.checks import load_checked
 from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
 from twin.lockstep.divergence import DivergenceMonitor
@@ -77,6 +78,7 @@ def add_parser(sub) -> None:
     add_common(p, model=False)
     p.add_argument("--quick", action="store_true",
                    help="fewer repeats and candidate steps (a smoke run, figures noisier)")
+    bench_campaign.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -171,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
         os.environ.setdefault(var, "1")
     console = Console(args)
     configuration = load_checked(args, console)
+    if args.campaign:
+        return bench_campaign.run(args, configuration, console)
     compile_s = warm_up(configuration)
     repeats = 2 if args.quick else 5
     candidates = (1e-3, 5e-4, 2.5e-4) if args.quick else CANDIDATE_STEPS_S
