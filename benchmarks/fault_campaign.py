@@ -9,8 +9,9 @@ a paced subset that shows the unpaced path gives the same events.
 
 Each rig is one Dask task (an embedded cluster of ``--workers`` processes, or ``--scheduler``),
 its runs unpaced in the worker (:mod:`validation.fault_campaign`); results are appended to
-``OUT/results.jsonl`` as each rig finishes, so a stopped campaign resumes where it stopped (same
-seed and folder).  ``--paced K`` plays rigs 0 .. K-1's first fault run again through ``twin
+``OUT/profile_campaign.jsonl`` as each rig finishes, so a stopped campaign resumes where it
+stopped (same seed and folder), and each rig's frames and commissioned spec are kept in
+``OUT/rig-INDEX.pickle`` (``--rescore`` scores them again, e.g. after a change of the monitor).  ``--paced K`` plays rigs 0 .. K-1's first fault run again through ``twin
 run`` (the emulator process, real UDP, real time) and compares its events with the unpaced
 run's.  Run it with ``nice -n 10`` on a shared machine: it is CPU-bound for an hour or more.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import subprocess
 import sys
 import tempfile
@@ -33,7 +35,7 @@ from twin.loop.jsonio import dumps
 from twin.studies.runner import study_client
 from validation.fault_campaign import (FAULT_KINDS, draw_faults, draw_rig, markdown,
                                        model_error_task, model_form_table, moves_of,
-                                       profile_campaign, stored_campaign, summarise)
+                                       profile_campaign, score_rig, stored_campaign, summarise)
 
 
 def profile_text(profile, base_text: str) -> str:
@@ -112,6 +114,8 @@ def main() -> int:
                    help="measure the calibration's model-form error instead")
     p.add_argument("--paced", type=int, default=0, metavar="K",
                    help="also play K rigs paced (a gauge bias and a follower stiffness change)")
+    p.add_argument("--rescore", action="store_true",
+                   help="score the kept rigs of OUT again instead of playing them")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     configuration = load_configuration()
@@ -121,6 +125,11 @@ def main() -> int:
     def note(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
+    if args.rescore:
+        results = [score_rig(configuration, pickle.loads(path.read_bytes()))
+                   for path in sorted(args.out.glob("rig-*.pickle"),
+                                      key=lambda p: int(p.stem.split("-")[1]))]
+        return _report(results, args)
     with study_client(args.scheduler, args.workers) as client:
         if args.model_error:
             results = stored_campaign(args.out, model_error_task, args.profiles, args.seed,
@@ -133,7 +142,12 @@ def main() -> int:
             return 0
         results = stored_campaign(args.out, profile_campaign, args.profiles, args.seed,
                                   client, configuration, base, args.nominal, args.commission,
-                                  progress=note)
+                                  str(args.out.resolve()), progress=note)
+    return _report(results, args)
+
+
+def _report(results: list[dict], args) -> int:
+    """The campaign's summary and tables into OUT (and on stdout)."""
     summary = summarise(results)
     if args.paced:
         with tempfile.TemporaryDirectory(prefix="campaign-") as folder:

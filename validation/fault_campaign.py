@@ -240,6 +240,28 @@ def commission_unpaced(configuration: Configuration, profile: RigProfile, durati
     return finish(prepared, result, "twin commission")
 
 
+def leave_one_out(results: list[dict]) -> dict[str, dict]:
+    """The calibration's errors in units of a standard deviation whose model-form part is
+    measured on the *other* rigs (:func:`model_form_table` without this one): what a rig whose
+    truth the table never saw would be told.  Per parameter: the rigs within 2 s.d., the
+    largest error in s.d."""
+    out: dict[str, dict] = {}
+    for i, res in enumerate(results):
+        table = model_form_table(results[:i] + results[i + 1:])
+        for e in res["calibration"]:
+            if not e["fitted"] or e["path"] not in table:
+                continue
+            row = table[e["path"]]
+            model = row["model_form"] * (abs(e["estimate"]) if row["kind"] == "relative"
+                                         else 1.0)
+            z = (e["estimate"] - e["truth"]) / math.hypot(e["std_statistical"], model)
+            entry = out.setdefault(e["name"], {"within_2_std": 0, "of": 0, "largest": 0.0})
+            entry["of"] += 1
+            entry["within_2_std"] += abs(z) <= 2.0
+            entry["largest"] = max(entry["largest"], abs(z))
+    return out
+
+
 def model_error_task(configuration: Configuration, base: RigProfile, index: int, seed: int,
                      commission_s: float = 20.0) -> dict:
     """One rig of the model-form measurement: drawn (another seed than the campaign's),
@@ -275,33 +297,55 @@ def model_form_table(results: list[dict]) -> dict[str, dict]:
     return out
 
 
-def profile_campaign(configuration: Configuration, base: RigProfile, index: int, seed: int,
-                     nominal_s: float = 60.0, commission_s: float = 20.0) -> dict:
-    """Everything the campaign does with one drawn rig (see the module); a picklable dict."""
+@dataclass(frozen=True, eq=False)
+class PlayedRig:
+    """What a drawn rig did, kept for scoring (again, after a change of the monitor): its
+    profile and truth, the commissioned spec and its calibration's report, and each run's
+    faults and frames."""
+
+    index: int
+    drawn: DrawnRig
+    commissioned_text: str
+    report: dict
+    runs: tuple[tuple[str, tuple[FaultDraw, ...], float, tuple], ...]
+
+
+def play_rig(configuration: Configuration, base: RigProfile, index: int, seed: int,
+             nominal_s: float = 60.0, commission_s: float = 20.0) -> PlayedRig:
+    """The expensive part of a rig's campaign: drawn, commissioned, its runs played unpaced
+    (a nominal run of ``nominal_s``, one run per fault kind with it and the next kind's)."""
     rng = np.random.default_rng([seed, index])
     drawn = draw_rig(rng, base, configuration.linkage, index)
-    T = configuration.sampling_time_s
     text, report = commission_unpaced(configuration, drawn.profile, commission_s,
                                       drawn.profile.seed)
-    specs = {"uncalibrated": configuration, "commissioned": configuration_from_text(
-        text, f"commissioned drawn-{index}")}
-    runs = [("nominal", ())]
-    for j, kind in enumerate(FAULT_KINDS):
-        runs.append((kind, (kind, FAULT_KINDS[(j + 1) % len(FAULT_KINDS)])))
-    out = {"index": index, "profile": _profile_dict(drawn.profile), "truth": drawn.truth,
-           "calibration": calibration_errors(report, drawn.truth),
-           "birge_ratio": report["identifiability"]["after"]["birge_ratio"], "runs": []}
-    for name, kinds in runs:
-        duration = nominal_s
+    moves = moves_of(LOCKSTEP_REFERENCE, nominal_s + 10.0, configuration.sampling_time_s)
+    runs = []
+    for j, kind in enumerate(("nominal",) + FAULT_KINDS):
         faults: tuple[FaultDraw, ...] = ()
-        moves = moves_of(LOCKSTEP_REFERENCE, nominal_s + 10.0, T)
-        if kinds:
-            faults = draw_faults(rng, kinds, moves)
+        duration = nominal_s
+        if kind != "nominal":
+            faults = draw_faults(rng, (kind, FAULT_KINDS[j % len(FAULT_KINDS)]), moves)
             duration = max(f.at_s for f in faults) + 3.2
         rig = EmulatedRig(configuration.linkage, drawn.profile, configuration.signals,
                           faults=parse_faults([f.text for f in faults]),
                           seed=int(rng.integers(2**31)))
         frames = unpaced_frames(configuration, rig, LOCKSTEP_REFERENCE, duration)
+        runs.append((kind, faults, duration, tuple(frames)))
+    return PlayedRig(index, drawn, text, report, tuple(runs))
+
+
+def score_rig(configuration: Configuration, played: PlayedRig) -> dict:
+    """Every run of a played rig through the twin and its monitor on the base spec and the
+    commissioned one, scored (:func:`score_run`); a JSON-ready dict."""
+    specs = {"uncalibrated": configuration, "commissioned": configuration_from_text(
+        played.commissioned_text, f"commissioned drawn-{played.index}")}
+    moves = moves_of(LOCKSTEP_REFERENCE, max(d for _, _, d, _ in played.runs) + 10.0,
+                     configuration.sampling_time_s)
+    out = {"index": played.index, "profile": _profile_dict(played.drawn.profile),
+           "truth": played.drawn.truth,
+           "calibration": calibration_errors(played.report, played.drawn.truth),
+           "birge_ratio": played.report["identifiability"]["after"]["birge_ratio"], "runs": []}
+    for name, faults, duration, frames in played.runs:
         for spec_name, spec_configuration in specs.items():
             events = _events(frames, spec_configuration)
             scores, n_false, nominal_end = score_run(events, faults, moves, duration)
@@ -312,6 +356,21 @@ def profile_campaign(configuration: Configuration, base: RigProfile, index: int,
                 "mismatch": [e.as_dict() for e in events if e.kind == "model-mismatch"],
                 "events": [e.summary for e in events]})
     return out
+
+
+def profile_campaign(configuration: Configuration, base: RigProfile, index: int, seed: int,
+                     nominal_s: float = 60.0, commission_s: float = 20.0,
+                     keep: str | None = None) -> dict:
+    """Everything the campaign does with one drawn rig (see the module): :func:`play_rig`,
+    then :func:`score_rig`; ``keep``: a folder where the played rig is pickled
+    (``rig-INDEX.pickle``) for scoring again."""
+    played = play_rig(configuration, base, index, seed, nominal_s, commission_s)
+    if keep is not None:
+        import pickle
+        from pathlib import Path
+        with open(Path(keep) / f"rig-{index}.pickle", "wb") as f:
+            pickle.dump(played, f)
+    return score_rig(configuration, played)
 
 
 def _profile_dict(profile: RigProfile) -> dict:
@@ -408,6 +467,7 @@ def summarise(results: list[dict]) -> dict:
             "runs": len(runs), "runs_with_one_mismatch": sum(n == 1 for n in mismatch_runs),
             "runs_with_a_mismatch": sum(n >= 1 for n in mismatch_runs),
             "mismatch_names_dominant_link": (sum(named), len(named))}
+    out["calibration_leave_one_out"] = leave_one_out(results)
     errors: dict[str, list] = {}
     for res in results:
         for e in res["calibration"]:
@@ -455,13 +515,18 @@ def markdown(summary: dict) -> str:
     lines.append("| ... naming the link furthest off (by 3 % or more) | " + " | ".join(
         f"{x['mismatch_names_dominant_link'][0]} of {x['mismatch_names_dominant_link'][1]}"
         for x in s) + " |")
-    lines += ["", "| parameter | fitted | within 2 reported s.d. | relative error RMS / max | "
-              "largest error in s.d. |", "| --- | --- | --- | --- | --- |"]
+    lines += ["", "| parameter | fitted | within 2 s.d. (model-form part measured on the other "
+              "rigs) | relative error RMS / max | largest error in statistical s.d. |",
+              "| --- | --- | --- | --- | --- |"]
+    loo = summary.get("calibration_leave_one_out", {})
     for name, c in summary["calibration"].items():
         if c["not_observable"]:
             lines.append(f"| {name} | not observable | | | |")
             continue
-        lines.append(f"| {name} | {c['fitted']} of {c['of']} | {c['within_2_std']} of "
-                     f"{c['fitted']} | {100 * c['relative_error_rms']:.2f} % / "
+        held = loo.get(name)
+        within = (f"{held['within_2_std']} of {held['of']} (largest {held['largest']:.2f})"
+                  if held else f"{c['within_2_std']} of {c['fitted']}")
+        lines.append(f"| {name} | {c['fitted']} of {c['of']} | {within} | "
+                     f"{100 * c['relative_error_rms']:.2f} % / "
                      f"{100 * c['relative_error_max']:.2f} % | {c['error_in_std_max']:.2f} |")
     return "\n".join(lines)

@@ -177,7 +177,11 @@ def check_summary(checked: dict, base, calibrated, log: LoadedLog) -> dict:
     after = lockstep_residuals([log], calibrated)
     events = checked["divergence_events"]
     passed, reasons = verdict(before, after, events)
-    return {"status": checked["status"], "duration_s": checked["duration_s"],
+    if checked["status"] != "completed":
+        reasons.insert(0, f"the check run {checked['status']} after {checked['duration_s']:.2f} "
+                          f"s" + (f": {checked['message']}" if checked["message"] else ""))
+    return {"status": checked["status"], "message": checked["message"],
+            "duration_s": checked["duration_s"],
             "before": before, "after": after, "events": events,
             "twin_spec_sha256": checked["twin_spec_sha256"],
             "rig_spec_sha256": checked["emulator"].get("rig_spec_sha256"),
@@ -212,6 +216,6 @@ def format_summary(s: dict) -> str:
             f"  ({100 * (a / b - 1):+.0f} %)" if math.isfinite(a / b) else ""))
     lines.append(f"  events: {len(check['events']) or 'none'}")
     lines.append("verdict: " + ("passed" if check["passed"] else
-                                "FAILED -- " + "; ".join(check["reasons"] or [check["status"]])))
+                                "FAILED -- " + "; ".join(check["reasons"])))
     lines.append(f"calibrated spec, report, figures and both runs in {s.get('out', '-')}")
     return "\n".join(lines)

@@ -19,7 +19,7 @@ curvature ratio is the link's EJ ratio (the static bending moment is the load's)
 the difference of the torque the twin lacks at its rest poses.  :func:`mismatches` turns them
 into parameters, each with its standard error; those beyond ``mismatch_tolerance`` make the one
 ``model-mismatch`` event of a run.  After a fault the model is re-baselined on the channel it changed
-(:meth:`ResidualModel.shift`, :meth:`ResidualModel.scale`), so the detectors stay armed on it.
+(:meth:`ResidualModel.shift`, :meth:`ResidualModel.rescale`), so the detectors stay armed on it.
 """
 
 from __future__ import annotations
@@ -157,22 +157,25 @@ class ResidualModel:
         """Re-baseline residual ``j`` by a constant ``delta`` (its unit)."""
         self.offset[j] += delta
 
-    def scale(self, j: int, delta: float, x_j: float) -> None:
-        """Re-baseline gauge ``j`` for a stiffness change seen as the shift ``delta`` at its
-        regressor ``x_j``: the curvature scales, so the slope takes ``delta / x_j``."""
-        if x_j:
-            self.slope[j] += delta / x_j
-        else:
-            self.offset[j] += delta
+    def rescale(self, j: int, ej_factor: float, response: float = 1.0) -> None:
+        """Re-baseline gauge ``j`` for its link's EJ multiplied by ``ej_factor``: the rig's
+        curvature, (1 + slope / response) times the twin's (``response``: the share of a gauge
+        error its residual keeps, the rest absorbed by the twin's filter), is divided by it at
+        every pose."""
+        true = self.slope[j] / response
+        self.slope[j] = response * ((1.0 + true) / ej_factor - 1.0)
 
 
-def mismatches(model: ResidualModel, tolerance: float, torque_nm: float) -> list[Mismatch]:
+def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
+               gauge_response: np.ndarray = np.ones(2)) -> list[Mismatch]:
     """What the fitted model says the spec has wrong, beyond :data:`SIGNIFICANCE` standard
     errors: a link's EJ off by more than ``tolerance`` (relative), the largest first, then the
     rest torque if it differs between the poses by more than ``torque_nm``.
 
-    A gauge's residual ``s * kappa_twin`` means the rig's curvature is (1 + s) times the twin's:
-    its EJ is 1 / (1 + s) times the twin's.  The torque disturbance at rest is the torque the
+    A gauge's residual ``s * kappa_twin`` is the share ``gauge_response`` of its curvature
+    error that the twin's filter leaves in it
+    (:meth:`~twin.lockstep.observer.LockstepTwin.gauge_response`: C1 0.27, C3 1.16): the rig's
+    curvature is (1 + s / response) times the twin's, its EJ 1 / (1 + s / response) times.  The torque disturbance at rest is the torque the
     twin lacks, which a mass, a drive's gain or a friction the spec lacks changes from one pose
     to the other; on the lockstep reference the pose and the direction it was reached from go
     together, so these are not told apart here (``twin commission`` does), and the report gives
@@ -180,7 +183,8 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float) -> list
     """
     out = []
     for parameter, where, j in (("crank_ej", "crank", 1), ("follower_ej", "follower", 2)):
-        s, std = model.slope[j], model.slope_std[j]
+        response = gauge_response[j - 1]
+        s, std = model.slope[j] / response, model.slope_std[j] / abs(response)
         if not math.isfinite(std) or s <= -1.0:
             continue
         change = 1.0 / (1.0 + s) - 1.0

@@ -50,7 +50,7 @@ from twin.lockstep.baseline import (QUIET_AFTER_S, RESIDUALS, Regressors, Residu
 from twin.lockstep.detectors import Cusum, SpikeDetector, TorqueDetector
 from twin.lockstep.events import Event
 from twin.lockstep.frequency import FrequencyTracker, FrequencyWatch
-from twin.lockstep.isolation import ALONG, SHOWN, cause_of
+from twin.lockstep.isolation import ALONG, SHOWN, STIFFNESS_RANGE, cause_of
 from twin.lockstep.noise import Excitation, NoiseLevels, learn_noise
 from twin.lockstep.observer import CHANNELS, TwinTick
 from twin.loop.configuration import MonitorSettings
@@ -67,8 +67,6 @@ RETRACK_SETTLE_S = 0.5
 # and bent quasi-statically by the 45 deg motion in the same window), too much to tell a 10 %
 # stiffness change (-5 % in frequency) from; the crank's stiffness shows in C1's static shift.
 TRACKED_GAUGES = ("C3",)
-# A change of the holding torque (N m) that is another rest pose (0 and 45 deg: 1.23, 0.8 N m).
-POSE_CHANGE_NM = 0.1
 
 
 @dataclass(frozen=True)
@@ -104,6 +102,10 @@ class DivergenceMonitor:
     settings : MonitorSettings
     tick_s : float
         T, the frame period (s).
+    gauge_response : ndarray, shape (2,), optional
+        The share of a constant error of C1 and C3 that stays in their residuals once the
+        twin's filter has absorbed the rest
+        (:meth:`~twin.lockstep.observer.LockstepTwin.gauge_response`); default 1 (none absorbed).
 
     Attributes
     ----------
@@ -114,9 +116,12 @@ class DivergenceMonitor:
         The residuals' expected values (fitted at ``mismatch_s``, re-baselined after events).
     """
 
-    def __init__(self, settings: MonitorSettings, tick_s: float) -> None:
+    def __init__(self, settings: MonitorSettings, tick_s: float,
+                 gauge_response: np.ndarray | None = None) -> None:
         self.settings = settings
         self.tick_s = tick_s
+        self.gauge_response = (np.ones(2) if gauge_response is None
+                               else np.asarray(gauge_response, dtype=float))
         self.noise = NoiseLevels()
         self.model = ResidualModel()
         self.events: list[Event] = []
@@ -133,7 +138,7 @@ class DivergenceMonitor:
         self._alarm: dict | None = None
         self._spike_held = dict.fromkeys(CHANNELS, -math.inf)
         self._confirming: dict[str, tuple[float, list[float]]] = {}
-        self._diagnoses: list[tuple[float, str, str, frozenset, float]] = []
+        self._diagnoses: list[tuple[float, str, str, frozenset]] = []
         self._provisional = np.zeros(4)
         self._t0: float | None = None
         self._last_t = math.nan
@@ -235,7 +240,7 @@ class DivergenceMonitor:
         self.model.fit(data[:, :4], data[:, 4:8], data[:, 9] > 0.5)
         self._samples.clear()
         found = mismatches(self.model, self.settings.mismatch_tolerance,
-                           self.settings.torque_threshold_nm)
+                           self.settings.torque_threshold_nm, self.gauge_response)
         if not found:
             return []
         first = found[0]
@@ -321,8 +326,7 @@ class DivergenceMonitor:
                 continue
             change, tolerance = verdict
             link = "follower" if gauge == "C3" else "crank"
-            if self._explained("stiffness", link, frozenset({gauge}), t,
-                               float(self._regressors.x[0])):
+            if self._explained("stiffness", link, frozenset({gauge}), t):
                 continue
             out.append(Event(t, gauge, "frequency", change, "stiffness", link,
                              {"ej_factor": (1.0 + change) ** 2},
@@ -346,22 +350,20 @@ class DivergenceMonitor:
         return any((e.cause, e.where) == (cause, where) and t - e.t < self.settings.hold_s
                    for e in self.events)
 
-    def _explained(self, cause: str, where: str, strong: frozenset, t: float, pose: float
-                   ) -> bool:
+    def _explained(self, cause: str, where: str, strong: frozenset, t: float) -> bool:
         """Whether a diagnosis (its ``strong`` residuals: those shifted beyond
         :data:`~twin.lockstep.isolation.SHOWN`) is a change already reported, seen again: the
         same cause and place within ``hold_s``, or a load or stiffness change re-baselined at
-        one pose and seen again within ``hold_s`` on no residual it did not move (a load the
-        controller's integral action works off over a second or two) or at another pose (the
-        re-baselining is linear in the regressors, the change is not exactly).  Actuator
-        diagnoses, taken into the twin, are never explained away."""
+        one pose and seen again within ``hold_s`` on no residual it did not move (at another
+        pose, where its re-baselining is not exact; a load, which moves every residual, as the
+        controller's integral action works it off over a second or two).  Actuator diagnoses,
+        taken into the twin, are never explained away."""
         if cause == "actuator":
             return False
         if cause != "sensor" and self._repeated(cause, where, t):
             return True
         return any(c in ("load", "stiffness") and t - t0 < self.settings.hold_s
-                   and (strong <= m or abs(pose - x0) > POSE_CHANGE_NM)
-                   for t0, c, _, m, x0 in self._diagnoses)
+                   and strong <= m for t0, c, _, m in self._diagnoses)
 
     def _shift_noise(self) -> np.ndarray:
         """The noise of a shift, the median over the evidence window: half the spread of the
@@ -385,16 +387,17 @@ class DivergenceMonitor:
         if np.max(np.abs(z)) < SHOWN:
             return []                                   # the alarm is not confirmed
         channel, cause, where, estimate = cause_of(
-            shift, z, x, float(np.median(after[:, 4])), self.settings.torque_threshold_nm)
+            shift, z, x, float(np.median(after[:, 4])), self.settings.torque_threshold_nm,
+            self.gauge_response)
         j = RESIDUALS.index(channel)
-        self._rebaseline(cause, channel, shift, z, x, estimate, t)
+        self._rebaseline(cause, channel, shift, z, estimate)
         # a tip mass loads every residual, by what the pose and the controller's integral
         # action make of it over the next seconds
         moved = (frozenset(RESIDUALS) if cause == "load" else
                  frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= ALONG)))
         strong = frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= SHOWN))
-        explained = self._explained(cause, where, strong, t, float(x[0]))
-        self._diagnoses.append((t, cause, where, moved, float(x[0])))
+        explained = self._explained(cause, where, strong, t)
+        self._diagnoses.append((t, cause, where, moved))
         if explained:
             return []                                   # the same change, still standing
         return [Event(t, channel, alarm["kind"] if channel == alarm["channel"] else "shift",
@@ -404,24 +407,22 @@ class DivergenceMonitor:
                           zip(RESIDUALS, shift, z)))]
 
     def _rebaseline(self, cause: str, channel: str, shift: np.ndarray, z: np.ndarray,
-                    x: np.ndarray, estimate: dict, t: float) -> None:
+                    estimate: dict) -> None:
         """Make what an event explained the new normal (see the module): the twin takes a
-        drive gain in itself; a stiffness change scales its gauge's expected value (and the
-        frequency watch's nominal), a load every residual it moved (with their regressors);
-        a sensor offset seen as a shift (which the observer has partly absorbed by then) or an
-        unexplained change shifts every residual it moved."""
+        drive gain in itself; a stiffness change within the plausible range rescales its
+        gauge's expected value at every pose (and the frequency watch's nominal); every other
+        residual it moved, and every residual a load, a sensor offset seen as a shift (which
+        the observer has partly absorbed by then) or an unexplained change moved, is shifted
+        by its shift (a load seen again at another pose is its own repeat, not a new fault)."""
         if cause == "actuator":
             return
-        if cause == "stiffness":
-            j = RESIDUALS.index(channel)
-            self.model.scale(j, float(shift[j]), float(x[j]))
+        factor = estimate.get("ej_factor", math.nan)
+        j = RESIDUALS.index(channel)
+        if cause == "stiffness" and STIFFNESS_RANGE[0] <= factor <= STIFFNESS_RANGE[1]:
+            self.model.rescale(j, factor, self.gauge_response[j - 1])
             watch = self._watches.get(channel)
-            factor = estimate.get("ej_factor", math.nan)
-            if watch is not None and math.isfinite(factor) and factor > 0.0:
+            if watch is not None:
                 watch.rebase(math.sqrt(factor))
-            return
-        for j in np.flatnonzero(np.abs(z) >= ALONG):
-            if cause == "load":
-                self.model.scale(int(j), float(shift[j]), float(x[j]))
-            else:
-                self.model.shift(int(j), float(shift[j]))
+        for i in np.flatnonzero(np.abs(z) >= ALONG):
+            if not (cause == "stiffness" and i == j):
+                self.model.shift(int(i), float(shift[i]))

@@ -49,7 +49,8 @@ mass at 45 deg hardly moves it)."""
 
 
 def cause_of(shift: np.ndarray, z: np.ndarray, regressors: np.ndarray, torque_nm: float,
-             torque_threshold_nm: float) -> tuple[str, str, str, dict]:
+             torque_threshold_nm: float, gauge_response: np.ndarray = np.ones(2)
+             ) -> tuple[str, str, str, dict]:
     """The cause of a pattern of shifts (see the module): ``(channel, cause, where,
     estimate)``.
 
@@ -66,6 +67,9 @@ def cause_of(shift: np.ndarray, z: np.ndarray, regressors: np.ndarray, torque_nm
         The torque the drive applied over the window (median, N m).
     torque_threshold_nm : float
         The least torque shift that is a drive's.
+    gauge_response : ndarray, shape (2,)
+        The share of a C1 and a C3 error their residuals keep (the rest absorbed by the twin's
+        filter, :meth:`~twin.lockstep.observer.LockstepTwin.gauge_response`).
     """
     za, z1, z3, zd = np.abs(z)
     sign = np.sign(shift)
@@ -75,7 +79,8 @@ def cause_of(shift: np.ndarray, z: np.ndarray, regressors: np.ndarray, torque_nm
         return "torque", "actuator", "drive", estimate
     bent = max(za, z1) >= SHOWN and min(za, z1) >= ALONG and sign[0] == sign[1] != 0
     if bent and zd >= SIGNED and sign[3] == -sign[0]:
-        return "C1", "stiffness", "crank", {"ej_factor": _ej_factor(shift[1], regressors[1])}
+        return "C1", "stiffness", "crank", {
+            "ej_factor": _ej_factor(shift[1] / gauge_response[0], regressors[1])}
     if bent:
         return ("torque" if zd >= z1 else "C1"), "load", "tip", {"torque_nm": float(shift[3])}
     gauges = {"C1": z1, "C3": z3}
@@ -83,7 +88,7 @@ def cause_of(shift: np.ndarray, z: np.ndarray, regressors: np.ndarray, torque_nm
     others = [v for k, v in (("alpha", za), *gauges.items()) if k != strongest]
     if gauges[strongest] >= SHOWN and max(others) < 0.5 * gauges[strongest]:
         j = 1 if strongest == "C1" else 2
-        factor = _ej_factor(shift[j], regressors[j])
+        factor = _ej_factor(shift[j] / gauge_response[j - 1], regressors[j])
         if strongest == "C3" and STIFFNESS_RANGE[0] <= factor <= STIFFNESS_RANGE[1]:
             return strongest, "stiffness", "follower", {"ej_factor": factor}
         return strongest, "sensor", strongest, {"offset": float(shift[j])}

@@ -175,6 +175,35 @@ class LockstepTwin:
         self.n_reinit = 0
         self._t = 0.0
 
+    def gauge_response(self, alpha_rad: float, n_frames: int = 200) -> np.ndarray:
+        """How much of a constant error of each gauge (C1, C3) stays in its innovation once the
+        filter has settled, at rest at ``alpha_rad``: shape (2,).
+
+        The filter corrects the twin's state with every innovation, so a gauge that reads a
+        little off for good is partly absorbed into the state (C1, which the crank's elastic
+        state answers to, keeps about 0.27 of it; C3 about 1.16); the rest is what the monitor
+        sees, and what it must divide by to tell the error's size.  Measured by running this
+        twin on frames of its own static prediction with one gauge offset (``n_frames``: 0.3 s
+        settles it to 0.2 %); the twin is left reset, to be started by its caller.
+        """
+        out = np.zeros(2)
+        offset = 1e-3
+        for g in range(2):
+            m = self.plant.reset(alpha_rad)
+            hold = self.plant.holding_torque_nm
+            sectors = rad_to_sectors(m.alpha_rad, self.signals)
+            curvatures = [m.c1_per_m, m.c3_per_m]
+            frame = DecodedSensors(round(sectors), m.alpha_rad, *curvatures)
+            self.reset(frame, hold)
+            curvatures[g] += offset
+            shifted = DecodedSensors(round(sectors), m.alpha_rad, *curvatures)
+            for _ in range(n_frames):
+                tick = self.step(shifted, hold, True)
+            out[g] = tick.innovation[1 + g] / offset
+        self.n_reinit = 0
+        self._t = 0.0
+        return out
+
     def accommodate(self, event) -> str:
         """Take a diagnosed sensor offset or drive gain into the twin; returns what changed.
 

@@ -121,7 +121,8 @@ class LockstepWatch:
         self.twin = LockstepTwin(configuration.linkage, configuration.signals, T,
                                  configuration.observer)
         self.twin.warm_up(DecodedSensors(0, 0.0, 0.0, 0.0), 0.0)
-        self.monitor = DivergenceMonitor(configuration.monitor, T)
+        self.monitor = DivergenceMonitor(configuration.monitor, T,
+                                         self.twin.gauge_response(0.0))
         self.events: list[Event] = []
         self.accommodations: list[str] = []
         self._n_corrections = 0
