@@ -22,16 +22,18 @@ log of frames.  A run has three phases:
    the follower's ringing after each excitation (:mod:`twin.lockstep.frequency`).  Once a
    detector fires, ``classify_s`` of evidence name the cause (:mod:`twin.lockstep.isolation`).
 
-After any event the monitor stays sighted: the twin takes a diagnosed sensor offset or drive
+After any event the monitor stays sighted: the twin takes a spike's sensor offset or a drive
 gain in (:meth:`~twin.lockstep.observer.LockstepTwin.accommodate`), and every other diagnosis
-re-baselines the channels it moved (a stiffness change scales that gauge's expected value, a
-load or an unexplained change shifts them); the detectors re-arm at once on every channel, so a
-second fault is flagged with its own cause.  The same diagnosis (cause and place) is not
-reported again within ``hold_s``: a load that the controller's integral action works off moves
-the residuals for a while.  A sensor offset, however diagnosed, is confirmed over the next
-``classify_s``: the median of that channel's residual then (what the first estimate missed:
-the gauge's noise on a spike's frame, the part the observer had absorbed before the offset was
-taken in) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
+re-baselines the channels it moved (a stiffness change rescales that gauge's expected value by
+its EJ factor, every other shift is added to the expected value it moved); the detectors re-arm
+at once on every channel, so a second fault is flagged with its own cause.  The same change is
+not reported again within ``hold_s``: the same diagnosis, or a load or stiffness change seen
+again on residuals it moved (at the next pose; a load the controller's integral action works
+off).  A spike's offset is confirmed over the next ``classify_s``: the median of that channel's
+residual then (the gauge's noise on the spike's frame, or all of it for a glitch that went
+away) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
+The twin's filter never corrects itself with a frame the monitor calls a spike
+(:meth:`DivergenceMonitor.spike_gate`).
 
 An event is ``{"t", "channel", "kind", "magnitude", "cause", ...}``; ``t`` is when the monitor
 knew (s from the run's start).
