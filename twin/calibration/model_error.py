@@ -28,16 +28,19 @@ from __future__ import annotations
 
 import math
 
-MEASURED_ON = ("8 Exudyn rigs drawn from the physical spread (benchmarks/fault_campaign.py "
-               "--model-error --profiles 8 --seed 2021), commissioned unpaced, 20 s")
+MEASURED_ON = ("4 Exudyn rigs drawn from the physical spread (benchmarks/fault_campaign.py "
+               "--model-error --profiles 4 --seed 2021), commissioned unpaced, 20 s")
 MODEL_FORM = {
-    "links.crank.flexural_stiffness_nm2": ("relative", 0.0),
+    # mean error +0.31 % on all four rigs (rms 0.31 %), statistical s.d. 0.17 %
+    "links.crank.flexural_stiffness_nm2": ("relative", 0.0026),
+    # below: every error within its statistical s.d. (rms error / rms s.d. 0.2-0.8)
     "links.follower.flexural_stiffness_nm2": ("relative", 0.0),
     "joints.mass_b_kg": ("relative", 0.0),
     "joints.mass_c_kg": ("relative", 0.0),
     "damping.stiffness_proportional_s": ("relative", 0.0),
     "motor.coulomb_friction_nm": ("absolute", 0.0),
-    "motor.viscous_friction_nm_s_per_rad": ("absolute", 0.0),
+    # mean error +1.45e-4 N m s/rad (rms 1.56e-4), statistical s.d. 0.81e-4
+    "motor.viscous_friction_nm_s_per_rad": ("absolute", 1.33e-4),
 }
 """Per parameter path: how its model-form error scales, and its size (relative, or in the
 parameter's unit)."""
