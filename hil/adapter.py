@@ -4,8 +4,9 @@ cards as the loop's :class:`~hil.sensors.Sensors`) over a :class:`~hil.link.RigL
 The rig sends one frame per tick from its own clock; the host answers each with one command
 (docs/protocol.md: section 7 the timing contract, section 8 this module).  The adapter never
 sleeps a fixed T: it waits on the socket until the next valid frame or a deadline, so the rig's
-clock paces the loop.  Its reset says hello (section 7.1) until the rig's first frame comes, so
-that a rig which learns its host from the commands it receives (the emulator) finds it.  When
+clock paces the loop.  Its reset opens a session (the handshake of section 5: hellos until the
+rig's first frame of the session comes); in observe mode a keepalive every
+:data:`KEEPALIVE_INTERVAL_S` keeps that session live (section 5.5).  When
 the rig falls silent for :data:`HOST_SILENCE_S` the adapter commands zero torque every tick,
 records a ``rig-silent`` event and keeps listening; ``advance`` then returns every tick with the
 last measurement and :attr:`RigAdapter.frame_is_fresh` false (the caller checks it: no
@@ -36,6 +37,9 @@ HOST_SILENCE_S = 10e-3
 """No valid frame for this long (s): the host commands zero torque and records ``rig-silent``."""
 RESET_TIMEOUT_S = 2.0
 """How long :meth:`RigAdapter.reset` waits for the rig's first frame (s)."""
+KEEPALIVE_INTERVAL_S = 0.1
+"""In observe mode the host keeps its session live with a keepalive this often (s): five per
+rig peer timeout (0.5 s), so that a lost one or a stalled tick does not end the session."""
 EVENT_KINDS = ("rig-silent", "rig-resumed", "drive-tripped", "drive-disabled")
 
 _NS = 1_000_000_000
@@ -43,6 +47,10 @@ _NS = 1_000_000_000
 
 class RigTimeoutError(RigError):
     """No valid frame arrived from the rig in time."""
+
+
+class RigBusyError(RigError):
+    """The rig refused to open a session: another host's session is live."""
 
 
 @dataclass(frozen=True)
@@ -111,17 +119,16 @@ class RigAdapter(SteppedPlant):
     ----------
     link : RigLink
         The open link (the caller closes it); an in-process fake with the same ``rig``,
-        ``receive``, ``send_command``, ``send_hello``, ``arrival_ns``, ``counters`` and
-        ``resync`` will do (``send_hello`` is used only by a reset whose first frame does not
-        come within ``silence_s``).
+        ``receive``, ``send_command``, ``send_hello``, ``send_keepalive``, ``begin_session``,
+        ``refusal``, ``arrival_ns`` and ``counters`` will do.
     signals : SignalConfig
         The signal chain: DAC codes <-> torque, counter and ADC codes -> alpha, C1, C3.
     mode : {"control", "observe"}
         ``"control"``: the host commands; ``advance(torque_nm, dt_s)`` sends the command for the
         current frame, ``torque_to_dac(torque_nm)``, then waits for the next frame.
         ``"observe"``: the rig runs its own controller; the host sends nothing but the reset's
-        hellos, ``advance`` ignores the torque and waits; the applied torque is the frame's DAC
-        code.
+        handshake and a keepalive every :data:`KEEPALIVE_INTERVAL_S`, ``advance`` ignores the
+        torque and waits; the applied torque is the frame's DAC code.
     tick_s, silence_s, reset_timeout_s : float
         The rig's T, the host watchdog's threshold, the reset's wait (s).
     hello_interval_s : float
@@ -147,9 +154,11 @@ class RigAdapter(SteppedPlant):
     The loop's :class:`~hil.sensors.Sensors` is :attr:`sensors` (``reset`` means something else
     to a plant and to sensors, so one object cannot be both).
 
-    Reset: the adapter listens for ``silence_s`` (a rig that already streams to this host is
-    heard by then), then says hello (:meth:`~hil.link.RigLink.send_hello`, docs/protocol.md
-    section 7.1) every ``hello_interval_s`` until the first frame or ``reset_timeout_s``.
+    Reset: the adapter begins a new session on the link and says hello
+    (:meth:`~hil.link.RigLink.send_hello`, docs/protocol.md section 5) every
+    ``hello_interval_s`` until the session's first frame or ``reset_timeout_s``
+    (:class:`RigBusyError` if the rig refused every hello as ``busy``, else
+    :class:`RigTimeoutError`).
 
     Silence: without a valid frame for ``silence_s`` after the last one, ``advance`` returns the
     last measurement with :attr:`frame_is_fresh` false, records ``rig-silent`` and (control
@@ -181,6 +190,7 @@ class RigAdapter(SteppedPlant):
         self.link, self.signals, self.mode = link, signals, mode
         self.tick_s, self.silence_s, self.reset_timeout_s = tick_s, silence_s, reset_timeout_s
         self.hello_interval_s = hello_interval_s
+        self._keepalive_interval_ns = round(KEEPALIVE_INTERVAL_S * _NS)
         self.on_event = on_event
         self.while_waiting: Callable[[], None] | None = None
         self._clock_ns = clock_ns
@@ -200,7 +210,7 @@ class RigAdapter(SteppedPlant):
         self._bits = CommandBits(0)
         self._sectors = 0
         self._first_clock_ns = self._reset_ns = self._arrival_ns = self._silent_tick_ns = 0
-        self._first_sequence = 0
+        self._first_sequence = self._keepalive_ns = 0
 
     @property
     def frame(self) -> Frame | None:
@@ -276,10 +286,16 @@ class RigAdapter(SteppedPlant):
         ENABLE), the rig's own controller's in observe mode.
         """
         self._clear()
-        self.link.resync()
+        self.link.begin_session()
         dropped = self.link.counters.n_dropped
         frame = self._first_frame()
         if frame is None:
+            refusal = self.link.refusal
+            if refusal is not None:
+                raise RigBusyError(
+                    f"rig busy: {self.link.rig.url} refused this host's session "
+                    f"({refusal.reason.name.lower()}: another host's session is live) for "
+                    f"{self.reset_timeout_s:g} s")
             counters = self.link.counters
             why = (f" ({counters.n_dropped - dropped} datagrams dropped, the last as "
                    f"{counters.last_drop.reason}: {counters.last_drop.detail})"
@@ -292,23 +308,23 @@ class RigAdapter(SteppedPlant):
                            + ("runs its own controller (OBSERVE_MODE): use observe mode"
                               if observing else "expects commands (no OBSERVE_MODE): use "
                               "control mode"))
-        self._reset_ns = self.link.arrival_ns
+        self._reset_ns = self._keepalive_ns = self.link.arrival_ns
         self._first_clock_ns, self._first_sequence = frame.clock_ns, frame.sequence
         self._take(frame)
         return self._measurement, self.applied_torque_nm
 
     def _first_frame(self) -> Frame | None:
-        """The rig's first frame: listen for silence_s, then say hello every hello_interval_s
-        until a frame comes or reset_timeout_s has passed (None)."""
+        """The first frame of a new session: say hello every hello_interval_s (the link answers
+        the challenge as it reads it) until a frame of the session comes or reset_timeout_s has
+        passed (None)."""
         deadline_ns = self._clock_ns() + round(self.reset_timeout_s * _NS)
-        wait_s = min(self.silence_s, self.reset_timeout_s)
+        remaining_s = self.reset_timeout_s
         while True:
-            frame = self.link.receive(wait_s)
+            self.link.send_hello()
+            frame = self.link.receive(min(self.hello_interval_s, remaining_s))
             remaining_s = (deadline_ns - self._clock_ns()) / _NS
             if frame is not None or remaining_s <= 0.0:
                 return frame
-            self.link.send_hello()
-            wait_s = min(self.hello_interval_s, remaining_s)
 
     def _advance_impl(self, torque_nm: float, dt_s: float
                       ) -> tuple[Measurement | None, int, float, str]:
@@ -320,6 +336,9 @@ class RigAdapter(SteppedPlant):
             self.while_waiting()
         previous = self._measurement.t_s
         now_ns = self._clock_ns()
+        if self.mode == "observe" and now_ns - self._keepalive_ns >= self._keepalive_interval_ns:
+            self.link.send_keepalive(self._frame.sequence)
+            self._keepalive_ns = now_ns
         deadline_ns = (self._silent_tick_ns + round(self.tick_s * _NS) if self._silent
                        else self._arrival_ns + round(self.silence_s * _NS))
         frame = self.link.receive(max(0, deadline_ns - now_ns) / _NS)

@@ -3,7 +3,7 @@
 docs/protocol.md, section 10.  :class:`RigEmulator` binds one UDP socket and plays the rig's
 side of the timing contract (section 7) at the rig's T = 2 ms, on ``time.perf_counter_ns``
 deadlines t_k = t_0 + k T (never a sleep of T).  The rig's clock starts, t_0, when the first host
-opens a session (a hello, section 7.1): rig time, ``duration_s`` and the times of faults count
+opens a session (the handshake, section 5): rig time, ``duration_s`` and the times of faults count
 from there, so ``--fault X@3`` is 3 s into the host's run however long the emulator waited for
 it.  Each tick k:
 
@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import select
-import socket
 import time
 from collections import deque
 from collections.abc import Callable
@@ -48,11 +47,11 @@ from model_builder.errors import PlantStateError, TwinError
 from hil.emulated_rig import EmulatedRig, RigSample
 from hil.emulator_intake import CommandIntake, drive_requests
 from hil.emulator_outbox import FrameOutbox
-from hil.endpoints import AuthKey, Endpoint, ProtocolConfigError, check_endpoint, parse_rig_url
-from hil.link import COMMAND_DEADLINE_S
+from hil.endpoints import AuthKey, Endpoint, check_endpoint, parse_rig_url
+from hil.link import COMMAND_DEADLINE_S, bound_socket
 from hil.realtime import frozen_heap
 from hil.protocol import (MAX_DATAGRAM_BYTES, Command, Frame, FrameStatus, check_signal_config,
-                          encode_frame)
+                          encode)
 
 LATE_SEND_S = 0.5e-3
 """After an overrun, a frame is still sent this late at most (s); later deadlines are skipped."""
@@ -90,10 +89,13 @@ class EmulatorSummary:
     frames : dict
         :class:`~hil.emulator_outbox.OutboxCounters` as a dict.
     commands : dict
-        ``datagrams``, ``accepted``, ``on_time``, ``late`` (section 7, item 4), ``rejected``
-        by reason.
+        ``datagrams`` (every datagram received), ``accepted`` (valid commands: ``on_time`` +
+        ``late`` in control mode, section 7 item 4; observe mode counts neither),
+        ``challenges`` (hellos answered with one), ``rejected`` by reason: together with the
+        sessions opened they add up to ``datagrams``.
     sessions : list of dict
-        Hosts taken as the peer: ``peer`` URL, rig time ``t_s``, ``restart``.
+        Sessions opened: ``peer`` URL, ``session`` id, ``t_s`` the rig time of its first frame
+        (0 for the first; never negative), ``restart``.
     faults : list of dict
         Every fault: its text, its time, when it acted (rig time, None if it did not).
     """
@@ -156,24 +158,17 @@ class RigEmulator:
         self.tick_ns = round(rig.tick_s * _NS)
         self._deadline_ns = round(COMMAND_DEADLINE_S * _NS)
         self._late_send_ns = round(LATE_SEND_S * _NS)
-        family = socket.AF_INET if self.bind.address.version == 4 else socket.AF_INET6
-        self._sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            self._sock.bind(self.bind.sockaddr)
-            self._sock.setblocking(False)
-        except OSError as exc:
-            self._sock.close()
-            raise ProtocolConfigError(f"--bind {self.bind.url}: cannot bind ({exc.strerror})"
-                                      ) from None
+        self._sock = bound_socket(self.bind)   # the host's receive buffer (1 MiB asked)
         self._buffer = bytearray(MAX_DATAGRAM_BYTES + 1)  # one more: a longer one is seen
         self._view = memoryview(self._buffer)
-        self.intake = CommandIntake(key)
+        self.intake = CommandIntake(key, send=self._sendto)
         self.outbox = FrameOutbox(rig.faults, rig.seed if seed is None else int(seed),
                                   self._sendto)
         self._compute_ns: deque[int] = deque(maxlen=COMPUTE_WINDOW)
         self._on_time = self._late = 0
         self._t0_ns = self._epoch_ns = 0     # the schedule's t_0 (moved by slips), the clock's
         self._window_ns = 0                  # when the current frame's command window opened
+        self._next_k = 0                     # the tick of the next frame to send
         self._ran = False
 
     @property
@@ -213,7 +208,9 @@ class RigEmulator:
         status, message, stopped_by = "completed", "", "duration"
         k = overruns = slips = slipped_ns = 0
         pending: list[Command] = []
-        reason = self._await_host(pending, stop)
+        reason = self._await_host(stop)
+        if reason:
+            return self._summary(status, message, reason, overruns, slips, 0.0)
         self._t0_ns = self._epoch_ns = t0 = time.perf_counter_ns()
         datagram = self._frame(0, sample)
         while True:
@@ -247,7 +244,7 @@ class RigEmulator:
             except TwinError as exc:
                 status, message, stopped_by = "failed", str(exc), "failure"
                 break
-            next_k = k + 1
+            next_k = self._next_k = k + 1
             now = time.perf_counter_ns()
             if now > t0 + next_k * self.tick_ns:
                 overruns += 1
@@ -261,10 +258,10 @@ class RigEmulator:
             k = next_k
         return self._summary(status, message, stopped_by, overruns, slips, slipped_ns / _NS)
 
-    def _await_host(self, pending: list[Command], stop: Callable[[], str | None]) -> str | None:
-        """Take datagrams until one opens a session (its command acts at tick 0), or until
-        ``stop()`` gives a reason, which is returned."""
-        while self.intake.peer is None:
+    def _await_host(self, stop: Callable[[], str | None]) -> str | None:
+        """Take datagrams until an answer opens a session (its first frame is frame 0), or
+        until ``stop()`` gives a reason, which is returned."""
+        while self.intake.session is None:
             reason = stop()
             if reason:
                 return reason
@@ -276,9 +273,8 @@ class RigEmulator:
                     break
                 except OSError:
                     continue
-                command = self.intake.take(self._view[:n], sender, time.perf_counter_ns())
-                if command is not None:
-                    pending.append(command)
+                self.intake.take(self._view[:n], sender, time.perf_counter_ns())
+                if self.intake.session is not None:
                     break
         return None
 
@@ -309,11 +305,10 @@ class RigEmulator:
             except OSError:  # an ICMP error some platforms report on UDP: not a datagram
                 continue
             now = time.perf_counter_ns()
-            command = self.intake.take(self._view[:n], sender, now)
+            command = self.intake.take(self._view[:n], sender, now, self._next_k * self.rig.tick_s)
             if command is None:
                 continue
-            if self.mode == "observe":
-                self._on_time += 1
+            if self.mode == "observe":   # requests only, at the next tick: neither on time nor late
                 pending.append(command)
                 continue
             if (answering is not None and command.frame_sequence == answering % 2**32
@@ -347,8 +342,9 @@ class RigEmulator:
         reference = round(onboard.reference_sectors(sample.t_s)) if onboard is not None else 0
         frame = Frame(k % 2**32, self._epoch_ns + k * self.tick_ns, sample.frame.encoder_count,
                       sample.frame.adc_c1, sample.frame.adc_c3, sample.dac_code,
-                      sample.command_seq % 2**32 if applied else 0, reference, status)
-        return encode_frame(frame, self.key)
+                      sample.command_seq % 2**32 if applied else 0, reference, status,
+                      session=self.intake.session)
+        return encode(frame, self.intake.frame_key)
 
     def _sendto(self, datagram: bytes, peer: tuple) -> bool:
         try:
@@ -364,8 +360,9 @@ class RigEmulator:
         intake, T = self.intake, self.rig.tick_s
         commands = {"datagrams": intake.n_datagrams, "accepted": intake.n_accepted,
                     "on_time": self._on_time, "late": self._late,
+                    "challenges": intake.n_challenges,
                     "rejected": dict(intake.rejected)}
-        sessions = [{"peer": s.peer.url, "t_s": (s.t_ns - self._t0_ns) / _NS,
+        sessions = [{"peer": s.peer.url, "session": s.session, "t_s": s.t_s,
                      "restart": s.restart} for s in intake.sessions]
         return EmulatorSummary(
             status, message, stopped_by, self.mode, self.local.url, self.rig.k, overruns,

@@ -1,130 +1,199 @@
-"""The emulator's receiving side: which host is its peer, and which of its commands count.
+"""The emulator's receiving side: the handshake, which host is its peer, which commands count.
 
-docs/protocol.md, section 10.  Pure state, no sockets and no clocks: the caller hands in each
-datagram with its sender and arrival time (ns, any monotonic clock).
+docs/protocol.md, sections 5.4 and 10.2.  Pure state apart from the ``send`` callable it is given:
+the caller hands in each datagram with its sender and arrival time (ns, any monotonic clock),
+and the rig's clock (s) for the record of sessions.
 
-- :class:`CommandIntake` checks every datagram: ``source`` (from the peer of the open session),
-  the decoder of section 4, the replay guard of section 5.  Refusals are counted by reason and
-  never raised.  A command from elsewhere may *open a session* (make its sender the peer and
-  resynchronise the guard) only when no session is open or the peer has sent no valid command
-  for :data:`PEER_TIMEOUT_S`, and only if it is a hello or carries ``CLEAR_TRIP``
-  (:func:`opens_session`).  The same rule lets a host that restarted on the same address, its
-  sequence numbers back near 0, resynchronise the guard.
+- :class:`CommandIntake` checks every datagram with the decoder of section 4 and the rules of
+  the session: a hello is answered with a challenge (:class:`~hil.session.RigHandshake`), or
+  with a refusal (``busy``) while another host's session is live; an answer to a pending
+  challenge opens a session (its sender becomes the peer, its stream starts a fresh replay
+  guard); a command counts only from the peer, in the live session, past the replay guard of
+  section 5.6.  Refusals are counted by reason and never raised.
 - :func:`drive_requests`: one tick's input to the drive from the commands acting on it (the
   late ones received since the last tick, then the on-time answer; section 7, items 3 and 4).
 """
 
 from __future__ import annotations
 
+import secrets
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from hil.endpoints import (AuthKey, Endpoint, ProtocolConfigError, check_endpoint, check_source,
                            parse_rig_url)
-from hil.protocol import REJECT_REASONS, Command, CommandBits, Reject, decode_command
+from hil.protocol import (ANSWER_TYPE, HELLO_TYPE, REJECT_REASONS, RIG_READS,
+                          Answer, Command, CommandBits, Hello, MessageKey, RefuseReason, Reject,
+                          decode)
 from hil.replay import ReplayGuard
+from hil.session import RigHandshake
+from hil.session_keys import MacKey, SessionKeys
 
 PEER_TIMEOUT_S = 0.5
-"""A peer without a valid command for this long (s) may be replaced by a host that opens a
-session.  Longer than any stall of a live host (tens of ms measured here), shorter than a host
+"""A session whose peer has sent no valid datagram for this long (s) is no longer live: another
+host's hello is then challenged instead of refused.  Longer than any stall of a live host (tens
+of ms measured here) and than five of an observing host's keepalives, shorter than a host
 process takes to restart."""
 
 _NS = 1_000_000_000
 
 
-def opens_session(command: Command) -> bool:
-    """Whether ``command`` may open a session: a hello (it answers frame 0 with DAC code 0 and
-    no bits, :meth:`hil.link.RigLink.send_hello`) or a command with ``CLEAR_TRIP``."""
-    hello = (command.frame_sequence == 0 and command.dac_code == 0
-             and command.command_bits == CommandBits(0))
-    return hello or CommandBits.CLEAR_TRIP in command.command_bits
-
-
 @dataclass(frozen=True)
 class Session:
-    """A host taken as the peer: its endpoint, when (ns, the caller's clock), and whether it
-    is the previous peer's own address (a restart: the guard was resynchronised)."""
+    """A session opened: its peer, its id, when (``t_s``, the rig's clock, s since its start;
+    0 for the session that started it), and whether the peer is the previous peer's address
+    (a host that restarted, or opened a new session)."""
 
     peer: Endpoint
-    t_ns: int
+    session: int
+    t_s: float
     restart: bool
 
 
+@dataclass
+class _Live:
+    """The live session: its peer, id, keys, the replay guard of its commands, the peer's
+    last valid datagram (ns)."""
+
+    peer: Endpoint
+    session: int
+    keys: SessionKeys
+    guard: ReplayGuard
+    last_valid_ns: int
+
+
 class CommandIntake:
-    """The peer, its command stream's replay guard, and the counts of everything received.
+    """The handshake, the live session and the counts of everything received.
 
     Parameters
     ----------
     key : AuthKey, optional
-        Accept only commands authenticated with this key.
+        Accept only datagrams authenticated with keys derived from this one.
+    send : callable
+        ``send(datagram, sockaddr) -> bool``: hands a challenge or a refusal to the OS.
     peer_timeout_s : float
         See :data:`PEER_TIMEOUT_S`.
+    random_bytes : callable
+        ``random_bytes(n)``: n fresh random bytes (nonces and session ids).
 
     Attributes
     ----------
-    peer : Endpoint or None
-        Where frames go: the host of the open session.
     sessions : list of Session
         Every session opened, in order.
     n_datagrams, n_accepted : int
         Datagrams received, and valid commands among them.
+    n_challenges : int
+        Valid hellos answered with a challenge (a refused one is counted ``busy``).
     rejected : Counter
         Refused datagrams by reason (every key of :data:`hil.protocol.REJECT_REASONS`).
     last_reject : Reject or None
     """
 
     def __init__(self, key: AuthKey | None = None, *,
-                 peer_timeout_s: float = PEER_TIMEOUT_S) -> None:
+                 send: Callable[[bytes, tuple], bool],
+                 peer_timeout_s: float = PEER_TIMEOUT_S,
+                 random_bytes: Callable[[int], bytes] = secrets.token_bytes) -> None:
         self.key = key
         self.peer_timeout_ns = round(peer_timeout_s * _NS)
-        self.peer: Endpoint | None = None
+        self.handshake = RigHandshake(key, random_bytes=random_bytes)
         self.sessions: list[Session] = []
-        self.n_datagrams = self.n_accepted = 0
+        self.n_datagrams = self.n_accepted = self.n_challenges = 0
         self.rejected = Counter(dict.fromkeys(REJECT_REASONS, 0))
         self.last_reject: Reject | None = None
-        self._guard = ReplayGuard()
-        self._last_valid_ns: int | None = None
+        self._send = send
+        self._live: _Live | None = None
+
+    @property
+    def peer(self) -> Endpoint | None:
+        """Where frames go: the peer of the live session (None before the first)."""
+        return self._live.peer if self._live is not None else None
+
+    @property
+    def session(self) -> int | None:
+        """The live session's id (frames carry it)."""
+        return self._live.session if self._live is not None else None
+
+    @property
+    def frame_key(self) -> MacKey | None:
+        """The key of the live session's frames (rig -> host); None unkeyed or before one."""
+        return self._live.keys.rig_to_host if self._live is not None else None
 
     def peer_active(self, now_ns: int) -> bool:
-        """Whether the peer sent a valid command within the peer timeout."""
-        return (self._last_valid_ns is not None
-                and now_ns - self._last_valid_ns < self.peer_timeout_ns)
+        """Whether the peer sent a valid datagram within the peer timeout."""
+        return (self._live is not None
+                and now_ns - self._live.last_valid_ns < self.peer_timeout_ns)
 
-    def take(self, data: bytes | memoryview, sender: tuple, now_ns: int) -> Command | None:
-        """The command in ``data`` from ``sender`` if it counts, else None (refusal counted)."""
+    def take(self, data: bytes | memoryview, sender: tuple, now_ns: int,
+             rig_t_s: float = 0.0) -> Command | None:
+        """The command in ``data`` from ``sender`` if it counts, else None (a refusal counted;
+        a hello answered; an answer opening a session at rig time ``rig_t_s``)."""
         self.n_datagrams += 1
-        from_peer = self.peer is not None and check_source(sender, self.peer) is None
-        open_to_new = not self.peer_active(now_ns)
-        if not from_peer and not open_to_new:
-            return self._refuse(check_source(sender, self.peer))
-        command = decode_command(data, self.key)
-        if isinstance(command, Reject):
-            return self._refuse(command)
-        if from_peer:
-            verdict = self._guard.check(command.sequence, command.clock_ns)
-            if isinstance(verdict, Reject):
-                if not (open_to_new and opens_session(command)):
-                    return self._refuse(verdict)
-                self._open(self.peer, command, now_ns, restart=True)
-        elif not opens_session(command):
-            return self._refuse(Reject("source", f"from {sender!r}: no session open to it; a "
-                                       "host opens one with a hello or CLEAR_TRIP"))
-        else:
-            try:
-                peer = _endpoint(sender)
-                check_endpoint(peer, self.key, purpose="send", argument="peer")
-            except ProtocolConfigError as exc:
-                return self._refuse(Reject("source", str(exc)))
-            self._open(peer, command, now_ns, restart=False)
-        self._last_valid_ns = now_ns
+        msg = decode(data, RIG_READS, lambda msg_type, session: self._key_for(
+            msg_type, session, sender, now_ns))
+        if isinstance(msg, Reject):
+            return self._refuse(msg)
+        if isinstance(msg, Hello):
+            return self._hello(msg, sender, now_ns)
+        if isinstance(msg, Answer):
+            return self._answer(msg, sender, now_ns, rig_t_s)
+        verdict = self._live.guard.check(msg.sequence, msg.clock_ns)
+        if isinstance(verdict, Reject):
+            return self._refuse(verdict)
+        self._live.last_valid_ns = now_ns
         self.n_accepted += 1
-        return command
+        return msg
 
-    def _open(self, peer: Endpoint, command: Command, now_ns: int, restart: bool) -> None:
-        self.peer = peer
-        self._guard.resync()
-        self._guard.check(command.sequence, command.clock_ns)
-        self.sessions.append(Session(peer, now_ns, restart))
+    def _key_for(self, msg_type: int, session: int, sender: tuple, now_ns: int
+                 ) -> MessageKey | Reject | None:
+        if msg_type == HELLO_TYPE:
+            try:
+                check_endpoint(_endpoint(sender), self.key, purpose="send", argument="host")
+            except ProtocolConfigError as exc:
+                return Reject("source", str(exc))
+            return self.handshake.hello_key(session)
+        if msg_type == ANSWER_TYPE:
+            return self.handshake.answer_key(session, sender, now_ns)
+        live = self._live
+        if live is None:
+            return Reject("source", f"a command from {sender!r}: no session is open (a host "
+                          "opens one with a hello)")
+        stranger = check_source(sender, live.peer)
+        if stranger is not None:
+            return stranger
+        if session != live.session:
+            return Reject("session", f"a command of session {session:#010x}, the live one is "
+                          f"{live.session:#010x}")
+        return live.keys.host_to_rig
+
+    def _hello(self, hello: Hello, sender: tuple, now_ns: int) -> None:
+        if self._busy(sender, now_ns):
+            self._send(self.handshake.refuse(hello, now_ns, RefuseReason.BUSY), sender)
+            return self._refuse(Reject("busy", f"a hello from {sender!r} while the session "
+                                       f"with {self._live.peer.url} is live"))
+        taken = frozenset({self._live.session}) if self._live is not None else frozenset()
+        self._send(self.handshake.challenge(hello, sender, now_ns, now_ns, taken), sender)
+        self.n_challenges += 1
+        return None
+
+    def _answer(self, answer: Answer, sender: tuple, now_ns: int, rig_t_s: float) -> None:
+        pending = self.handshake.complete(answer, sender)
+        if isinstance(pending, Reject):
+            return self._refuse(pending)
+        if self._busy(sender, now_ns):
+            return self._refuse(Reject("busy", f"an answer from {sender!r} while the session "
+                                       f"with {self._live.peer.url} is live"))
+        peer = _endpoint(sender)
+        restart = self._live is not None and check_source(sender, self._live.peer) is None
+        guard = ReplayGuard()
+        guard.check(answer.sequence, answer.clock_ns)
+        self._live = _Live(peer, pending.session, pending.keys, guard, now_ns)
+        self.sessions.append(Session(peer, pending.session, rig_t_s, restart))
+        return None
+
+    def _busy(self, sender: tuple, now_ns: int) -> bool:
+        """Whether another host's session is live (its peer heard within the timeout)."""
+        return self.peer_active(now_ns) and check_source(sender, self._live.peer) is not None
 
     def _refuse(self, reject: Reject) -> None:
         self.rejected[reject.reason] += 1

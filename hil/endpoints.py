@@ -1,5 +1,5 @@
 """Where the rig link may go and with which key: ``udp://IP:PORT`` endpoints, the loopback-or-key
-policy, the peer check, and HMAC keys from 0600 files.
+policy, the peer check, and the shared key from a 0600 regular file.
 
 docs/protocol.md, section 6.  Everything here runs at configuration time, before any socket
 exists (:func:`check_endpoint`), or on one received address (:func:`check_source`).  No DNS
@@ -8,8 +8,8 @@ lookup is ever made.
 
 from __future__ import annotations
 
+import errno
 import hashlib
-import hmac
 import ipaddress
 import os
 import re
@@ -20,10 +20,7 @@ from typing import Literal
 from urllib.parse import urlsplit
 
 from hil.protocol import ProtocolError, Reject
-
-KEY_BYTES = 32
-"""Length of a key (bytes), that of the HMAC-SHA256 digest."""
-
+from hil.session_keys import KEY_BYTES, hkdf_sha256
 
 class ProtocolConfigError(ProtocolError):
     """A bad endpoint, key file or endpoint policy, found at configuration time."""
@@ -32,7 +29,12 @@ class ProtocolConfigError(ProtocolError):
 # --- keys ----------------------------------------------------------------------------------------
 
 class AuthKey:
-    """A 32-byte HMAC-SHA256 key.  Its ``repr`` shows a fingerprint, never the secret."""
+    """The 32-byte key shared by host and rig.  Its ``repr`` shows a fingerprint, never the
+    secret.
+
+    It never authenticates a datagram itself: the handshake's and each session's MAC keys are
+    derived from it (:meth:`derive`, :mod:`hil.session_keys`; docs/protocol.md, section 5.2).
+    """
 
     __slots__ = ("_secret",)
 
@@ -46,13 +48,9 @@ class AuthKey:
         """16 hex digits of SHA-256 over a fixed prefix and the key, to compare two ends."""
         return hashlib.sha256(b"fourbar-rig key fingerprint\0" + self._secret).hexdigest()[:16]
 
-    def mac(self, data: bytes | memoryview) -> bytes:
-        """HMAC-SHA256 of ``data`` (32 bytes)."""
-        return hmac.new(self._secret, data, hashlib.sha256).digest()
-
-    def verify(self, data: bytes | memoryview, tag: bytes | memoryview) -> bool:
-        """Whether ``tag`` is the MAC of ``data`` (constant-time comparison)."""
-        return hmac.compare_digest(self.mac(data), bytes(tag))
+    def derive(self, salt: bytes, info: bytes, length: int) -> bytes:
+        """HKDF-SHA256 (RFC 5869) of this key with ``salt`` and ``info``: ``length`` bytes."""
+        return hkdf_sha256(salt, self._secret, info, length)
 
     def __repr__(self) -> str:
         return f"AuthKey(fingerprint={self.fingerprint})"
@@ -63,6 +61,9 @@ class AuthKey:
 def load_key(path: str | Path, *, argument: str = "--key-file") -> AuthKey:
     """Read a key file: exactly 32 raw bytes, or 64 hex digits (surrounding whitespace ignored).
 
+    Only a regular file is read: a FIFO, a device, a socket or a directory is refused at once,
+    without waiting on it (docs/protocol.md, section 6).
+
     Raises
     ------
     ProtocolConfigError
@@ -72,17 +73,31 @@ def load_key(path: str | Path, *, argument: str = "--key-file") -> AuthKey:
     path = Path(path)
     where = f"{argument} {path}"
     try:
-        with open(path, "rb") as file:
-            mode = os.fstat(file.fileno()).st_mode
-            if not stat.S_ISREG(mode):
-                raise ProtocolConfigError(f"{where}: expected a regular file")
-            if mode & 0o077:
-                raise ProtocolConfigError(
-                    f"{where}: permissions {stat.S_IMODE(mode):04o} are too open: a key file must"
-                    f" not be accessible by group or others (run: chmod 600 {path})")
+        # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer, deaf to
+        # every signal (the open is retried after each handler); a socket cannot be opened.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except OSError as exc:
+        if exc.errno == errno.ENXIO:
+            raise ProtocolConfigError(f"{where}: expected a regular file, got a socket or a "
+                                      "device without a driver") from None
+        raise ProtocolConfigError(f"{where}: cannot read the key file ({exc.strerror})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise ProtocolConfigError(f"{where}: expected a regular file, got {_file_kind(mode)}")
+        if mode & 0o077:
+            raise ProtocolConfigError(
+                f"{where}: permissions {stat.S_IMODE(mode):04o} are too open: a key file must"
+                f" not be accessible by group or others (run: chmod 600 {path})")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb") as file:        # the file object owns the descriptor now
+            fd = -1
             raw = file.read(4 * KEY_BYTES)
     except OSError as exc:
         raise ProtocolConfigError(f"{where}: cannot read the key file ({exc.strerror})") from None
+    finally:
+        if fd >= 0:
+            os.close(fd)
     if len(raw) == KEY_BYTES:
         return AuthKey(raw)
     text = raw.strip()
@@ -90,6 +105,16 @@ def load_key(path: str | Path, *, argument: str = "--key-file") -> AuthKey:
         return AuthKey(bytes.fromhex(text.decode("ascii")))
     raise ProtocolConfigError(f"{where}: expected {KEY_BYTES} raw bytes or {2 * KEY_BYTES}"
                               f" hexadecimal characters, got {len(raw)} bytes of something else")
+
+
+def _file_kind(mode: int) -> str:
+    """What a non-regular file is, for a message."""
+    for test, kind in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "a special file"
 
 
 # --- endpoints -----------------------------------------------------------------------------------

@@ -1,10 +1,11 @@
 """The host's end of the rig wire: :class:`RigLink`, one checked UDP socket talking to one rig.
 
-docs/protocol.md, section 8.  Frames in (every datagram checked: the source, the decoder of
-section 4, the replay guard of section 5; refusals counted by reason, never raised), commands
-out, numbered from 0 and stamped with the host's monotonic clock.  A rig that learns its host
-from the commands it receives (the emulator) is told where the host is by a *hello*
-(:meth:`RigLink.send_hello`, section 7.1).  One thread uses a link.
+docs/protocol.md, section 8.  A session is opened with the handshake of section 5
+(:meth:`RigLink.begin_session`, :meth:`RigLink.send_hello`; the challenge is answered as it is
+read); then frames in (every datagram checked: the source, the decoder of section 4 with the
+session's rules and keys, the replay guard of section 6; refusals counted by reason, never
+raised), commands out, numbered in the session from 1 (its answer is 0) and stamped with the
+host's monotonic clock.  One thread uses a link.
 """
 
 from __future__ import annotations
@@ -20,16 +21,19 @@ from model_builder.errors import TwinError
 
 from hil.endpoints import (AuthKey, Endpoint, ProtocolConfigError, check_endpoint, check_source,
                            parse_rig_url)
-from hil.protocol import (MAX_DATAGRAM_BYTES, REJECT_REASONS, Command, CommandBits, Frame,
-                          Reject, decode_frame, encode_command)
+from hil.protocol import (HOST_READS, MAX_DATAGRAM_BYTES, REJECT_REASONS, Challenge, Command,
+                          CommandBits, Frame, Refuse, Reject, decode, encode)
 from hil.replay import ReplayGuard
+from hil.session import HostHandshake
 
 COMMAND_DEADLINE_S = 1e-3
 """How long after t_k the rig waits for the command of frame k; later ones are late (s)."""
 HELLO_INTERVAL_S = 0.1
 """While waiting for a rig's first frame, the host says hello this often (s)."""
+RECEIVE_BUFFER_BYTES = 1 << 20
+"""Socket receive buffer both ends ask for (bytes): ~1000 queued datagrams; the kernel may
+grant less (``net.core.rmem_max``)."""
 
-_RECEIVE_BUFFER_BYTES = 1 << 20  # ~ 1000 queued datagrams; the kernel may grant less
 _MAX_BATCH = 256                 # datagrams read between two deadline checks
 _NS = 1_000_000_000
 _LOOPBACK = {4: "127.0.0.1", 6: "[::1]"}
@@ -60,7 +64,14 @@ class LinkCounters:
     last_drop : Reject or None
         The latest refusal, with its detail.
     hellos : int
-        Hello commands handed to the OS (:meth:`RigLink.send_hello`).
+        Hellos handed to the OS (:meth:`RigLink.send_hello`).
+    challenges : int
+        Valid challenges taken and answered (section 5.3; a failed send of the answer is in
+        ``send_errors`` too).
+    refusals : int
+        Refusals of this host's hellos (the rig is ``busy``).
+    keepalives : int
+        Keepalive commands handed to the OS (:meth:`RigLink.send_keepalive`, not in ``sent``).
     """
 
     received: int
@@ -72,6 +83,9 @@ class LinkCounters:
     send_errors: int
     last_drop: Reject | None
     hellos: int = 0
+    challenges: int = 0
+    refusals: int = 0
+    keepalives: int = 0
 
     @property
     def n_dropped(self) -> int:
@@ -118,24 +132,17 @@ class RigLink:
                                       f"{self.rig.address.version} address like --rig "
                                       f"{self.rig.url}")
         self.key = key
-        family = socket.AF_INET if self.rig.address.version == 4 else socket.AF_INET6
-        self._sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
-            self._sock.bind(self.bind.sockaddr)
-            self._sock.setblocking(False)
-        except OSError as exc:
-            self._sock.close()
-            raise ProtocolConfigError(f"--bind {self.bind.url}: cannot bind ({exc.strerror})"
-                                      ) from None
+        self._sock = bound_socket(self.bind)
         self._buffer = bytearray(MAX_DATAGRAM_BYTES + 1)  # one more: a longer one is seen
         self._view = memoryview(self._buffer)
+        self._handshake = HostHandshake(key)
         self._guard = ReplayGuard()
         self._dropped = Counter(dict.fromkeys(REJECT_REASONS, 0))
         self._last_drop: Reject | None = None
         self._received = self._superseded = self._gaps = self._missing = 0
         self._passed_over: list[Frame] = []
         self._sent = self._send_errors = self._hellos = 0
+        self._challenges = self._refusals = self._keepalives = 0
         self._sequence = 0
         self._command_clock_ns = 0
         self._arrival_ns = 0
@@ -157,7 +164,7 @@ class RigLink:
         """A snapshot of the counts."""
         return LinkCounters(self._received, self._superseded, dict(self._dropped), self._gaps,
                             self._missing, self._sent, self._send_errors, self._last_drop,
-                            self._hellos)
+                            self._hellos, self._challenges, self._refusals, self._keepalives)
 
     @property
     def passed_over(self) -> tuple[Frame, ...]:
@@ -165,8 +172,26 @@ class RigLink:
         first: superseded for a control loop, still the rig's measurements."""
         return tuple(self._passed_over)
 
-    def resync(self) -> None:
-        """Take the next valid frame as the start of the rig's stream (a rig restart expected)."""
+    @property
+    def session(self) -> int | None:
+        """The id of the session whose frames are taken (the challenge answered last)."""
+        return self._handshake.session
+
+    @property
+    def established(self) -> bool:
+        """Whether a frame of that session has arrived (the rig's confirmation)."""
+        return self._handshake.established
+
+    @property
+    def refusal(self) -> Refuse | None:
+        """The rig's last refusal of this opening's hellos (``busy``), None if none."""
+        return self._handshake.refusal
+
+    def begin_session(self) -> None:
+        """Start opening a new session: a fresh nonce for the hellos; the previous session's
+        frames are refused from now on (``session``), the first frame of the new one starts
+        the replay guard's stream."""
+        self._handshake.begin()
         self._guard.resync()
 
     def receive(self, timeout_s: float = 0.0) -> Frame | None:
@@ -174,7 +199,8 @@ class RigLink:
 
         Everything queued is read (in batches, the deadline checked between them); each datagram
         is checked (source, then size ... range as docs/protocol.md section 4, then the replay
-        guard) and refused ones are counted by reason, never raised.
+        guard) and refused ones are counted by reason, never raised.  A challenge to this
+        opening's hello is answered at once, a refusal recorded (:attr:`refusal`).
         """
         if self._sock.fileno() < 0:
             raise RigError(f"the link to {self.rig.url} is closed")
@@ -197,13 +223,22 @@ class RigLink:
             except OSError:  # an ICMP error some platforms report on UDP: not a datagram
                 continue
             arrival_ns = time.monotonic_ns()
-            verdict = check_source(sender, self.rig) or decode_frame(self._view[:n], self.key)
+            verdict = check_source(sender, self.rig) or decode(
+                self._view[:n], HOST_READS, self._handshake.key_for)
             if isinstance(verdict, Frame):
                 frame, verdict = verdict, self._guard.check(verdict.sequence, verdict.clock_ns)
+            elif isinstance(verdict, Challenge):
+                verdict = self._answer(verdict)
+            elif isinstance(verdict, Refuse):
+                verdict = self._handshake.refused(verdict)
+                self._refusals += verdict is None
             if isinstance(verdict, Reject):
                 self._dropped[verdict.reason] += 1
                 self._last_drop = verdict
                 continue
+            if verdict is None:
+                continue
+            self._handshake.confirm()
             self._received += 1
             self._gaps += verdict.gap > 0
             self._missing += verdict.gap
@@ -212,6 +247,20 @@ class RigLink:
                 self._passed_over.append(newest)
             newest, self._arrival_ns = frame, arrival_ns
         return newest
+
+    def _answer(self, challenge: Challenge) -> Reject | None:
+        """Answer ``challenge``; its session's frames are taken from now on (section 5.3)."""
+        answer = self._handshake.answer(challenge, self._next_clock_ns())
+        if isinstance(answer, Reject):
+            return answer
+        self._guard.resync()
+        self._sequence = 1
+        self._challenges += 1
+        try:
+            self._sock.sendto(answer, self.rig.sockaddr)
+        except OSError:
+            self._send_errors += 1
+        return None
 
     def send_command(self, frame_sequence: int, dac_code: int,
                      bits: CommandBits = CommandBits(0)) -> Command | None:
@@ -226,22 +275,40 @@ class RigLink:
         self._sent += command is not None
         return command
 
-    def send_hello(self) -> Command | None:
-        """Say hello: a command answering frame 0 with DAC code 0 and no bits (section 7.1).
+    def send_hello(self) -> bool:
+        """Say hello (section 5.1) with this opening's nonce; False if the OS refused it.
 
-        A rig that sends its frames to the host of the last valid command it received (the
-        emulator) takes this host as its peer; any rig applies it as a zero-torque command
-        that changes nothing on a disabled drive.  Counted in ``hellos``, not in ``sent``.
-        None if the OS refused it.
+        Counted in ``hellos``.  :meth:`begin_session` first.
         """
-        command = self._send(0, 0, CommandBits(0))
-        self._hellos += command is not None
+        data = self._handshake.hello(self._next_clock_ns())
+        try:
+            self._sock.sendto(data, self.rig.sockaddr)
+        except OSError:
+            self._send_errors += 1
+            return False
+        self._hellos += 1
+        return True
+
+    def send_keepalive(self, frame_sequence: int) -> Command | None:
+        """Keep the session live without acting (observe mode, section 5.5): a command with DAC
+        code 0 and no bits answering ``frame_sequence``.  Counted in ``keepalives``."""
+        command = self._send(frame_sequence, 0, CommandBits(0))
+        self._keepalives += command is not None
         return command
 
-    def _send(self, frame_sequence: int, dac_code: int, bits: CommandBits) -> Command | None:
+    def _next_clock_ns(self) -> int:
+        """The host's monotonic clock, made strictly increasing over the link's datagrams."""
         self._command_clock_ns = max(time.monotonic_ns(), self._command_clock_ns + 1)
-        command = Command(self._sequence, self._command_clock_ns, frame_sequence, dac_code, bits)
-        data = encode_command(command, self.key)
+        return self._command_clock_ns
+
+    def _send(self, frame_sequence: int, dac_code: int, bits: CommandBits) -> Command | None:
+        session = self._handshake.session
+        if session is None:
+            raise RigError(f"no session with {self.rig.url}: a command needs an answered "
+                           "challenge (begin_session, send_hello, receive)")
+        command = Command(self._sequence, self._next_clock_ns(), frame_sequence, dac_code, bits,
+                          session=session)
+        data = encode(command, self._handshake.keys.host_to_rig)
         self._sequence = (self._sequence + 1) % 2**32
         try:
             self._sock.sendto(data, self.rig.sockaddr)
@@ -259,3 +326,24 @@ class RigLink:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def bound_socket(bind: Endpoint) -> socket.socket:
+    """A non-blocking UDP socket bound to ``bind``, its receive buffer asked to be
+    :data:`RECEIVE_BUFFER_BYTES` (both ends of the link use one).
+
+    Raises
+    ------
+    ProtocolConfigError
+        If the bind fails (naming ``--bind`` and the endpoint).
+    """
+    family = socket.AF_INET if bind.address.version == 4 else socket.AF_INET6
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        sock.bind(bind.sockaddr)
+        sock.setblocking(False)
+    except OSError as exc:
+        sock.close()
+        raise ProtocolConfigError(f"--bind {bind.url}: cannot bind ({exc.strerror})") from None
+    return sock

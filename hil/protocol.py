@@ -1,15 +1,20 @@
-"""The rig wire protocol, version 1: the datagrams, their layouts, encoders and checked decoders.
+"""The rig wire protocol, version 2: the datagrams, their layouts, encoders and checked decoders.
 
 The specification is ``docs/protocol.md`` (byte by byte); this module implements its sections 1-4
 and nothing else.  Pure: no sockets, no threads, no clocks (callers put their clocks into the
 messages).
 
-- :class:`Frame` (rig -> host, one per tick) and :class:`Command` (host -> rig) with
-  :func:`encode_frame` / :func:`decode_frame` and :func:`encode_command` / :func:`decode_command`.
-  Decoders never raise on bad bytes: they return a :class:`Reject` with a reason from
-  :data:`REJECT_REASONS`.  Encoders raise :class:`MessageRangeError` on a field out of range.
-- Authentication takes any :class:`MessageKey`; :class:`hil.endpoints.AuthKey` is the one keys
-  are loaded as.  Replay protection is :mod:`hil.replay`, endpoints and keys :mod:`hil.endpoints`.
+- The session's messages, :class:`Frame` (rig -> host, one per tick) and :class:`Command` (host
+  -> rig), and the handshake's, :class:`Hello`, :class:`Challenge`, :class:`Answer` and
+  :class:`Refuse` (section 5), all behind one 22-byte header.
+- :func:`encode` makes any of them; :func:`decode` reads the types an end reads
+  (:data:`HOST_READS`, :data:`RIG_READS`) and asks the caller for the key of each datagram from
+  its type and session (the session's state lives in :mod:`hil.session`).  Decoders never raise
+  on bad bytes: they return a :class:`Reject` with a reason from :data:`REJECT_REASONS`.
+  Encoders raise :class:`MessageRangeError` on a field out of range.
+- Authentication takes any :class:`MessageKey` (the handshake's and the sessions' keys of
+  :mod:`hil.session_keys`).  Replay protection is :mod:`hil.replay`, endpoints and key files
+  :mod:`hil.endpoints`.
 """
 
 from __future__ import annotations
@@ -17,21 +22,31 @@ from __future__ import annotations
 import enum
 import struct
 import zlib
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Callable, Protocol
+from typing import Protocol, Union
 
 from model_builder.errors import SpecError, TwinError
 
 from hil.signals import SignalConfig
 
 MAGIC = b"FB"
-VERSION = 1
+VERSION = 2
 FRAME_TYPE = 1
 COMMAND_TYPE = 2
+HELLO_TYPE = 3
+CHALLENGE_TYPE = 4
+ANSWER_TYPE = 5
+REFUSE_TYPE = 6
+HOST_READS = frozenset({FRAME_TYPE, CHALLENGE_TYPE, REFUSE_TYPE})
+"""The message types a host reads (the rig's): a decoder refuses any other as ``type``."""
+RIG_READS = frozenset({COMMAND_TYPE, HELLO_TYPE, ANSWER_TYPE})
+"""The message types a rig reads (the host's)."""
 AUTHENTICATED = 0x01
 """Incompatibility flag bit 0: a 32-byte HMAC-SHA256 follows the payload."""
-HEADER_BYTES = 18
+HEADER_BYTES = 22
+NONCE_BYTES = 16
 MAC_BYTES = 32
 CRC_BYTES = 4
 MAX_DATAGRAM_BYTES = 128
@@ -39,8 +54,9 @@ COUNTER_BITS = 24
 ADC_BITS = 12
 DAC_BITS = 12
 
-REJECT_REASONS = ("size", "magic", "version", "type", "flags", "crc", "unauthenticated", "auth",
-                  "range", "duplicate", "stale", "out_of_order", "source")
+REJECT_REASONS = ("size", "magic", "version", "type", "flags", "crc", "source", "session",
+                  "unauthenticated", "auth", "range", "duplicate", "stale", "out_of_order",
+                  "busy")
 """Every reason a datagram is refused for; the meaning of each is in docs/protocol.md, section 4."""
 
 
@@ -49,7 +65,7 @@ class ProtocolError(TwinError):
 
 
 class MessageRangeError(ProtocolError):
-    """A message to encode has a field outside its range (docs/protocol.md, sections 1.2-1.3)."""
+    """A message to encode has a field outside its range (docs/protocol.md, sections 1.2-1.7)."""
 
 
 class MessageKey(Protocol):
@@ -79,6 +95,13 @@ class CommandBits(enum.IntFlag):
     CLEAR_TRIP = 1 << 2
 
 
+class RefuseReason(enum.IntEnum):
+    """Why a rig refused a hello (:class:`Refuse`)."""
+
+    BUSY = 1
+    """Another host's session is live: the rig heard its peer within its peer timeout."""
+
+
 @dataclass(frozen=True)
 class Frame:
     """What the rig's cards saw in one tick, and what its drive did (rig -> host).
@@ -86,7 +109,7 @@ class Frame:
     Attributes
     ----------
     sequence : int
-        The rig's datagram counter (u32, wraps).
+        The rig's tick counter (u32, wraps).
     clock_ns : int
         The rig's monotonic clock when the sample was taken (ns, arbitrary epoch).
     encoder_count : int
@@ -96,12 +119,14 @@ class Frame:
     dac_code : int
         12-bit bipolar DAC code the drive applied this tick.
     command_sequence : int
-        ``sequence`` of the host command ``dac_code`` came from (valid with ``COMMAND_APPLIED``).
+        ``sequence`` of the host command ``dac_code`` came from with ``COMMAND_APPLIED``, else 0.
     reference_sectors : int
         The rig's own reference (encoder sectors) in observe mode, 0 otherwise.
     status : FrameStatus
     compat_flags : int
         Compatibility flags of the header (none defined; receivers ignore them).
+    session : int
+        The session's id (u32, from its challenge).
     """
 
     sequence: int
@@ -114,6 +139,7 @@ class Frame:
     reference_sectors: int
     status: FrameStatus
     compat_flags: int = 0
+    session: int = 0
 
 
 @dataclass(frozen=True)
@@ -123,7 +149,7 @@ class Command:
     Attributes
     ----------
     sequence : int
-        The host's datagram counter (u32, wraps).
+        The host's datagram counter in the session (u32, wraps).
     clock_ns : int
         The host's monotonic clock when the command was made (ns, arbitrary epoch).
     frame_sequence : int
@@ -133,6 +159,8 @@ class Command:
     command_bits : CommandBits
     compat_flags : int
         Compatibility flags of the header.
+    session : int
+        The session's id.
     """
 
     sequence: int
@@ -141,6 +169,64 @@ class Command:
     dac_code: int
     command_bits: CommandBits
     compat_flags: int = 0
+    session: int = 0
+
+
+@dataclass(frozen=True)
+class Hello:
+    """A host asks to open a session (host -> rig; session 0).
+
+    ``host_nonce``: the host's 16 fresh random bytes for this opening; ``sequence`` counts the
+    host's hellos, ``clock_ns`` its clock (both informational).
+    """
+
+    sequence: int
+    clock_ns: int
+    host_nonce: bytes
+    compat_flags: int = 0
+    session: int = 0
+
+
+@dataclass(frozen=True)
+class Challenge:
+    """The rig's answer to a hello (rig -> host): the new session's id in ``session``, the
+    hello's nonce echoed, the rig's 16 fresh random bytes."""
+
+    sequence: int
+    clock_ns: int
+    host_nonce: bytes
+    rig_nonce: bytes
+    compat_flags: int = 0
+    session: int = 0
+
+
+@dataclass(frozen=True)
+class Answer:
+    """The host's answer to a challenge (host -> rig): the first datagram of its session
+    stream, both nonces echoed, authenticated with the session's host -> rig key."""
+
+    sequence: int
+    clock_ns: int
+    host_nonce: bytes
+    rig_nonce: bytes
+    compat_flags: int = 0
+    session: int = 0
+
+
+@dataclass(frozen=True)
+class Refuse:
+    """The rig will not open a session now (rig -> host; session 0): the hello's nonce echoed,
+    the :class:`RefuseReason`."""
+
+    sequence: int
+    clock_ns: int
+    host_nonce: bytes
+    reason: RefuseReason
+    compat_flags: int = 0
+    session: int = 0
+
+
+Message = Union[Frame, Command, Hello, Challenge, Answer, Refuse]
 
 
 @dataclass(frozen=True)
@@ -155,16 +241,24 @@ class Reject:
             raise ValueError(f"reason must be one of {REJECT_REASONS}, got {self.reason!r}")
 
 
+KeyFor = Callable[[int, int], Union["MessageKey", None, Reject]]
+"""``key_for(msg_type, session)``: the key a datagram of that type and session must carry a MAC
+of, None when the receiving end has no key, or a :class:`Reject` (``source``, ``session``)."""
+
+
 # --- layouts -------------------------------------------------------------------------------------
 
 _HEADER_FIELDS = (("magic", "2s"), ("version", "B"), ("type", "B"), ("incompat_flags", "B"),
-                  ("compat_flags", "B"), ("sequence", "I"), ("clock_ns", "Q"))
-_PREAMBLE = struct.Struct("<2sBBBB")
+                  ("compat_flags", "B"), ("session", "I"), ("sequence", "I"), ("clock_ns", "Q"))
+_N_HEADER = len(_HEADER_FIELDS)
+_PREAMBLE = struct.Struct("<2sBBBBI")
 _CRC = struct.Struct("<I")
 _U32 = (0, 2**32 - 1)
 _ADC_CODE = (-(2 ** (ADC_BITS - 1)), 2 ** (ADC_BITS - 1) - 1)
 _DAC_CODE = (-(2 ** (DAC_BITS - 1)), 2 ** (DAC_BITS - 1) - 1)
-_COMMON_BOUNDS = {"sequence": _U32, "clock_ns": (0, 2**64 - 1), "compat_flags": (0, 255)}
+_COMMON_BOUNDS = {"session": _U32, "sequence": _U32, "clock_ns": (0, 2**64 - 1),
+                  "compat_flags": (0, 255)}
+_NONCE = f"{NONCE_BYTES}s"
 
 
 @dataclass(frozen=True)
@@ -175,13 +269,13 @@ class _Layout:
     msg_type: int
     payload: tuple[tuple[str, str], ...]
     cls: type
-    flags: tuple[str, type[enum.IntFlag]]
+    enums: dict[str, type]
     bounds: dict[str, tuple[int, int]]
-    rules: Callable[[Frame | Command], tuple[str, str] | None]
+    rules: Callable[[Message], tuple[str, str] | None]
 
     @cached_property
     def text(self) -> bytes:
-        """The layout text whose CRC-32 seeds the datagram's CRC (docs/protocol.md, 1.5)."""
+        """The layout text whose CRC-32 seeds the datagram's CRC (docs/protocol.md, 1.9)."""
         fields = " ".join(f"{n}:{c}" for n, c in _HEADER_FIELDS + self.payload)
         return f"fourbar-rig/{VERSION} {self.name} {fields}".encode("ascii")
 
@@ -200,12 +294,18 @@ class _Layout:
         """(field, (low, high)) of the header's and the payload's bounded fields."""
         return tuple((_COMMON_BOUNDS | self.bounds).items())
 
-    def problem(self, msg: Frame | Command) -> tuple[str, str] | None:
+    def problem(self, msg: Message) -> tuple[str, str] | None:
         """(field, "expected ..., got ...") of the first field out of range, or None."""
+        if type(msg) is not self.cls:
+            return "type", f"expected a {self.cls.__name__}, got {type(msg).__name__}"
         for field, (low, high) in self.all_bounds:
             value = getattr(msg, field)
             if not isinstance(value, int) or not low <= value <= high:
                 return field, f"expected an integer in [{low}, {high}], got {value!r}"
+        for field, code in self.payload:
+            value = getattr(msg, field)
+            if code == _NONCE and not (isinstance(value, bytes) and len(value) == NONCE_BYTES):
+                return field, f"expected {NONCE_BYTES} bytes, got {value!r}"
         return self.rules(msg)
 
 
@@ -213,14 +313,17 @@ def _frame_rules(f: Frame) -> tuple[str, str] | None:
     s = FrameStatus(f.status)
     enabled = FrameStatus.DRIVE_ENABLED in s
     observe = FrameStatus.OBSERVE_MODE in s
+    applied = FrameStatus.COMMAND_APPLIED in s
     if s & ~_FRAME_STATUS_BITS:
         return "status", f"expected reserved bits 0, got {int(s) & ~_FRAME_STATUS_BITS:#06x}"
     if FrameStatus.WATCHDOG_TRIPPED in s and enabled:
         return "status", "expected DRIVE_ENABLED clear while WATCHDOG_TRIPPED"
     if not enabled and f.dac_code != 0:
         return "dac_code", f"expected 0 while the drive is disabled, got {f.dac_code}"
-    if FrameStatus.COMMAND_APPLIED in s and (not enabled or observe):
+    if applied and (not enabled or observe):
         return "status", "expected COMMAND_APPLIED only with DRIVE_ENABLED outside OBSERVE_MODE"
+    if not applied and f.command_sequence != 0:
+        return "command_sequence", f"expected 0 without COMMAND_APPLIED, got {f.command_sequence}"
     if FrameStatus.FAULT_INJECTED in s and FrameStatus.EMULATOR not in s:
         return "status", "expected FAULT_INJECTED only with EMULATOR"
     if not observe and f.reference_sectors != 0:
@@ -238,57 +341,104 @@ def _command_rules(c: Command) -> tuple[str, str] | None:
     return None
 
 
+def _refuse_rules(r: Refuse) -> tuple[str, str] | None:
+    if r.reason not in _REFUSE_REASONS:
+        return "reason", f"expected one of {sorted(_REFUSE_REASONS)}, got {r.reason}"
+    return None
+
+
+def _no_rules(msg: Message) -> None:
+    return None
+
+
 _FRAME_STATUS_BITS = sum(int(m) for m in FrameStatus)
 _COMMAND_BITS = sum(int(m) for m in CommandBits)
-_FRAME = _Layout(
-    "frame", FRAME_TYPE,
-    (("encoder_count", "I"), ("adc_c1", "h"), ("adc_c3", "h"), ("dac_code", "h"),
-     ("command_sequence", "I"), ("reference_sectors", "i"), ("status", "H")),
-    Frame, ("status", FrameStatus),
-    {"encoder_count": (0, 2**COUNTER_BITS - 1), "adc_c1": _ADC_CODE, "adc_c3": _ADC_CODE,
-     "dac_code": _DAC_CODE, "command_sequence": _U32,
-     "reference_sectors": (-(2**31), 2**31 - 1), "status": (0, 2**16 - 1)},
-    _frame_rules)
-_COMMAND = _Layout(
-    "command", COMMAND_TYPE,
-    (("frame_sequence", "I"), ("dac_code", "h"), ("command_bits", "H")),
-    Command, ("command_bits", CommandBits),
-    {"frame_sequence": _U32, "dac_code": _DAC_CODE, "command_bits": (0, 2**16 - 1)},
-    _command_rules)
-_LAYOUTS = {FRAME_TYPE: _FRAME, COMMAND_TYPE: _COMMAND}
+_REFUSE_REASONS = frozenset(int(r) for r in RefuseReason)
+_NONCES = (("host_nonce", _NONCE), ("rig_nonce", _NONCE))
+_LAYOUTS = {layout.msg_type: layout for layout in (
+    _Layout("frame", FRAME_TYPE,
+            (("encoder_count", "I"), ("adc_c1", "h"), ("adc_c3", "h"), ("dac_code", "h"),
+             ("command_sequence", "I"), ("reference_sectors", "i"), ("status", "H")),
+            Frame, {"status": FrameStatus},
+            {"encoder_count": (0, 2**COUNTER_BITS - 1), "adc_c1": _ADC_CODE, "adc_c3": _ADC_CODE,
+             "dac_code": _DAC_CODE, "command_sequence": _U32,
+             "reference_sectors": (-(2**31), 2**31 - 1), "status": (0, 2**16 - 1)},
+            _frame_rules),
+    _Layout("command", COMMAND_TYPE,
+            (("frame_sequence", "I"), ("dac_code", "h"), ("command_bits", "H")),
+            Command, {"command_bits": CommandBits},
+            {"frame_sequence": _U32, "dac_code": _DAC_CODE, "command_bits": (0, 2**16 - 1)},
+            _command_rules),
+    _Layout("hello", HELLO_TYPE, (("host_nonce", _NONCE),), Hello, {}, {}, _no_rules),
+    _Layout("challenge", CHALLENGE_TYPE, _NONCES, Challenge, {}, {}, _no_rules),
+    _Layout("answer", ANSWER_TYPE, _NONCES, Answer, {}, {}, _no_rules),
+    _Layout("refuse", REFUSE_TYPE, (("host_nonce", _NONCE), ("reason", "H")), Refuse,
+            {"reason": RefuseReason}, {"reason": (0, 2**16 - 1)}, _refuse_rules),
+)}
+_BY_CLASS = {layout.cls: layout for layout in _LAYOUTS.values()}
+
+
+def layout_text(msg_type: int) -> bytes:
+    """The layout text of ``msg_type`` (its CRC-32 seeds the datagram's CRC; section 1.9)."""
+    return _LAYOUTS[msg_type].text
 
 
 def datagram_bytes(msg_type: int, authenticated: bool) -> int:
-    """Length (bytes) of a datagram of ``msg_type`` (:data:`FRAME_TYPE` or :data:`COMMAND_TYPE`)."""
+    """Length (bytes) of a datagram of ``msg_type``, with or without its MAC."""
     return _LAYOUTS[msg_type].struct.size + (MAC_BYTES if authenticated else 0) + CRC_BYTES
 
 
-def _encode(layout: _Layout, msg: Frame | Command, key: MessageKey | None) -> bytes:
+def encode(msg: Message, key: MessageKey | None = None) -> bytes:
+    """The datagram of ``msg``, authenticated when a key is given (section 1).
+
+    Raises
+    ------
+    MessageRangeError
+        Naming the message and the field out of range.
+    """
+    layout = _BY_CLASS.get(type(msg))
+    if layout is None:
+        raise MessageRangeError(f"expected a protocol message, got {type(msg).__name__}")
     problem = layout.problem(msg)
     if problem is not None:
         raise MessageRangeError(f"{layout.name}.{problem[0]}: {problem[1]}")
     flags = AUTHENTICATED if key is not None else 0
     body = layout.struct.pack(
-        MAGIC, VERSION, layout.msg_type, flags, msg.compat_flags, msg.sequence, msg.clock_ns,
-        *(getattr(msg, name) for name, _ in layout.payload))
+        MAGIC, VERSION, layout.msg_type, flags, msg.compat_flags, msg.session, msg.sequence,
+        msg.clock_ns, *(getattr(msg, name) for name, _ in layout.payload))
     if key is not None:
         body += key.mac(body)
     return body + _CRC.pack(zlib.crc32(body, layout.seed))
 
 
-def _decode(layout: _Layout, data: bytes | bytearray | memoryview, key: MessageKey | None
-            ) -> Frame | Command | Reject:
+def decode(data: bytes | bytearray | memoryview, reads: Collection[int], key_for: KeyFor
+           ) -> Message | Reject:
+    """The message in ``data``, or why not (docs/protocol.md, section 4); never raises on bad
+    bytes.
+
+    Parameters
+    ----------
+    data : bytes-like
+        One datagram.
+    reads : collection of int
+        The message types this end reads (:data:`HOST_READS` or :data:`RIG_READS`).
+    key_for : callable
+        ``key_for(msg_type, session)`` once the datagram is intact (its CRC checked): the key
+        its MAC must verify with, None when this end has no key, or a :class:`Reject`
+        (``source``, ``session``) that is returned as it is.
+    """
     n = len(data)
     if not HEADER_BYTES <= n <= MAX_DATAGRAM_BYTES:
         return Reject("size", f"expected {HEADER_BYTES} to {MAX_DATAGRAM_BYTES} bytes, got {n}")
-    magic, version, msg_type, incompat, _ = _PREAMBLE.unpack_from(data)
+    magic, version, msg_type, incompat, _, session = _PREAMBLE.unpack_from(data)
     if magic != MAGIC:
         return Reject("magic", f"expected {MAGIC!r}, got {magic!r}")
     if version != VERSION:
-        return Reject("version", f"expected version {VERSION}, got {version}")
-    if msg_type != layout.msg_type:
-        return Reject("type", f"expected a {layout.name} (type {layout.msg_type}), "
-                      f"got type {msg_type}")
+        return Reject("version", f"protocol v{version}, this host speaks v{VERSION}")
+    layout = _LAYOUTS.get(msg_type)
+    if layout is None or msg_type not in reads:
+        names = ", ".join(f"{_LAYOUTS[t].name} ({t})" for t in sorted(reads))
+        return Reject("type", f"expected {names}, got type {msg_type}")
     if incompat & ~AUTHENTICATED:
         return Reject("flags", f"unknown incompatibility flags {incompat & ~AUTHENTICATED:#04x}")
     signed = bool(incompat & AUTHENTICATED)
@@ -300,52 +450,63 @@ def _decode(layout: _Layout, data: bytes | bytearray | memoryview, key: MessageK
     (crc,) = _CRC.unpack_from(data, n - CRC_BYTES)
     if zlib.crc32(data[:n - CRC_BYTES], layout.seed) != crc:
         return Reject("crc", "checksum mismatch: corrupted, or another layout at the other end")
+    key = key_for(msg_type, session)
+    if isinstance(key, Reject):
+        return key
     if key is not None and not signed:
         return Reject("unauthenticated", "expected an authenticated datagram: this end has a key")
     if signed and key is None:
         return Reject("auth", "authenticated datagram, but this end has no key to check it")
     if signed and not key.verify(data[:body_bytes], data[body_bytes:n - CRC_BYTES]):
-        return Reject("auth", "MAC mismatch: another key at the other end, or forged")
+        return Reject("auth", f"MAC mismatch: another key at the other end, forged, or of "
+                      f"another session ({layout.name} of session {session:#010x})")
     values = layout.struct.unpack_from(data)
-    payload = dict(zip((name for name, _ in layout.payload), values[7:]))
-    flag_field, flag_type = layout.flags
-    payload[flag_field] = flag_type(payload[flag_field])
-    msg = layout.cls(sequence=values[5], clock_ns=values[6], compat_flags=values[4], **payload)
+    payload = dict(zip((name for name, _ in layout.payload), values[_N_HEADER:]))
+    for field, kind in layout.enums.items():
+        try:
+            payload[field] = kind(payload[field])
+        except ValueError:
+            return Reject("range", f"{layout.name}.{field}: expected one of "
+                          f"{[int(m) for m in kind]}, got {payload[field]}")
+    msg = layout.cls(sequence=values[6], clock_ns=values[7], compat_flags=values[4],
+                     session=session, **payload)
     problem = layout.problem(msg)
     if problem is not None:
         return Reject("range", f"{layout.name}.{problem[0]}: {problem[1]}")
     return msg
 
 
-def encode_frame(frame: Frame, key: MessageKey | None = None) -> bytes:
-    """The datagram of ``frame``, authenticated when a key is given (42 or 74 bytes).
+def _any_session(key: MessageKey | None) -> KeyFor:
+    return lambda msg_type, session: key
 
-    Raises
-    ------
-    MessageRangeError
-        Naming the field out of range.
-    """
-    return _encode(_FRAME, frame, key)
+
+def encode_frame(frame: Frame, key: MessageKey | None = None) -> bytes:
+    """The datagram of ``frame`` (46 bytes, 78 authenticated).  Raises
+    :class:`MessageRangeError`."""
+    return encode(frame, key)
 
 
 def decode_frame(data: bytes | bytearray | memoryview, key: MessageKey | None = None
                  ) -> Frame | Reject:
-    """The frame in ``data``, or why not; never raises on bad bytes.
+    """The frame in ``data`` checked with ``key``, of any session, or why not.
 
-    With a key, only frames authenticated with that key are accepted.
+    For tools and tests that read frames with a known key; a host's link decodes with
+    :func:`decode` and its session's rules.
     """
-    return _decode(_FRAME, data, key)
+    return decode(data, (FRAME_TYPE,), _any_session(key))
 
 
 def encode_command(command: Command, key: MessageKey | None = None) -> bytes:
-    """The datagram of ``command`` (30 or 62 bytes).  Raises :class:`MessageRangeError`."""
-    return _encode(_COMMAND, command, key)
+    """The datagram of ``command`` (34 bytes, 66 authenticated).  Raises
+    :class:`MessageRangeError`."""
+    return encode(command, key)
 
 
 def decode_command(data: bytes | bytearray | memoryview, key: MessageKey | None = None
                    ) -> Command | Reject:
-    """The command in ``data``, or why not; never raises on bad bytes."""
-    return _decode(_COMMAND, data, key)
+    """The command in ``data`` checked with ``key``, of any session, or why not (see
+    :func:`decode_frame`)."""
+    return decode(data, (COMMAND_TYPE,), _any_session(key))
 
 
 def check_signal_config(cfg: SignalConfig) -> None:

@@ -1,6 +1,6 @@
 """Replay protection of one datagram stream: a sliding sequence window and a clock rule.
 
-docs/protocol.md, section 5 (after IPsec/DTLS anti-replay windows and MAVLink 2's signed
+docs/protocol.md, section 5.6 (after IPsec/DTLS anti-replay windows and MAVLink 2's signed
 timestamps).  A stream is one sender's messages of one type; a receiver keeps one
 :class:`ReplayGuard` per stream.  Pure state, no clocks: the clock compared is the sender's.
 """
@@ -39,7 +39,7 @@ class ReplayGuard:
 
     Notes
     -----
-    docs/protocol.md, section 5.  Sequence numbers compare modulo 2^32; a newer one must carry a
+    docs/protocol.md, section 5.6.  Sequence numbers compare modulo 2^32; a newer one must carry a
     later clock.  A sender that restarted is refused until the caller calls :meth:`resync`.
     """
 

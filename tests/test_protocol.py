@@ -1,15 +1,22 @@
-"""The rig wire protocol (hil.protocol, hil.replay, hil.endpoints) against docs/protocol.md.
+"""The rig wire protocol (hil.protocol, hil.session_keys, hil.replay, hil.endpoints) against
+docs/protocol.md.
 
 The datagrams of the golden tests and of the reject table are built here by hand with the struct
-formats, layout texts and constants written in the document, not with the module's own tables.
+formats, layout texts, constants and key derivation written in the document (HKDF written out
+below from RFC 5869), not with the module's own tables.
 """
 
+import errno
 import hashlib
 import hmac
 import ipaddress
+import os
 import random
 import re
+import socket
 import struct
+import subprocess
+import sys
 import zlib
 from collections import Counter
 from dataclasses import replace
@@ -19,11 +26,14 @@ import pytest
 
 from hil.endpoints import (AuthKey, Endpoint, ProtocolConfigError, check_endpoint, check_source,
                            load_key, parse_rig_url)
-from hil.protocol import (COMMAND_TYPE, FRAME_TYPE, MAX_DATAGRAM_BYTES, REJECT_REASONS, Command,
-                          CommandBits, Frame, FrameStatus, MessageRangeError, Reject,
-                          check_signal_config, datagram_bytes, decode_command, decode_frame,
+from hil.protocol import (ANSWER_TYPE, CHALLENGE_TYPE, COMMAND_TYPE, FRAME_TYPE, HELLO_TYPE,
+                          HOST_READS, MAX_DATAGRAM_BYTES, REFUSE_TYPE, REJECT_REASONS, RIG_READS,
+                          Answer, Challenge, Command, CommandBits, Frame, FrameStatus, Hello,
+                          MessageRangeError, Refuse, RefuseReason, Reject, check_signal_config,
+                          datagram_bytes, decode, decode_command, decode_frame, encode,
                           encode_command, encode_frame)
 from hil.replay import Accepted, ReplayGuard
+from hil.session_keys import MacKey, handshake_key, hkdf_sha256, session_keys
 from hil.signals import load_signal_config
 from model_builder.errors import SpecError, TwinError
 from model_builder.spec import DEFAULT_SPEC_PATH
@@ -31,18 +41,43 @@ from model_builder.spec import DEFAULT_SPEC_PATH
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text(encoding="utf-8")
 
 # --- the spec, transcribed from docs/protocol.md ----------------------------------------------
-FRAME_FORMAT = "<2sBBBBIQIhhhIiH"
-COMMAND_FORMAT = "<2sBBBBIQIhH"
-FRAME_TEXT = (b"fourbar-rig/1 frame magic:2s version:B type:B incompat_flags:B compat_flags:B "
-              b"sequence:I clock_ns:Q encoder_count:I adc_c1:h adc_c3:h dac_code:h "
-              b"command_sequence:I reference_sectors:i status:H")
-COMMAND_TEXT = (b"fourbar-rig/1 command magic:2s version:B type:B incompat_flags:B "
-                b"compat_flags:B sequence:I clock_ns:Q frame_sequence:I dac_code:h "
-                b"command_bits:H")
-SPEC = {FRAME_TYPE: (FRAME_FORMAT, FRAME_TEXT), COMMAND_TYPE: (COMMAND_FORMAT, COMMAND_TEXT)}
+HEADER = "<2sBBBBIIQ"
+HEADER_TEXT = ("magic:2s version:B type:B incompat_flags:B compat_flags:B session:I sequence:I "
+               "clock_ns:Q")
+PAYLOADS = {
+    FRAME_TYPE: ("frame", "IhhhIiH", "encoder_count:I adc_c1:h adc_c3:h dac_code:h "
+                 "command_sequence:I reference_sectors:i status:H"),
+    COMMAND_TYPE: ("command", "IhH", "frame_sequence:I dac_code:h command_bits:H"),
+    HELLO_TYPE: ("hello", "16s", "host_nonce:16s"),
+    CHALLENGE_TYPE: ("challenge", "16s16s", "host_nonce:16s rig_nonce:16s"),
+    ANSWER_TYPE: ("answer", "16s16s", "host_nonce:16s rig_nonce:16s"),
+    REFUSE_TYPE: ("refuse", "16sH", "host_nonce:16s reason:H"),
+}
+SPEC = {t: (HEADER + fmt, f"fourbar-rig/2 {name} {HEADER_TEXT} {fields}".encode())
+        for t, (name, fmt, fields) in PAYLOADS.items()}
+FRAME_FORMAT, FRAME_TEXT = SPEC[FRAME_TYPE]
+COMMAND_FORMAT, COMMAND_TEXT = SPEC[COMMAND_TYPE]
 EXAMPLE_KEY = bytes(range(32))
+HOST_NONCE, RIG_NONCE, SESSION = bytes(range(0xA0, 0xB0)), bytes(range(0xB0, 0xC0)), 0x1A2B3C4D
 KEY = AuthKey(EXAMPLE_KEY)
 OTHER_KEY = AuthKey(bytes(range(1, 33)))
+
+
+def hkdf(salt, ikm, info, length):
+    """RFC 5869 HKDF-SHA256, written out: extract, then expand T(1) T(2) ..."""
+    prk = hmac.new(salt or bytes(32), ikm, hashlib.sha256).digest()
+    okm, block, i = b"", b"", 1
+    while len(okm) < length:
+        block = hmac.new(prk, block + info + bytes([i]), hashlib.sha256).digest()
+        okm, i = okm + block, i + 1
+    return okm[:length]
+
+
+K_HS = hkdf(b"", EXAMPLE_KEY, b"fourbar-rig/2 handshake", 32)
+_SESSION_OKM = hkdf(HOST_NONCE + RIG_NONCE, EXAMPLE_KEY, b"fourbar-rig/2 session", 64)
+K_HR, K_RH = _SESSION_OKM[:32], _SESSION_OKM[32:]
+KEYS = session_keys(KEY, HOST_NONCE, RIG_NONCE)
+HS = handshake_key(KEY)
 
 S = FrameStatus
 # Addresses other than 127.x.x.x are constructed from integers and never sent to.
@@ -51,16 +86,21 @@ NON_LOOPBACK_V6 = ipaddress.IPv6Address(0x2001_0DB8 << 96 | 1)
 LOOPBACK_V6 = ipaddress.IPv6Address(1)
 MAPPED_LOOPBACK = ipaddress.IPv6Address(0xFFFF_7F00_0001)  # IPv4-mapped 127.0.0.1
 GOOD_FRAME = Frame(1000, 2_000_000_000, 2**24 - 2, -1234, 517, -300, 999, 0,
-                   S.DRIVE_ENABLED | S.EMULATOR | S.COMMAND_APPLIED)
-GOOD_COMMAND = Command(7, 1_500_000, 1000, 1000, CommandBits.ENABLE | CommandBits.CLEAR_TRIP)
+                   S.DRIVE_ENABLED | S.EMULATOR | S.COMMAND_APPLIED, session=SESSION)
+GOOD_COMMAND = Command(7, 1_500_000, 1000, 1000, CommandBits.ENABLE | CommandBits.CLEAR_TRIP,
+                       session=SESSION)
+HELLO = Hello(0, 1_000_000, HOST_NONCE)
+CHALLENGE = Challenge(0, 5_000_000_000, HOST_NONCE, RIG_NONCE, session=SESSION)
+ANSWER = Answer(0, 1_250_000, HOST_NONCE, RIG_NONCE, session=SESSION)
+REFUSE = Refuse(3, 5_000_000_000, HOST_NONCE, RefuseReason.BUSY)
 
 
-def by_hand(msg_type, payload, *, sequence=1, clock_ns=10, incompat=0, compat=0, key=None,
-            magic=b"FB", version=1, crc_fix=0):
+def by_hand(msg_type, payload, *, session=SESSION, sequence=1, clock_ns=10, incompat=0, compat=0,
+            key=None, magic=b"FB", version=2, crc_fix=0):
     """A datagram assembled from the document: header, payload, [HMAC-SHA256], seeded CRC-32."""
     fmt, text = SPEC[msg_type]
-    body = struct.pack(fmt, magic, version, msg_type, incompat, compat, sequence, clock_ns,
-                       *payload)
+    body = struct.pack(fmt, magic, version, msg_type, incompat, compat, session, sequence,
+                       clock_ns, *payload)
     if key is not None:
         body += hmac.new(key, body, hashlib.sha256).digest()
     return body + struct.pack("<I", zlib.crc32(body, zlib.crc32(text)) ^ crc_fix)
@@ -90,32 +130,65 @@ def with_crc(data, msg_type):
 # --- layout and golden datagrams -----------------------------------------------------------------
 
 def test_layout_texts_and_sizes_are_those_of_the_document():
-    assert FRAME_TEXT.decode() in DOC and COMMAND_TEXT.decode() in DOC
-    assert struct.calcsize(FRAME_FORMAT) == 38 and struct.calcsize(COMMAND_FORMAT) == 26
-    sizes = {(FRAME_TYPE, False): 42, (FRAME_TYPE, True): 74, (COMMAND_TYPE, False): 30,
-             (COMMAND_TYPE, True): 62}
-    for (msg_type, signed), size in sizes.items():
-        assert datagram_bytes(msg_type, signed) == size
-    assert len(encode_frame(GOOD_FRAME)) == 42 and len(encode_frame(GOOD_FRAME, KEY)) == 74
-    assert len(encode_command(GOOD_COMMAND)) == 30
-    assert len(encode_command(GOOD_COMMAND, KEY)) == 62
-    assert max(sizes.values()) <= MAX_DATAGRAM_BYTES == 128
+    sizes = {FRAME_TYPE: (42, 46, 78), COMMAND_TYPE: (30, 34, 66), HELLO_TYPE: (38, 42, 74),
+             CHALLENGE_TYPE: (54, 58, 90), ANSWER_TYPE: (54, 58, 90), REFUSE_TYPE: (40, 44, 76)}
+    for msg_type, (body, plain, signed) in sizes.items():
+        fmt, text = SPEC[msg_type]
+        assert text.decode() in DOC and f"`{fmt}` ({body} bytes) | {plain} | {signed} |" in DOC
+        assert struct.calcsize(fmt) == body
+        assert datagram_bytes(msg_type, False) == plain and datagram_bytes(msg_type, True) == signed
+        assert signed <= MAX_DATAGRAM_BYTES == 128
+    assert HOST_READS == {FRAME_TYPE, CHALLENGE_TYPE, REFUSE_TYPE}
+    assert RIG_READS == {COMMAND_TYPE, HELLO_TYPE, ANSWER_TYPE}
 
 
-def test_golden_frame_matches_the_document_byte_for_byte():
-    hand = by_hand(FRAME_TYPE, (2**24 - 2, -1234, 517, -300, 999, 0, 0x29),
-                   sequence=1000, clock_ns=2_000_000_000)
-    assert hand == doc_hex("golden-frame") == encode_frame(GOOD_FRAME)
-    assert hand[:2] == b"FB" and hand[18:22] == bytes.fromhex("feffff00")
-    assert decode_frame(hand) == GOOD_FRAME
+def test_hkdf_is_rfc_5869():
+    """RFC 5869, appendix A, test cases 1 and 3 (SHA-256)."""
+    okm = hkdf_sha256(bytes(range(13)), b"\x0b" * 22, bytes(range(0xF0, 0xFA)), 42)
+    assert okm.hex() == ("3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf34007"
+                         "208d5b887185865")
+    assert hkdf_sha256(b"", b"\x0b" * 22, b"", 42).hex() == (
+        "8da4e775a563c18f715f802a063c5a31b8a11f5c5ee1879ec3454e5f3c738d2d9d201395faa4b61a96c8")
 
 
-def test_golden_authenticated_command_matches_the_document_byte_for_byte():
-    hand = by_hand(COMMAND_TYPE, (1000, 1000, 0x0005), sequence=7, clock_ns=1_500_000,
-                   incompat=1, key=EXAMPLE_KEY)
-    assert hand == doc_hex("golden-command") == encode_command(GOOD_COMMAND, KEY)
-    assert hand[26:58] == hmac.new(EXAMPLE_KEY, hand[:26], hashlib.sha256).digest()
-    assert decode_command(hand, KEY) == GOOD_COMMAND
+def test_the_example_keys_are_those_of_the_document():
+    block = re.search(r"```golden-keys\n(.*?)```", DOC, re.S).group(1)
+    doc = dict(line.split() for line in block.strip().splitlines())
+    assert doc == {"K_hs": K_HS.hex(), "K_hr": K_HR.hex(), "K_rh": K_RH.hex()}
+    data = b"any bytes"
+    for derived, expected in ((HS, K_HS), (KEYS.host_to_rig, K_HR), (KEYS.rig_to_host, K_RH)):
+        assert derived.mac(data) == hmac.new(expected, data, hashlib.sha256).digest()
+
+
+GOLDEN = [  # (doc block, by hand, the message, its key)
+    ("golden-hello", (HELLO_TYPE, (HOST_NONCE,), dict(session=0, sequence=0, clock_ns=1_000_000,
+                                                     incompat=1, key=K_HS)), HELLO, HS),
+    ("golden-hello-plain", (HELLO_TYPE, (HOST_NONCE,), dict(session=0, sequence=0,
+                                                           clock_ns=1_000_000)), HELLO, None),
+    ("golden-challenge", (CHALLENGE_TYPE, (HOST_NONCE, RIG_NONCE), dict(
+        sequence=0, clock_ns=5_000_000_000, incompat=1, key=K_HS)), CHALLENGE, HS),
+    ("golden-answer", (ANSWER_TYPE, (HOST_NONCE, RIG_NONCE), dict(
+        sequence=0, clock_ns=1_250_000, incompat=1, key=K_HR)), ANSWER, KEYS.host_to_rig),
+    ("golden-refuse", (REFUSE_TYPE, (HOST_NONCE, 1), dict(
+        session=0, sequence=3, clock_ns=5_000_000_000, incompat=1, key=K_HS)), REFUSE, HS),
+    ("golden-frame", (FRAME_TYPE, (2**24 - 2, -1234, 517, -300, 999, 0, 0x29), dict(
+        sequence=1000, clock_ns=2_000_000_000)), GOOD_FRAME, None),
+    ("golden-frame-authenticated", (FRAME_TYPE, (2**24 - 2, -1234, 517, -300, 999, 0, 0x29), dict(
+        sequence=1000, clock_ns=2_000_000_000, incompat=1, key=K_RH)), GOOD_FRAME,
+     KEYS.rig_to_host),
+    ("golden-command", (COMMAND_TYPE, (1000, 1000, 0x0005), dict(
+        sequence=7, clock_ns=1_500_000, incompat=1, key=K_HR)), GOOD_COMMAND, KEYS.host_to_rig),
+]
+
+
+@pytest.mark.parametrize("name, hand, msg, key", GOLDEN, ids=[g[0] for g in GOLDEN])
+def test_golden_datagrams_match_the_document_byte_for_byte(name, hand, msg, key):
+    msg_type, payload, options = hand
+    data = by_hand(msg_type, payload, **options)
+    assert data == doc_hex(name) == encode(msg, key)
+    assert data[:3] == b"FB\x02" and data[3] == msg_type
+    reads = HOST_READS if msg_type in HOST_READS else RIG_READS
+    assert decode(data, reads, lambda t, s: key) == msg
 
 
 def test_crc_seed_is_the_crc_of_the_layout_text_prefix():
@@ -123,15 +196,26 @@ def test_crc_seed_is_the_crc_of_the_layout_text_prefix():
     assert struct.unpack("<I", data[-4:])[0] == zlib.crc32(FRAME_TEXT + data[:-4])
 
 
+def test_a_version_1_datagram_is_refused_by_name():
+    """The golden frame of version 1 (docs/protocol.md of v1): its byte 2 is 1."""
+    v1 = bytes.fromhex("46 42 01 01 00 00 e8 03 00 00 00 94 35 77 00 00 00 00 fe ff ff 00 2e fb"
+                       " 05 02 d4 fe e7 03 00 00 00 00 00 00 29 00 cc b3 13 41")
+    for reads in (HOST_READS, RIG_READS):
+        result = decode(v1, reads, lambda t, s: None)
+        assert result == Reject("version", "protocol v1, this host speaks v2")
+    assert "`protocol v1, this host speaks v2`" in DOC
+
+
 # --- round trips ---------------------------------------------------------------------------------
 
 FRAMES = [
     GOOD_FRAME,
-    Frame(0, 0, 0, -2048, 2047, 0, 0, 0, S(0)),
-    Frame(2**32 - 1, 2**64 - 1, 2**24 - 1, 2047, -2048, 2047, 2**32 - 1, -2**31,
+    Frame(0, 0, 0, -2048, 2047, 0, 0, 0, S(0), session=2**32 - 1),
+    Frame(2**32 - 1, 2**64 - 1, 2**24 - 1, 2047, -2048, 2047, 0, -2**31,
           S.DRIVE_ENABLED | S.OBSERVE_MODE | S.EMULATOR | S.FAULT_INJECTED, compat_flags=255),
-    Frame(5, 6, 7, 8, 9, 0, 3, 2**31 - 1, S.OBSERVE_MODE),
-    Frame(5, 6, 7, 8, 9, 0, 3, 0, S.WATCHDOG_TRIPPED | S.EMULATOR),
+    Frame(9, 9, 9, 0, 0, 5, 2**32 - 1, 0, S.DRIVE_ENABLED | S.COMMAND_APPLIED),
+    Frame(5, 6, 7, 8, 9, 0, 0, 2**31 - 1, S.OBSERVE_MODE),
+    Frame(5, 6, 7, 8, 9, 0, 0, 0, S.WATCHDOG_TRIPPED | S.EMULATOR),
 ]
 COMMANDS = [
     GOOD_COMMAND,
@@ -140,7 +224,11 @@ COMMANDS = [
 ]
 
 
-@pytest.mark.parametrize("key", [None, KEY], ids=["plain", "authenticated"])
+HANDSHAKE = [HELLO, CHALLENGE, ANSWER, REFUSE, Hello(2**32 - 1, 2**64 - 1, bytes(16), 7),
+             Challenge(1, 2, bytes(16), b"\xff" * 16, session=1)]
+
+
+@pytest.mark.parametrize("key", [None, HS], ids=["plain", "authenticated"])
 @pytest.mark.parametrize("frame", FRAMES)
 def test_frame_round_trip(frame, key):
     decoded = decode_frame(encode_frame(frame, key), key)
@@ -149,26 +237,51 @@ def test_frame_round_trip(frame, key):
     assert decode_frame(memoryview(encode_frame(frame, key)), key) == frame
 
 
-@pytest.mark.parametrize("key", [None, KEY], ids=["plain", "authenticated"])
+@pytest.mark.parametrize("key", [None, HS], ids=["plain", "authenticated"])
 @pytest.mark.parametrize("command", COMMANDS)
 def test_command_round_trip(command, key):
     decoded = decode_command(encode_command(command, key), key)
     assert decoded == command and isinstance(decoded.command_bits, CommandBits)
 
 
+@pytest.mark.parametrize("key", [None, HS], ids=["plain", "authenticated"])
+@pytest.mark.parametrize("msg", HANDSHAKE, ids=lambda m: type(m).__name__)
+def test_handshake_round_trip(msg, key):
+    reads = RIG_READS if isinstance(msg, (Hello, Answer)) else HOST_READS
+    decoded = decode(encode(msg, key), reads, lambda t, s: key)
+    assert decoded == msg
+    if isinstance(msg, Refuse):
+        assert isinstance(decoded.reason, RefuseReason)
+
+
+def test_key_for_sees_type_and_session_and_its_reject_is_returned():
+    seen = []
+
+    def key_for(msg_type, session):
+        seen.append((msg_type, session))
+        return Reject("session", "not this one")
+
+    assert decode(encode(GOOD_FRAME), HOST_READS, key_for) == Reject("session", "not this one")
+    assert decode(encode(HELLO), RIG_READS, key_for).reason == "session"
+    assert seen == [(FRAME_TYPE, SESSION), (HELLO_TYPE, 0)]
+    bad = bytearray(encode(GOOD_FRAME))
+    bad[30] ^= 1
+    assert decode(bytes(bad), HOST_READS, key_for).reason == "crc" and len(seen) == 2
+
+
 # --- corruption and every reject reason ----------------------------------------------------------
 
-@pytest.mark.parametrize("key", [None, KEY], ids=["plain", "authenticated"])
-@pytest.mark.parametrize("encode, decode, msg", [(encode_frame, decode_frame, GOOD_FRAME),
-                                                 (encode_command, decode_command, GOOD_COMMAND)])
-def test_corrupting_any_byte_is_rejected(encode, decode, msg, key):
+@pytest.mark.parametrize("key", [None, HS], ids=["plain", "authenticated"])
+@pytest.mark.parametrize("msg", [GOOD_FRAME, GOOD_COMMAND, *HANDSHAKE[:4]],
+                         ids=lambda m: type(m).__name__)
+def test_corrupting_any_byte_is_rejected(msg, key):
     data = encode(msg, key)
     reasons = Counter()
     for i in range(len(data)):
         for mask in (1, 2, 4, 8, 16, 32, 64, 128, 255):
             bad = bytearray(data)
             bad[i] ^= mask
-            result = decode(bytes(bad), key)
+            result = decode(bytes(bad), HOST_READS | RIG_READS, lambda t, s: key)
             assert isinstance(result, Reject), (i, mask)
             reasons[result.reason] += 1
     assert reasons["crc"] >= 9 * (len(data) - 6)  # everything after the preamble: the CRC
@@ -177,22 +290,27 @@ def test_corrupting_any_byte_is_rejected(encode, decode, msg, key):
 
 REJECTS = [
     ("size", b"", None),
-    ("size", encode_frame(GOOD_FRAME)[:17], None),
+    ("size", encode_frame(GOOD_FRAME)[:21], None),
     ("size", encode_frame(GOOD_FRAME)[:-1], None),
     ("size", encode_frame(GOOD_FRAME) + b"\0", None),
-    ("size", encode_frame(GOOD_FRAME, KEY) + bytes(MAX_DATAGRAM_BYTES), None),
+    ("size", encode_frame(GOOD_FRAME, HS) + bytes(MAX_DATAGRAM_BYTES), None),
     ("size", by_hand(FRAME_TYPE, frame_payload(), incompat=1), None),  # flag set, no MAC
     ("magic", by_hand(FRAME_TYPE, frame_payload(), magic=b"BF"), None),
-    ("version", by_hand(FRAME_TYPE, frame_payload(), version=2), None),
+    ("version", by_hand(FRAME_TYPE, frame_payload(), version=1), None),
+    ("version", by_hand(FRAME_TYPE, frame_payload(), version=3), None),
     ("type", encode_command(GOOD_COMMAND), None),
-    ("type", by_hand(FRAME_TYPE, frame_payload())[:3] + b"\x07" + bytes(38), None),
+    ("type", encode(HELLO), None),
+    ("type", by_hand(FRAME_TYPE, frame_payload())[:3] + b"\x07" + bytes(42), None),
     ("flags", by_hand(FRAME_TYPE, frame_payload(), incompat=0x80), None),
     ("crc", by_hand(FRAME_TYPE, frame_payload(), crc_fix=1), None),
-    ("crc", by_hand(FRAME_TYPE, frame_payload())[:38] + bytes(4), None),
-    ("unauthenticated", encode_frame(GOOD_FRAME), KEY),
-    ("auth", encode_frame(GOOD_FRAME, KEY), None),
-    ("auth", encode_frame(GOOD_FRAME, OTHER_KEY), KEY),
-    ("auth", by_hand(FRAME_TYPE, frame_payload(), incompat=1, key=bytes(32)), KEY),
+    ("crc", by_hand(FRAME_TYPE, frame_payload())[:42] + bytes(4), None),
+    ("unauthenticated", encode_frame(GOOD_FRAME), KEYS.rig_to_host),
+    ("auth", encode_frame(GOOD_FRAME, KEYS.rig_to_host), None),
+    ("auth", encode_frame(GOOD_FRAME, session_keys(OTHER_KEY, HOST_NONCE, RIG_NONCE).rig_to_host),
+     KEYS.rig_to_host),
+    ("auth", encode_frame(GOOD_FRAME, KEYS.host_to_rig), KEYS.rig_to_host),   # other direction
+    ("auth", encode_frame(GOOD_FRAME, HS), KEYS.rig_to_host),                 # handshake key
+    ("auth", by_hand(FRAME_TYPE, frame_payload(), incompat=1, key=bytes(32)), KEYS.rig_to_host),
     ("range", by_hand(FRAME_TYPE, frame_payload(encoder_count=2**24)), None),
 ]
 
@@ -208,18 +326,22 @@ def test_a_command_read_with_the_frame_layout_fails_its_crc():
     """Two ends with different layouts reject each other: the seed is the layout's."""
     cmd = bytearray(by_hand(COMMAND_TYPE, command_payload()))
     cmd[3] = FRAME_TYPE
-    padded = bytes(cmd[:26]) + bytes(12) + struct.pack(
-        "<I", zlib.crc32(bytes(cmd[:26]) + bytes(12), zlib.crc32(COMMAND_TEXT)))
+    padded = bytes(cmd[:30]) + bytes(12) + struct.pack(
+        "<I", zlib.crc32(bytes(cmd[:30]) + bytes(12), zlib.crc32(COMMAND_TEXT)))
     assert decode_frame(padded).reason == "crc"
 
 
 def test_tampered_mac_with_a_fixed_crc_is_refused_as_auth():
-    data = bytearray(encode_command(GOOD_COMMAND, KEY))
-    data[30] ^= 1
-    assert decode_command(with_crc(bytes(data), COMMAND_TYPE), KEY).reason == "auth"
-    tampered = bytearray(encode_command(GOOD_COMMAND, KEY))
-    tampered[22] ^= 1  # dac_code changed, MAC left alone, CRC made to fit
-    assert decode_command(with_crc(bytes(tampered), COMMAND_TYPE), KEY).reason == "auth"
+    key = KEYS.host_to_rig
+    data = bytearray(encode_command(GOOD_COMMAND, key))
+    data[34] ^= 1
+    assert decode_command(with_crc(bytes(data), COMMAND_TYPE), key).reason == "auth"
+    tampered = bytearray(encode_command(GOOD_COMMAND, key))
+    tampered[26] ^= 1  # dac_code changed, MAC left alone, CRC made to fit
+    assert decode_command(with_crc(bytes(tampered), COMMAND_TYPE), key).reason == "auth"
+    moved = bytearray(encode_command(GOOD_COMMAND, key))
+    moved[6] ^= 1      # another session id, MAC left alone, CRC made to fit
+    assert decode_command(with_crc(bytes(moved), COMMAND_TYPE), key).reason == "auth"
 
 
 def test_guard_and_transport_reasons():
@@ -252,6 +374,7 @@ FRAME_RANGE = [
     dict(status=int(S.DRIVE_ENABLED | S.OBSERVE_MODE | S.COMMAND_APPLIED)),
     dict(status=int(S.FAULT_INJECTED)),                             # a fault off the emulator
     dict(reference_sectors=1),                                      # reference outside observe
+    dict(command_sequence=3, dac_code=5, status=int(S.DRIVE_ENABLED)),   # sequence, not applied
 ]
 COMMAND_RANGE = [dict(dac_code=2048), dict(dac_code=-2049), dict(command_bits=1 << 3),
                  dict(command_bits=int(CommandBits.ENABLE | CommandBits.STOP))]
@@ -264,6 +387,8 @@ def test_frame_fields_out_of_range(changes):
     field = next(iter(changes)) if len(changes) == 1 else None
     if field in ("encoder_count", "adc_c1", "adc_c3", "reference_sectors"):
         assert field in result.detail
+    if "command_sequence" in changes:
+        assert "command_sequence" in result.detail
     frame = replace(decode_frame(by_hand(FRAME_TYPE, frame_payload())), **changes)
     with pytest.raises(MessageRangeError, match=r"frame\.") as info:
         encode_frame(frame)
@@ -277,6 +402,24 @@ def test_command_fields_out_of_range(changes):
     command = replace(GOOD_COMMAND, **changes)
     with pytest.raises(MessageRangeError, match=r"command\.(dac_code|command_bits)"):
         encode_command(command)
+
+
+@pytest.mark.parametrize("reason", [0, 2, 65535])
+def test_a_refuse_with_an_unknown_reason_is_out_of_range(reason):
+    data = by_hand(REFUSE_TYPE, (HOST_NONCE, reason), session=0)
+    result = decode(data, HOST_READS, lambda t, s: None)
+    assert result.reason == "range" and "refuse.reason" in result.detail
+    with pytest.raises(MessageRangeError, match="refuse.reason"):
+        encode(replace(REFUSE, reason=reason))
+
+
+@pytest.mark.parametrize("msg, changes", [(HELLO, dict(host_nonce=bytes(15))),
+                                          (CHALLENGE, dict(rig_nonce="x" * 16)),
+                                          (HELLO, dict(session=2**32)),
+                                          (GOOD_FRAME, dict(session=-1))])
+def test_encoding_refuses_bad_nonces_and_sessions(msg, changes):
+    with pytest.raises(MessageRangeError, match=next(iter(changes))):
+        encode(replace(msg, **changes))
 
 
 @pytest.mark.parametrize("changes", [dict(sequence=2**32), dict(sequence=-1),
@@ -370,8 +513,9 @@ def _key_file(tmp_path, content, mode=0o600):
                                      b"  " + EXAMPLE_KEY.hex().upper().encode() + b"\r\n"])
 def test_key_file_forms(tmp_path, content):
     key = load_key(_key_file(tmp_path, content))
-    data = encode_command(GOOD_COMMAND, key)
+    data = encode_command(GOOD_COMMAND, session_keys(key, HOST_NONCE, RIG_NONCE).host_to_rig)
     assert data == doc_hex("golden-command")
+    assert encode(HELLO, handshake_key(key)) == doc_hex("golden-hello")
     assert EXAMPLE_KEY.hex() not in repr(key) and EXAMPLE_KEY.hex() not in str(key)
     assert repr(key) == f"AuthKey(fingerprint={KEY.fingerprint})"
 
@@ -395,8 +539,33 @@ def test_key_file_content_refused_without_showing_it(tmp_path, content):
 def test_key_file_missing_or_not_a_file(tmp_path):
     with pytest.raises(ProtocolConfigError, match="--key-file .*cannot read"):
         load_key(tmp_path / "absent.key")
-    with pytest.raises(ProtocolConfigError, match="--rig-key"):
+    with pytest.raises(ProtocolConfigError, match="--rig-key .*expected a regular file, got a "
+                                                  "directory"):
         load_key(tmp_path, argument="--rig-key")
+    with pytest.raises(ProtocolConfigError, match="expected a regular file, got a character "
+                                                  "device"):
+        load_key("/dev/zero")
+
+
+def test_a_fifo_or_a_socket_key_file_is_refused_without_waiting(tmp_path):
+    """A FIFO with no writer: opening it for reading the ordinary way waits for a writer,
+    deaf to signals.  The check runs in a child process, so that a wait would show as a child
+    that did not end (its timeout is a guard against a hang, not a measure of speed)."""
+    fifo = tmp_path / "rig.key"
+    os.mkfifo(fifo, 0o600)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as unix:
+        unix.bind(str(tmp_path / "sock.key"))
+        code = ("import sys; from hil.endpoints import load_key\n"
+                "for path in sys.argv[1:]:\n"
+                "    try: load_key(path)\n"
+                "    except Exception as exc: print(exc)\n")
+        child = subprocess.run([sys.executable, "-c", code, str(fifo), str(tmp_path / "sock.key")],
+                               capture_output=True, text=True, timeout=60)
+    lines = child.stdout.splitlines()
+    assert child.returncode == 0, child.stderr
+    assert lines == [f"--key-file {fifo}: expected a regular file, got a FIFO (named pipe)",
+                     f"--key-file {tmp_path / 'sock.key'}: expected a regular file, got a socket "
+                     "or a device without a driver"]
 
 
 # --- endpoints -----------------------------------------------------------------------------------
@@ -466,8 +635,7 @@ def test_bad_urls_refused_with_the_argument_and_value(url, match):
 
 def test_fuzz_never_raises_and_every_datagram_is_counted():
     rng = random.Random(20030947)
-    valid = [encode_frame(f, k) for f in FRAMES for k in (None, KEY)]
-    valid += [encode_command(c, k) for c in COMMANDS for k in (None, KEY)]
+    valid = [encode(m, k) for m in (*FRAMES, *COMMANDS, *HANDSHAKE) for k in (None, HS)]
     n_per_kind, counts, flipped_accepted = 3000, Counter(), 0
     for kind in ("random", "truncated", "flipped", "refitted"):
         for _ in range(n_per_kind):
@@ -483,11 +651,11 @@ def test_fuzz_never_raises_and_every_datagram_is_counted():
                 data = bytes(bad)
             else:  # random payload behind a valid header, CRC made to fit: reaches `range`
                 msg_type = base[3]
-                body = base[:18] + rng.randbytes(len(base) - 22)
+                body = base[:22] + rng.randbytes(len(base) - 26)
                 data = with_crc(body + b"\0\0\0\0", msg_type)
-            for decode in (decode_frame, decode_command):
-                for key in (None, KEY):
-                    result = decode(data, key)
+            for reads in (HOST_READS, RIG_READS):
+                for key in (None, HS):
+                    result = decode(data, reads, lambda t, s: key)
                     if isinstance(result, Reject):
                         counts[result.reason] += 1
                     else:
