@@ -20,14 +20,14 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Literal, NoReturn
 
 import numpy as np
 
 from model_builder.errors import ArgumentError
 from model_builder.plant import Measurement, SteppedPlant
 
-from hil.link import COMMAND_DEADLINE_S, HELLO_INTERVAL_S, RigError, RigLink
+from hil.link import COMMAND_DEADLINE_S, HELLO_INTERVAL_S, LinkCounters, RigError, RigLink
 from hil.protocol import CommandBits, Frame, FrameStatus
 from hil.signals import SensorFrame, SignalConfig, dac_to_torque, decode_sensors, torque_to_dac
 
@@ -287,21 +287,10 @@ class RigAdapter(SteppedPlant):
         """
         self._clear()
         self.link.begin_session()
-        dropped = self.link.counters.n_dropped
+        before = self.link.counters
         frame = self._first_frame()
         if frame is None:
-            refusal = self.link.refusal
-            if refusal is not None:
-                raise RigBusyError(
-                    f"rig busy: {self.link.rig.url} refused this host's session "
-                    f"({refusal.reason.name.lower()}: another host's session is live) for "
-                    f"{self.reset_timeout_s:g} s")
-            counters = self.link.counters
-            why = (f" ({counters.n_dropped - dropped} datagrams dropped, the last as "
-                   f"{counters.last_drop.reason}: {counters.last_drop.detail})"
-                   if counters.n_dropped > dropped else "")
-            raise RigTimeoutError(f"no frame from {self.link.rig.url} within "
-                                  f"{self.reset_timeout_s:g} s{why}")
+            self._no_session(before)
         observing = FrameStatus.OBSERVE_MODE in frame.status
         if observing != (self.mode == "observe"):
             raise RigError(f"the rig at {self.link.rig.url} "
@@ -312,6 +301,28 @@ class RigAdapter(SteppedPlant):
         self._first_clock_ns, self._first_sequence = frame.clock_ns, frame.sequence
         self._take(frame)
         return self._measurement, self.applied_torque_nm
+
+    def _no_session(self, before: LinkCounters) -> NoReturn:
+        """Why the reset's session did not open: a refusal (busy), or hellos unanswered and
+        the datagrams dropped meanwhile."""
+        url, counters = self.link.rig.url, self.link.counters
+        refusal = self.link.refusal
+        if refusal is not None:
+            raise RigBusyError(f"rig busy: {url} refused this host's session "
+                               f"({refusal.reason.name.lower()}: another host's session is "
+                               f"live) for {self.reset_timeout_s:g} s")
+        why = []
+        if counters.challenges == before.challenges:
+            n = counters.hellos - before.hellos
+            key = getattr(self.link, "key", None)
+            same = f" (fingerprint {key.fingerprint})" if key is not None else ""
+            why.append(f"{n} hello{'s' if n != 1 else ''} unanswered: is the rig there, speaking "
+                       f"protocol v2, with the same key{same}?")
+        if counters.n_dropped > before.n_dropped:
+            why.append(f"{counters.n_dropped - before.n_dropped} datagrams dropped, the last as "
+                       f"{counters.last_drop.reason}: {counters.last_drop.detail}")
+        raise RigTimeoutError(f"no frame from {url} within {self.reset_timeout_s:g} s"
+                              + (f" ({'; '.join(why)})" if why else ""))
 
     def _first_frame(self) -> Frame | None:
         """The first frame of a new session: say hello every hello_interval_s (the link answers

@@ -22,12 +22,16 @@ import pytest
 
 from controller.config import load_controller_config
 from controller.scheme import PaperController
-from hil.adapter import HOST_SILENCE_S, RESET_TIMEOUT_S, RigAdapter, RigTimeoutError
+from hil.adapter import (HOST_SILENCE_S, KEEPALIVE_INTERVAL_S, RESET_TIMEOUT_S, RigAdapter,
+                         RigTimeoutError)
+from hil.emulator_intake import CommandIntake
 from hil.endpoints import AuthKey, ProtocolConfigError, parse_rig_url
 import hil.link as link_module
 from hil.link import LinkCounters, RigError, RigLink
-from hil.protocol import (REJECT_REASONS, Command, CommandBits, Frame, FrameStatus, Reject,
-                          decode_command, decode_frame, encode_frame)
+from hil.protocol import (HOST_READS, REJECT_REASONS, Challenge, Command, CommandBits, Frame,
+                          FrameStatus, Hello, Refuse, RefuseReason, Reject, decode, decode_frame,
+                          encode, encode_frame)
+from hil.session_keys import handshake_key, session_keys
 from hil.signals import (adc_to_curvature, dac_to_torque, encoder_count, encoder_sectors,
                          load_signal_config, sectors_to_rad)
 from model_builder.errors import ArgumentError, PlantStateError
@@ -43,10 +47,10 @@ KEY = AuthKey(bytes(range(32)))
 OTHER_KEY = AuthKey(bytes(range(1, 33)))
 S = FrameStatus
 C = CommandBits
-# docs/protocol.md, sections 1.2 and 1.5: the frame's struct format and CRC layout text.
-FRAME_FORMAT = "<2sBBBBIQIhhhIiH"
-FRAME_TEXT = (b"fourbar-rig/1 frame magic:2s version:B type:B incompat_flags:B compat_flags:B "
-              b"sequence:I clock_ns:Q encoder_count:I adc_c1:h adc_c3:h dac_code:h "
+# docs/protocol.md, sections 1.2 and 1.9: the frame's struct format and CRC layout text.
+FRAME_FORMAT = "<2sBBBBIIQIhhhIiH"
+FRAME_TEXT = (b"fourbar-rig/2 frame magic:2s version:B type:B incompat_flags:B compat_flags:B "
+              b"session:I sequence:I clock_ns:Q encoder_count:I adc_c1:h adc_c3:h dac_code:h "
               b"command_sequence:I reference_sectors:i status:H")
 DRIVE_WATCHDOG_TICKS = 10       # the drive watchdog: 20 ms (docs/protocol.md, section 7)
 LOCKSTEP_WAIT_NS = 1_000_000_000
@@ -74,6 +78,10 @@ def rig_alpha_rad(k: int) -> float:
 class FakeRig:
     """A rig in a thread: one frame per tick from its own clock, a drive, a record of commands.
 
+    Its datagrams in go through the project's rig side of the handshake
+    (:class:`~hil.emulator_intake.CommandIntake`): it ticks from the moment a host opened a
+    session, and sends its frames to that host, in that session, with its key.
+
     The drive follows docs/protocol.md: ENABLE / STOP / CLEAR_TRIP, the code of the newest valid
     command applied while enabled, and a watchdog that trips after 20 ms without a valid command,
     counted in ticks (10) so that a stall of the test's thread is not taken for host silence.
@@ -91,6 +99,9 @@ class FakeRig:
                  withhold_every=0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
+        self.intake = CommandIntake(key, send=lambda data, to: self.sock.sendto(data, to) > 0)
+        self._count(0)     # the signal chain's first call imports numpy.ma (>1 s on a loaded
+        #                    runner): here, not in the rig's thread while the host waits
         self.url = f"udp://127.0.0.1:{self.sock.getsockname()[1]}"
         self.key, self.observe, self.lockstep = key, observe, lockstep
         self.silent, self.withhold_every = silent, withhold_every
@@ -108,8 +119,7 @@ class FakeRig:
         self.tripped = False
         self._code, self._applied, self._starving = 0, None, 0
 
-    def start(self, host: tuple) -> "FakeRig":
-        self.host = host
+    def start(self) -> "FakeRig":
         self._thread = threading.Thread(target=self._run, name="fake-rig", daemon=True)
         self._thread.start()
         return self
@@ -142,7 +152,15 @@ class FakeRig:
         except BaseException as exc:  # reported by close(), not lost in the thread
             self.error = exc
 
+    @property
+    def frame_key(self):
+        return self.intake.frame_key
+
     def _ticks(self) -> None:
+        while self.intake.session is None:              # the host opens the session
+            if self._stop.is_set():
+                return
+            self._serve(time.monotonic_ns() + 5_000_000, True)
         t_ns, held = time.monotonic_ns(), None
         for k in range(10**9):
             if self._stop.is_set():
@@ -153,13 +171,13 @@ class FakeRig:
                 self.enabled, self.tripped = False, True
             sent = False
             if up:
-                data = encode_frame(self._frame(k, t_ns), self.key)
+                data = encode(self._frame(k, t_ns), self.frame_key)
                 if self.withhold_every and k % self.withhold_every == self.withhold_every - 1:
                     held = data
                 else:
                     sent_ns = time.monotonic_ns()   # before: sendto lets the host run
-                    self.sock.sendto(data, self.host)
-                    self.sent.append((sent_ns, decode_frame(data, self.key)))
+                    self.sock.sendto(data, self.intake.peer.sockaddr)
+                    self.sent.append((sent_ns, decode_frame(data, self.frame_key)))
                     self.recent.append(data)
                     if held is not None:
                         self.withheld.put(held)
@@ -174,13 +192,14 @@ class FakeRig:
     def _frame(self, k: int, clock_ns: int) -> Frame:
         status = S.EMULATOR | (S.DRIVE_ENABLED if self.enabled else 0) | (
             S.WATCHDOG_TRIPPED if self.tripped else 0)
+        session = self.intake.session
         if self.observe:
             return Frame(k, clock_ns, self._count(k), k % 2001 - 1000, -(k % 1001),
-                         observed_code(k), 0, 100 + k, status | S.OBSERVE_MODE)
+                         observed_code(k), 0, 100 + k, status | S.OBSERVE_MODE, session=session)
         applied = self.enabled and self._applied is not None
         return Frame(k, clock_ns, self._count(k), k % 2001 - 1000, -(k % 1001),
-                     self._code if self.enabled else 0, self._applied or 0, 0,
-                     status | (S.COMMAND_APPLIED if applied else 0))
+                     self._code if self.enabled else 0, self._applied if applied else 0, 0,
+                     status | (S.COMMAND_APPLIED if applied else 0), session=session)
 
     @staticmethod
     def _count(k: int) -> int:
@@ -198,11 +217,12 @@ class FakeRig:
                                            min(remaining_ns, 5_000_000) / 1e9)
             if not readable:
                 continue
-            data = self.sock.recv(256)
+            data, sender = self.sock.recvfrom(256)
             now = time.monotonic_ns()
-            command = decode_command(data, self.key)
-            if isinstance(command, Reject):
-                self.bad_commands += 1
+            refused = sum(self.intake.rejected.values())
+            command = self.intake.take(data, sender, now)
+            if command is None:
+                self.bad_commands += sum(self.intake.rejected.values()) - refused
                 continue
             self.commands.append((now, command, up))
             if up:
@@ -224,7 +244,7 @@ def start(rig: FakeRig, **adapter_options):
     """A link and an adapter talking to ``rig``, and the rig started towards the link."""
     link = RigLink(rig.url, key=adapter_options.pop("key", None))
     adapter = RigAdapter(link, SIGNALS, **adapter_options)
-    rig.start(link.local.sockaddr)
+    rig.start()
     return link, adapter
 
 
@@ -253,7 +273,7 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
     with FakeRig() as rig, RigLink(rig.url) as link:
         adapter = RigAdapter(link, SIGNALS, silence_s=PATIENT_S)
         assert isinstance(adapter, Plant)
-        rig.start(link.local.sockaddr)
+        rig.start()
         m0 = adapter.reset(0.0)
         first = adapter.frame
         assert adapter.holding_torque_nm == 0.0          # drive disabled until the first command
@@ -318,11 +338,29 @@ def test_the_control_loop_runs_on_the_adapter():
 
 # --- the link on its own -------------------------------------------------------------------------
 
+SESSION = 0x5EED0001
+
+
 def _frame(k, clock_ns=None, **changes):
     fields = dict(sequence=k, clock_ns=1_000 + k if clock_ns is None else clock_ns,
                   encoder_count=k, adc_c1=0, adc_c3=0, dac_code=0, command_sequence=0,
-                  reference_sectors=0, status=S(0)) | changes
+                  reference_sectors=0, status=S(0), session=SESSION) | changes
     return Frame(**fields)
+
+
+def open_by_hand(link: RigLink, rig: socket.socket, session: int = SESSION) -> tuple:
+    """The rig's side of an unkeyed handshake, written from docs/protocol.md 5.1: the host's
+    hello read, a challenge of ``session`` sent, the host's answer read.  The host's address."""
+    link.begin_session()
+    link.send_hello()
+    data, host = rig.recvfrom(256)
+    hello = decode(data, {3}, lambda msg_type, s: None)
+    assert isinstance(hello, Hello), hello
+    rig.sendto(encode(Challenge(0, 1, hello.host_nonce, bytes(16), session=session)), host)
+    assert link.receive(0.5) is None                  # the challenge is taken and answered
+    answer, _ = rig.recvfrom(256)
+    assert answer[3] == 5 and answer[6:10] == session.to_bytes(4, "little")
+    return host
 
 
 def test_link_drain_returns_the_newest_and_counts_the_rest():
@@ -331,15 +369,19 @@ def test_link_drain_returns_the_newest_and_counts_the_rest():
         rig.bind(("127.0.0.1", 0))
         stranger.bind(("127.0.0.1", 0))
         with RigLink(f"udp://127.0.0.1:{rig.getsockname()[1]}") as link:
-            host = link.local.sockaddr
             assert link.receive(0.0) is None
+            host = open_by_hand(link, rig)
+            assert link.counters.challenges == 1 and link.session == SESSION
             for k in (0, 1, 2):
                 rig.sendto(encode_frame(_frame(k)), host)
             assert link.receive(0.5).sequence == 2
             assert link.counters.received == 3 and link.counters.superseded == 2
             assert [f.sequence for f in link.passed_over] == [0, 1]   # still measurements
             for data in (encode_frame(_frame(6)), encode_frame(_frame(4)),
-                         encode_frame(_frame(6)), b"junk", encode_frame(_frame(7, clock_ns=1))):
+                         encode_frame(_frame(6)), b"junk", encode_frame(_frame(7, clock_ns=1)),
+                         encode_frame(_frame(9, session=SESSION + 1)),
+                         encode(Challenge(1, 2, bytes(16), bytes(16), session=SESSION + 1)),
+                         encode(Refuse(2, 3, bytes(16), RefuseReason.BUSY))):
                 rig.sendto(data, host)
             stranger.sendto(encode_frame(_frame(8)), host)
             assert link.receive(0.5).sequence == 6
@@ -347,9 +389,12 @@ def test_link_drain_returns_the_newest_and_counts_the_rest():
             assert link.receive(0.0) is None
             counters = link.counters
     assert (counters.gaps, counters.missing) == (1, 3)       # 3, 4, 5 skipped after 2
+    # another session's frame; a challenge and a refusal once the session is established
     expected = dict.fromkeys(REJECT_REASONS, 0) | {"out_of_order": 1, "duplicate": 1,
-                                                    "size": 1, "stale": 1, "source": 1}
-    assert counters.dropped == expected and counters.n_dropped == 5
+                                                    "size": 1, "stale": 1, "source": 1,
+                                                    "session": 3}
+    assert counters.dropped == expected and counters.n_dropped == 8
+    assert counters.challenges == 1 and counters.refusals == 0
     assert counters.last_drop.reason == "source"
 
 
@@ -387,10 +432,10 @@ N_FUZZ = 10_000
 FUZZ_BATCH = 40
 
 
-def forge(payload, *, sequence, key, clock_ns=1):
+def forge(payload, *, sequence, key, session, clock_ns=1):
     """A frame datagram built by hand from the document (any field values), MAC and CRC right."""
-    body = struct.pack(FRAME_FORMAT, b"FB", 1, 1, 1 if key is not None else 0, 0, sequence,
-                       clock_ns, *payload)
+    body = struct.pack(FRAME_FORMAT, b"FB", 2, 1, 1 if key is not None else 0, 0, session,
+                       sequence, clock_ns, *payload)
     if key is not None:
         body += key.mac(body)
     return body + struct.pack("<I", zlib.crc32(body, zlib.crc32(FRAME_TEXT)))
@@ -400,22 +445,27 @@ OUT_OF_RANGE = [
     (2**24, 0, 0, 0, 0, 0, 0), (5, 2048, 0, 0, 0, 0, 0), (5, 0, -2049, 0, 0, 0, 0),
     (5, 0, 0, 7, 0, 0, 0),                                    # torque with the drive disabled
     (5, 0, 0, 0, 0, 0, 1 << 9), (5, 0, 0, 0, 0, 3, 0),        # reserved bit; stray reference
+    (5, 0, 0, 0, 4, 0, 0),                                    # a command named, none applied
 ]
 
 
 class Fuzzer:
     """Throws malformed, replayed, reordered and foreign datagrams at the host: a thread.
 
-    One batch per genuine frame.  Every datagram's fate is predicted: the decoder's reason
-    (computed here with the same key; datagrams that would decode are never sent), ``source``
-    for the foreign socket, and one of duplicate/stale/out_of_order for copies of genuine frames.
+    One batch per genuine frame.  Every datagram's fate is predicted: the reason of section 4 of
+    docs/protocol.md for a host with an established session (computed here with the session's
+    keys and the host's rules written from the document; datagrams that would be taken are
+    never sent), ``source`` for the foreign socket, and one of duplicate/stale/out_of_order for
+    copies of genuine frames.
     """
 
     KINDS = ("random", "truncated", "flipped", "bad_mac", "unauthenticated", "range",
-             "replayed", "reordered", "foreign")
+             "replayed", "reordered", "foreign", "old_session", "handshake")
 
     def __init__(self, rig: FakeRig, target: tuple, key, seed: int) -> None:
         self.rig, self.target, self.key = rig, target, key
+        self.other_key = session_keys(OTHER_KEY if key is not None else KEY, bytes(16),
+                                      bytes(16)).rig_to_host
         self.rng = random.Random(seed)
         self.foreign = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.foreign.bind(("127.0.0.1", 0))
@@ -448,8 +498,15 @@ class Fuzzer:
         finally:
             self.done.set()
 
+    def _key_for(self, msg_type: int, session: int):
+        """The host's session rules of docs/protocol.md section 4, once established."""
+        if msg_type == 1 and session == self.rig.intake.session:
+            return self.rig.frame_key
+        return Reject("session", "not the session's frame")
+
     def _throw(self, kind: str) -> None:
         rng, genuine = self.rng, self.rig.recent[-1]
+        session = self.rig.intake.session
         sock, data, fate = self.rig.sock, None, None
         if kind == "reordered":
             try:
@@ -470,16 +527,25 @@ class Fuzzer:
                 bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)
             data = bytes(bad)
         elif kind == "bad_mac":     # keyed host: another key; keyless host: any MAC at all
-            data = encode_frame(_frame(rng.randrange(2**32), encoder_count=5),
-                                OTHER_KEY if self.key is not None else KEY)
+            data = encode_frame(_frame(rng.randrange(2**32), encoder_count=5, session=session),
+                                self.other_key)
         elif kind == "unauthenticated" and self.key is not None:
-            data = encode_frame(_frame(rng.randrange(2**32), encoder_count=5))
+            data = encode_frame(_frame(rng.randrange(2**32), encoder_count=5, session=session))
         elif kind == "range":
-            data = forge(rng.choice(OUT_OF_RANGE), sequence=rng.randrange(2**32), key=self.key)
+            data = forge(rng.choice(OUT_OF_RANGE), sequence=rng.randrange(2**32),
+                         key=self.rig.frame_key, session=session)
+        elif kind == "old_session":
+            other = session ^ 1 << rng.randrange(32)
+            data = encode_frame(_frame(rng.randrange(2**32), encoder_count=5, session=other),
+                                self.rig.frame_key)
+        elif kind == "handshake":   # a challenge or a refusal after the session's first frame
+            data = encode(rng.choice([Challenge(0, 1, bytes(16), bytes(16), session=session),
+                                      Refuse(0, 1, bytes(16), RefuseReason.BUSY)]),
+                          handshake_key(self.key))
         if data is None:
             return
         if fate is None:
-            verdict = decode_frame(data, self.key)
+            verdict = decode(data, HOST_READS, self._key_for)
             if not isinstance(verdict, Reject):
                 return
             fate = verdict.reason
@@ -534,15 +600,23 @@ class ScriptedLink:
     def __init__(self, arrivals) -> None:
         self.rig = parse_rig_url("udp://127.0.0.1:9")
         self.now_ns = self.arrival_ns = 0
-        self.sent = []
+        self.sent, self.hellos, self.keepalives = [], [], []
+        self.refusal = None
         self._arrivals = deque(arrivals)
         self.counters = LinkCounters(0, 0, dict.fromkeys(REJECT_REASONS, 0), 0, 0, 0, 0, None)
 
     def clock_ns(self) -> int:
         return self.now_ns
 
-    def resync(self) -> None:
+    def begin_session(self) -> None:
         pass
+
+    def send_hello(self) -> bool:
+        self.hellos.append(self.now_ns)
+        return True
+
+    def send_keepalive(self, frame_sequence):
+        self.keepalives.append((self.now_ns, frame_sequence))
 
     def receive(self, timeout_s: float):
         deadline_ns = self.now_ns + round(timeout_s * 1e9)
@@ -600,9 +674,15 @@ def test_watchdog_timing_on_a_virtual_clock(mode):
     assert silent.silence_s == HOST_SILENCE_S and silent.t_s == pytest.approx(0.048)
     assert resumed.silence_s == pytest.approx(26 * T, abs=1e-12)
     assert resumed.rig_t_s == pytest.approx(45 * T, abs=1e-12)
+    assert link.hellos == [0]                          # the reset says hello at once
     if mode == "observe":
         assert kinds == [("rig-silent", 19), ("rig-resumed", 45)] and link.sent == []
+        # a keepalive at the first tick 100 ms or more after the reset's frame: frame 50's,
+        # whose host compute took 1.5 ms
+        assert link.keepalives == [(50 * T_NS + 50_000 + 1_500_000, 50)]
+        assert KEEPALIVE_INTERVAL_S == 0.1
         return
+    assert link.keepalives == []
     assert kinds == [("rig-silent", 19), ("rig-resumed", 45), ("drive-tripped", 45),
                      ("drive-disabled", 60)]
     by_frame = {}
@@ -650,21 +730,23 @@ def test_watchdog_over_udp_zero_torque_then_resume():
 # --- keys, endpoints, modes ----------------------------------------------------------------------
 
 @pytest.mark.parametrize("rig_key, host_key, reason", [
-    (OTHER_KEY, KEY, "auth"), (None, KEY, "unauthenticated"), (KEY, None, "auth")])
-def test_a_sender_without_the_key_is_refused_and_counted(rig_key, host_key, reason):
+    (OTHER_KEY, KEY, "auth"), (KEY, None, "unauthenticated"), (None, KEY, "auth")])
+def test_a_host_without_the_rigs_key_opens_no_session(rig_key, host_key, reason):
+    """The rig answers no hello it cannot verify (section 5.4): the host hears nothing, and says
+    how many hellos went unanswered."""
     with FakeRig(key=rig_key, lockstep=False) as rig:
-        link, adapter = start(rig, key=host_key, reset_timeout_s=0.1)
+        link, adapter = start(rig, key=host_key, reset_timeout_s=0.25)
         with link:
             with pytest.raises(RigTimeoutError, match=(
-                    rf"^no frame from udp://127\.0\.0\.1:\d+ within 0\.1 s "
-                    rf"\(\d+ datagrams dropped, the last as {reason}: ")):
+                    rf"^no frame from udp://127\.0\.0\.1:\d+ within 0\.25 s \(3 hellos "
+                    r"unanswered: is the rig there, speaking protocol v2, with the same key")):
                 adapter.reset(0.0)
             rig.close()
-            assert link.receive(0.0) is None
             counters = link.counters
     assert adapter.status == "failed"
-    assert counters.dropped[reason] == counters.n_dropped == len(rig.sent) > 0
-    assert counters.received == 0 and counters.sent == 0
+    assert rig.intake.rejected[reason] == sum(rig.intake.rejected.values()) == counters.hellos
+    assert rig.sent == [] and rig.intake.sessions == []
+    assert counters.received == counters.n_dropped == counters.sent == 0
 
 
 def test_non_loopback_is_refused_before_any_socket_exists(monkeypatch):
@@ -699,7 +781,9 @@ def test_reset_without_a_rig_says_where_it_listened():
     with RigLink("udp://127.0.0.1:9") as link:
         adapter = RigAdapter(link, SIGNALS, reset_timeout_s=0.05)
         with pytest.raises(RigTimeoutError,
-                           match=r"^no frame from udp://127\.0\.0\.1:9 within 0\.05 s$"):
+                           match=r"^no frame from udp://127\.0\.0\.1:9 within 0\.05 s \(1 hello "
+                                 r"unanswered: is the rig there, speaking protocol v2, with the "
+                                 r"same key\?\)$"):
             adapter.reset(0.0)
         with pytest.raises(PlantStateError, match="rig plant is failed: reset failed: no frame"):
             adapter.advance(0.0, T)
@@ -728,4 +812,7 @@ def test_observe_mode_listens_and_takes_the_torque_from_the_frames():
                     observed_code(adapter.frame.sequence), SIGNALS) != 5.0
                 assert adapter.frame.reference_sectors == 100 + adapter.frame.sequence
             counters = link.counters
-    assert rig.commands == [] and counters.sent == 0 and adapter.timing.n_commands == 0
+    # the host's only commands are its keepalives: DAC 0, no bits, every 100 ms at least
+    assert counters.sent == 0 and adapter.timing.n_commands == 0
+    assert [(c.dac_code, c.command_bits) for _, c, _ in rig.commands] == [(0, C(0))] * len(
+        rig.commands) and len(rig.commands) == counters.keepalives

@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 
@@ -28,13 +29,12 @@ from hil.adapter import RigAdapter
 from hil.emulated_rig import EmulatedRig
 from controller.references import BackAndForth
 from hil.emulator import RigEmulator
-from hil.emulator_intake import (PEER_TIMEOUT_S, CommandIntake,
-                                 drive_requests, opens_session)
+from hil.emulator_intake import PEER_TIMEOUT_S, drive_requests
 from hil.emulator_outbox import FrameOutbox
-from hil.endpoints import AuthKey
 from hil.faults import parse_faults
 from hil.link import RigLink
 from hil.protocol import Command, CommandBits, FrameStatus, encode_command
+from hil.session import HostHandshake
 from hil.realtime import frozen_heap
 from hil.rig_profile import load_rig_profile
 from hil.signals import adc_to_curvature, dac_to_torque, rad_to_sectors
@@ -111,9 +111,21 @@ class RecordingLink(RigLink):
         return command
 
 
-def stranger_command(k: int, frame_sequence: int, bits: C) -> bytes:
+def stranger_command(k: int, frame_sequence: int, bits: C, session: int) -> bytes:
     return encode_command(Command(STRANGER_SEQUENCE + k, time.monotonic_ns(), frame_sequence,
-                                  -1234, bits))
+                                  -1234, bits, session=session))
+
+
+def stranger_hello() -> bytes:
+    handshake = HostHandshake()
+    handshake.begin()
+    return handshake.hello(time.monotonic_ns())
+
+
+def adds_up(commands: dict, sessions: list) -> bool:
+    """The summary's count identity (docs/protocol.md 10.5)."""
+    return commands["datagrams"] == (commands["accepted"] + commands["challenges"]
+                                     + len(sessions) + sum(commands["rejected"].values()))
 
 
 def echoes(frames: list, commands: list[Command]) -> tuple[int, int]:
@@ -143,7 +155,7 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
                                                     CONFIGURATION.linkage),
                            SIGNALS, PAPER_STEP.reference(), sensors=adapter.sensors)
         loop.reset(0.0)
-        frames, records, n_stranger = [adapter.frame], [], 0
+        frames, records, n_stranger, n_hellos = [adapter.frame], [], 0, 0
         passed_over, stale_ticks = 0, 0
         # The heap frozen as the host's paced loop runs it: a full collection of this test
         # process's heap can outlast the drive's 20 ms watchdog.
@@ -155,13 +167,19 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
                     passed_over += len(adapter.passed_over)
                 else:
                     stale_ticks += 1
-                if k % 10 == 5:      # a valid command from another port: a hello, or torque
-                    bits = C(0) if k % 20 == 5 else C.ENABLE | C.CLEAR_TRIP
-                    stranger.sendto(stranger_command(n_stranger, 0 if not bits else
-                                                     adapter.frame.sequence, bits), rig)
+                if adapter.frame.sequence >= 750:
+                    continue         # the strangers only while the rig has 0.5 s to read them
+                if k % 20 == 5:      # another host's hello: refused, busy
+                    stranger.sendto(stranger_hello(), rig)
+                    n_hellos += 1
+                elif k % 20 == 15:   # a command of the live session from another port
+                    stranger.sendto(stranger_command(n_stranger, adapter.frame.sequence,
+                                                     C.ENABLE | C.CLEAR_TRIP, link.session), rig)
                     n_stranger += 1
         timing, host_url, counters = adapter.timing, link.local.url, link.counters
         summary, _ = finish(proc)
+        stranger.settimeout(5.0)
+        refusal = stranger.recv(256)
     # the loop is locked to the rig: a tick runs on the newest frame, and every frame the rig
     # sent until then was ticked on, passed over while the host computed, or counted missing
     # (how often a loaded runner makes the host pass over frames is measured by
@@ -192,9 +210,14 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
     sent = {c.sequence: c.dac_code for c in link.commands}
     assert all(sent[f.command_sequence] == f.dac_code for f in frames
                if S.COMMAND_APPLIED in f.status)
-    assert summary["commands"]["rejected"]["source"] == n_stranger
-    assert summary["commands"]["accepted"] == len(link.commands) + link.counters.hellos
-    assert [s["peer"] for s in summary["sessions"]] == [host_url]
+    rejected = summary["commands"]["rejected"]
+    assert (rejected["source"], rejected["busy"]) == (n_stranger, n_hellos), rejected
+    assert refusal[3] == 6                                    # the refusal it got back
+    assert summary["commands"]["accepted"] == len(link.commands)
+    assert summary["commands"]["accepted"] == (summary["commands"]["on_time"]
+                                               + summary["commands"]["late"])
+    assert adds_up(summary["commands"], summary["sessions"])
+    assert [(s["peer"], s["t_s"]) for s in summary["sessions"]] == [(host_url, 0.0)]
     assert summary["status"] == "completed" and summary["stopped_by"] == "duration"
     assert summary["ticks"] == 1000 and summary["rig_time_s"] == pytest.approx(2.0)
     assert summary["compute_ms"]["n"] == summary["ticks"]
@@ -217,11 +240,16 @@ def test_a_restarted_host_takes_the_rig_over_after_the_peer_timeout():
             if host == 1:   # the first host stopped answering: the drive tripped meanwhile
                 assert S.WATCHDOG_TRIPPED in first.status
                 assert [e.kind for e in adapter.events][:1] == ["drive-tripped"]
-                assert link.counters.hellos >= math.floor(PEER_TIMEOUT_S / 0.1) - 1
+                # refused as busy until the first host had been quiet for the peer timeout
+                assert link.counters.refusals >= math.floor(PEER_TIMEOUT_S / 0.1) - 1
         summary, _ = finish(proc)
     first, second = summary["sessions"]
     assert second["peer"] == host_url and not second["restart"]
-    assert second["t_s"] - first["t_s"] >= 100 * T + PEER_TIMEOUT_S
+    assert first["t_s"] == 0.0 and second["t_s"] > 0.0
+    # rig time: the wall time between the sessions, less what the rig's clock slipped
+    assert second["t_s"] - first["t_s"] >= 100 * T + PEER_TIMEOUT_S - summary["slipped_s"]
+    assert summary["commands"]["rejected"]["busy"] == link.counters.refusals
+    assert adds_up(summary["commands"], summary["sessions"])
 
 
 # --- network faults ----------------------------------------------------------------------------
@@ -230,14 +258,19 @@ def test_packet_loss_and_delay_as_the_host_sees_them():
     onset_s = 0.8
     with emulator("--duration", "1.7", "--seed", "11", "--fault", "packet-loss=10%",
                   "--fault", f"delay=3ms@{onset_s}") as (proc, url), RigLink(url) as link:
-        link.send_hello()
+        link.begin_session()
+        frame, deadline_s = None, time.monotonic() + START_TIMEOUT_S
+        while frame is None and time.monotonic() < deadline_s:   # the handshake (5.3)
+            link.send_hello()
+            frame = link.receive(0.1)
         offsets = {}           # rig time (s) -> host arrival - rig clock (ns, constant epoch)
         while True:
-            frame = link.receive(0.2)
+            frame = frame or link.receive(0.2)
             if frame is None or frame.sequence * T > 1.6:
                 break
             assert S.FAULT_INJECTED in frame.status
             offsets[frame.sequence * T] = link.arrival_ns - frame.clock_ns
+            frame = None
         counters = link.counters
         summary, _ = finish(proc)
     n = counters.received + counters.missing
@@ -311,6 +344,7 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
         counters = link.counters
         summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=STOP_BOUND_S)
     assert counters.sent == 0 and counters.hellos >= 1            # the host only listened
+    assert counters.keepalives >= 300 * T / 0.1 - 1               # and kept its session live
     # the rig enables its drive itself at tick 0: frame 0 is read before, every later one after
     assert S.DRIVE_ENABLED not in frames[0].status
     for f in frames:
@@ -330,7 +364,9 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
     assert len({f.dac_code for f in frames}) > 10
     assert adapter.applied_torque_nm == dac_to_torque(frames[-1].dac_code, SIGNALS)
     assert summary["mode"] == "observe" and summary["stopped_by"] == "SIGTERM"
-    assert summary["commands"]["accepted"] == counters.hellos
+    assert summary["commands"]["accepted"] == counters.keepalives
+    assert summary["commands"]["on_time"] == summary["commands"]["late"] == 0
+    assert adds_up(summary["commands"], summary["sessions"])
     assert summary["faults"] == [{"fault": f"torque-gain=-10%@{fault_s}", "at_s": fault_s,
                                   "acted_s": pytest.approx(fault_s, abs=1e-12)}]
 
@@ -412,11 +448,16 @@ def test_an_emulator_in_process_starts_its_clock_with_its_host_runs_once_and_sto
         assert (waited.stopped_by, waited.ticks, waited.rig_time_s) == ("asked", 0, 0.0)
         assert waited.sessions == []
     with RigEmulator(rig) as emu, RigLink(emu.local.url) as link:
-        link.send_hello()            # queued on the emulator's socket: the session opens
-        summary = emu.run(duration_s=0.05)
+        result = {}
+        player = threading.Thread(target=lambda: result.update(s=emu.run(duration_s=0.05)))
+        player.start()
+        adapter = RigAdapter(link, SIGNALS, silence_s=1.0)
+        adapter.reset(0.0)           # the handshake, in this thread; the emulator in its own
+        player.join(timeout=60)
+        summary = result["s"]
         assert summary.ticks == 25 == round(summary.rig_time_s / T)
         assert summary.frames["sent"] == summary.ticks and len(summary.sessions) == 1
-        assert summary.sessions[0]["t_s"] <= 0.0
+        assert summary.sessions[0]["t_s"] == 0.0 and summary.sessions[0]["session"] == link.session
         with pytest.raises(PlantStateError, match="has run already"):
             emu.run()
     closed = RigEmulator(rig)
@@ -437,57 +478,17 @@ def test_non_loopback_without_a_key_is_refused_before_any_socket(capsys, monkeyp
     assert made == []
 
 
-# --- the receiving side's rules, in process ------------------------------------------------------
+# --- the receiving side's rules, in process (the handshake: tests/test_session.py) ------------
 
-HOST, OTHER = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+HOST = ("127.0.0.1", 40001)
 MS = 1_000_000
-
-
-def _datagram(sequence, frame_sequence=0, code=0, bits=C(0), clock_ns=None, key=None):
-    clock = 1_000 + sequence if clock_ns is None else clock_ns
-    return encode_command(Command(sequence, clock, frame_sequence, code, bits), key)
-
-
-def test_a_session_opens_with_a_hello_and_strangers_are_refused_while_it_lives():
-    intake = CommandIntake()
-    assert intake.take(_datagram(0, 5, 100, C.ENABLE), HOST, 0) is None   # no session: source
-    assert intake.rejected["source"] == 1 and intake.peer is None
-    assert intake.take(_datagram(1), HOST, 1 * MS).sequence == 1          # hello: the peer
-    assert intake.peer.sockaddr == HOST
-    assert intake.take(_datagram(2, 7, 300, C.ENABLE), HOST, 2 * MS).dac_code == 300
-    assert intake.take(_datagram(0), OTHER, 3 * MS) is None               # a live session
-    assert intake.take(_datagram(3, 8, 300), HOST, 4 * MS) is not None
-    assert intake.take(_datagram(3, 8, 300), HOST, 5 * MS) is None        # replayed
-    assert intake.rejected["source"] == 2 and intake.rejected["duplicate"] == 1
-    timeout_ns = round(PEER_TIMEOUT_S * 1e9)
-    late = 4 * MS + timeout_ns
-    assert intake.take(_datagram(9, 8, 50), OTHER, late) is None          # no hello: refused
-    assert intake.take(_datagram(0), OTHER, late + 1) is not None         # taken over
-    assert intake.peer.sockaddr == OTHER and intake.n_accepted == 4
-    # the same address restarted (sequence back at 0): only an opening command resyncs
-    assert intake.take(_datagram(0, 1, 10), OTHER, late + 2 * timeout_ns) is None
-    assert intake.rejected["duplicate"] == 2
-    assert intake.take(_datagram(0, 0, 0, C.CLEAR_TRIP), OTHER, late + 3 * timeout_ns)
-    assert [(s.peer.sockaddr, s.restart) for s in intake.sessions] == [
-        (HOST, False), (OTHER, False), (OTHER, True)]
-
-
-def test_an_authenticated_intake_refuses_plain_and_foreign_keys():
-    key = AuthKey(bytes(range(32)))
-    intake = CommandIntake(key)
-    assert intake.take(_datagram(0), HOST, 0) is None
-    assert intake.take(_datagram(0, key=AuthKey(bytes(32))), HOST, 0) is None
-    assert intake.take(_datagram(0, key=key), HOST, 0) is not None
-    assert (intake.rejected["unauthenticated"], intake.rejected["auth"]) == (1, 1)
 
 
 def _cmd(sequence, code=0, bits=C(0)):
     return Command(sequence, sequence, 0, code, bits)
 
 
-def test_which_commands_open_a_session_and_how_one_ticks_commands_merge():
-    assert opens_session(_cmd(0)) and opens_session(_cmd(4, 100, C.ENABLE | C.CLEAR_TRIP))
-    assert not opens_session(Command(1, 1, 3, 0, C(0)))
+def test_how_one_ticks_commands_merge():
     stop, clear = _cmd(1, 0, C.STOP), _cmd(2, 0, C.CLEAR_TRIP)
     assert drive_requests([]) is None
     merged = drive_requests([stop, clear, _cmd(3, 700, C.ENABLE)])
