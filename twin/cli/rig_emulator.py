@@ -32,8 +32,9 @@ MAX_DURATION_S = 1e6
 DESCRIPTION = """\
 The prototype of [Trevisani 2003] played by its Exudyn model (never the ERLS) behind the rig wire
 protocol, paced by the wall clock at 500 Hz: one frame per 2 ms tick to the host that opened the
-session (a hello, docs/protocol.md section 7.1); a command answered within 1 ms acts on its tick,
-a later one (counted late) on the next.  The rig's clock starts when the first host opens a
+session (the handshake of docs/protocol.md section 5; another host is refused 'busy' while that
+one is heard within 0.5 s); a command answered within 1 ms acts on its tick, a later one
+(counted late) on the next.  The rig's clock starts when the first host opens a
 session: rig time, --duration and fault times count from there.
 
 stdout: one line 'ready udp://IP:PORT' once bound (start it with --port 0 and read the port),
@@ -74,7 +75,8 @@ def add_parser(sub) -> None:
                    default=None, metavar="S", help="stop after this much rig time, s "
                    "(default: run until SIGINT, SIGTERM or the parent exits)")
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
-                   help="32-byte key (mode 0600): authenticate every datagram both ways")
+                   help="32-byte key shared with the host (a regular file, mode 0600): every "
+                        "datagram authenticated with keys derived from it per session")
     p.set_defaults(func=run)
 
 
@@ -190,11 +192,12 @@ def format_summary(summary: EmulatorSummary) -> str:
         f"  frames sent {f['sent']}, silenced {f['silenced']}, "
         f"lost {f['lost']}, delayed {f['delayed']}, send errors {f['send_errors']}",
         f"  commands: {c['datagrams']} datagrams, {c['accepted']} accepted (on time "
-        f"{c['on_time']}, late {c['late']}); "
+        f"{c['on_time']}, late {c['late']}), {c['challenges']} hellos challenged; "
         f"rejected: {rejected}",
     ]
     for session in s.sessions:
-        lines.append(f"  host {session['peer']} from {session['t_s']:.3f} s"
+        lines.append(f"  host {session['peer']} from {session['t_s']:.3f} s (session "
+                     f"{session['session']:#010x})"
                      + (" (restarted)" if session["restart"] else ""))
     for fault in s.faults:
         acted = fault["acted_s"]

@@ -62,8 +62,9 @@ def add_parser(sub) -> None:
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run")
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
-                   help="shared key (32 bytes or 64 hex) authenticating every datagram; "
-                        "required off loopback")
+                   help="shared key (a regular file of 32 bytes or 64 hex, mode 0600): every "
+                        "session's datagrams authenticated with keys derived from it; required "
+                        "off loopback")
     p.set_defaults(func=run)
 
 
