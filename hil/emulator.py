@@ -92,7 +92,8 @@ class EmulatorSummary:
         ``datagrams`` (every datagram received), ``accepted`` (valid commands: ``on_time`` +
         ``late`` in control mode, section 7 item 4; observe mode counts neither),
         ``challenges`` (hellos answered with one), ``rejected`` by reason: together with the
-        sessions opened they add up to ``datagrams``.
+        sessions opened they add up to ``datagrams``; ``last_rejected``, the last refusal's
+        reason and detail (e.g. ``version: protocol v1, this host speaks v2``) or None.
     sessions : list of dict
         Sessions opened: ``peer`` URL, ``session`` id, ``t_s`` the rig time of its first frame
         (0 for the first; never negative), ``restart``.
@@ -361,7 +362,9 @@ class RigEmulator:
         commands = {"datagrams": intake.n_datagrams, "accepted": intake.n_accepted,
                     "on_time": self._on_time, "late": self._late,
                     "challenges": intake.n_challenges,
-                    "rejected": dict(intake.rejected)}
+                    "rejected": dict(intake.rejected),
+                    "last_rejected": (f"{intake.last_reject.reason}: {intake.last_reject.detail}"
+                                      if intake.last_reject is not None else None)}
         sessions = [{"peer": s.peer.url, "session": s.session, "t_s": s.t_s,
                      "restart": s.restart} for s in intake.sessions]
         return EmulatorSummary(

@@ -417,3 +417,16 @@ def test_fuzz_of_the_handshake_states():
     for reason in ("size", "magic", "version", "type", "flags", "crc", "source", "session",
                    "auth", "duplicate", "busy"):
         assert counts[reason] > 0, counts
+
+
+def test_a_version_1_host_is_told_apart():
+    """A v1 host's hello (a command answering frame 0, docs/protocol.md of v1): refused as
+    ``version`` with the detail the emulator's summary shows."""
+    v1_hello = bytes.fromhex("46 42 01 02 00 00 00 00 00 00 00 00 00 00 00 00 00 00 00 00 00 00"
+                             " 00 00 00 00")
+    v1_hello += struct.pack("<I", zlib.crc32(v1_hello, zlib.crc32(
+        b"fourbar-rig/1 command magic:2s version:B type:B incompat_flags:B compat_flags:B "
+        b"sequence:I clock_ns:Q frame_sequence:I dac_code:h command_bits:H")))
+    rig = Rig(None)
+    assert rig.take(v1_hello, HOST, 0) is None and rig.replies == []
+    assert rig.intake.last_reject == Reject("version", "protocol v1, this host speaks v2")

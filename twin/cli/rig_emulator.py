@@ -195,6 +195,8 @@ def format_summary(summary: EmulatorSummary) -> str:
         f"{c['on_time']}, late {c['late']}), {c['challenges']} hellos challenged; "
         f"rejected: {rejected}",
     ]
+    if c["last_rejected"]:
+        lines.append(f"  last refused: {c['last_rejected']}")
     for session in s.sessions:
         lines.append(f"  host {session['peer']} from {session['t_s']:.3f} s (session "
                      f"{session['session']:#010x})"

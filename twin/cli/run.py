@@ -130,7 +130,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             console.note("starting the rig emulator (Exudyn, a separate process)")
             emulator = stack.enter_context(EmulatorProcess(
                 session.spec, mode=session.mode, faults=session.faults,
-                profile=session.profile, seed=session.seed, key_file=session.key_file))
+                profile=session.profile, seed=session.seed, key_file=session.key_file,
+                stop=stop))
             rig = parse_rig_url(emulator.url)
         link = stack.enter_context(RigLink(rig, key=key))
         logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,

@@ -16,11 +16,15 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from model_builder.errors import TwinError
 
 READY_TIMEOUT_S = 60.0
+START_POLL_S = 0.05
+"""How often the wait for the emulator's ready line asks whether to stop (s)."""
 STOP_GRACE_S = 3.0
 
 
@@ -43,6 +47,9 @@ class EmulatorProcess:
         The rig profile.
     seed : int, optional
     key_file : Path, optional
+    stop : callable
+        Polled while the emulator starts (every :data:`START_POLL_S`): a true value (Ctrl-C)
+        stops the child and raises KeyboardInterrupt instead of waiting for its ready line.
 
     Attributes
     ----------
@@ -54,7 +61,7 @@ class EmulatorProcess:
 
     def __init__(self, spec: Path, *, mode: str = "control", faults=(),
                  profile: Path | None = None, seed: int | None = None,
-                 key_file: Path | None = None) -> None:
+                 key_file: Path | None = None, stop: Callable[[], bool] = lambda: False) -> None:
         self.argv = [sys.executable, "-m", "twin.cli", "rig-emulator", "--port", "0",
                      "--spec", str(spec), "--mode", mode, "--json"]
         for fault in faults:
@@ -67,13 +74,18 @@ class EmulatorProcess:
             self.argv += ["--key-file", str(key_file)]
         self.url = ""
         self.summary: dict = {}
+        self._asked_to_stop = stop
         self._proc: subprocess.Popen | None = None
         self._stderr = tempfile.TemporaryFile(mode="w+")
 
     def __enter__(self) -> EmulatorProcess:
         self._proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._stderr, text=True, start_new_session=True)
-        ready = _readline(self._proc, READY_TIMEOUT_S)
+        try:
+            ready = _readline(self._proc, READY_TIMEOUT_S, self._asked_to_stop)
+        except KeyboardInterrupt:
+            self.stop()
+            raise
         if not ready.startswith("ready "):
             self.stop()
             raise EmulatorError(f"the rig emulator did not start ({' '.join(self.argv[3:])}): "
@@ -115,10 +127,15 @@ class EmulatorProcess:
         self._proc = None
 
 
-def _readline(proc: subprocess.Popen, timeout_s: float) -> str:
-    """The next stdout line of ``proc``, or "" after ``timeout_s`` or at its exit."""
+def _readline(proc: subprocess.Popen, timeout_s: float, stop: Callable[[], bool]) -> str:
+    """The next stdout line of ``proc``, or "" after ``timeout_s`` or at its exit; raises
+    KeyboardInterrupt as soon as ``stop()`` is true."""
     box: list[str] = []
     reader = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)
     reader.start()
-    reader.join(timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while reader.is_alive() and time.monotonic() < deadline:
+        if stop():
+            raise KeyboardInterrupt
+        reader.join(min(START_POLL_S, max(0.0, deadline - time.monotonic())))
     return box[0] if box else ""
