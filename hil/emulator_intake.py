@@ -53,7 +53,7 @@ class Session:
 
 @dataclass
 class _Live:
-    """The live session: its peer, id, keys, the replay guard of its commands, the peer's
+    """The current session: its peer, id, keys, the replay guard of its commands, the peer's
     last valid datagram (ns)."""
 
     peer: Endpoint
@@ -106,21 +106,23 @@ class CommandIntake:
 
     @property
     def peer(self) -> Endpoint | None:
-        """Where frames go: the peer of the live session (None before the first)."""
+        """Where frames go: the peer of the current session, the one opened last (None before
+        the first)."""
         return self._live.peer if self._live is not None else None
 
     @property
     def session(self) -> int | None:
-        """The live session's id (frames carry it)."""
+        """The current session's id (frames carry it)."""
         return self._live.session if self._live is not None else None
 
     @property
     def frame_key(self) -> MacKey | None:
-        """The key of the live session's frames (rig -> host); None unkeyed or before one."""
+        """The key of the current session's frames (rig -> host); None unkeyed or before one."""
         return self._live.keys.rig_to_host if self._live is not None else None
 
     def peer_active(self, now_ns: int) -> bool:
-        """Whether the peer sent a valid datagram within the peer timeout."""
+        """Whether the current session is live: its peer sent a valid datagram within the peer
+        timeout."""
         return (self._live is not None
                 and now_ns - self._live.last_valid_ns < self.peer_timeout_ns)
 
