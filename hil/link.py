@@ -101,7 +101,9 @@ class RigLink:
     rig : Endpoint or str
         The rig (``udp://IP:PORT``): where commands go, the only source frames are taken from.
     key : AuthKey, optional
-        Authenticate both directions (HMAC-SHA256); needed for any non-loopback address.
+        The shared key: every datagram authenticated (HMAC-SHA256 with the handshake's and the
+        session's keys derived from it, docs/protocol.md 5.2); needed for any non-loopback
+        address.
     bind : Endpoint or str, optional
         Local endpoint.  Default: port 0 (ephemeral) on the loopback address of the rig's IP
         version for a loopback rig, on the unspecified address otherwise.
@@ -115,7 +117,9 @@ class RigLink:
     Notes
     -----
     The socket is not ``connect``-ed, so that a datagram from a stranger reaches the link and
-    is counted as ``source`` instead of being dropped unseen by the kernel.
+    is counted as ``source`` instead of being dropped unseen by the kernel.  A session is
+    opened by :meth:`begin_session`, :meth:`send_hello` and :meth:`receive` (which answers the
+    rig's challenge); commands need one.
     """
 
     def __init__(self, rig: Endpoint | str, *, key: AuthKey | None = None,
