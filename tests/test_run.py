@@ -141,11 +141,12 @@ def test_a_lossy_or_slow_link_is_counted_and_raises_nothing(fault, counted):
         assert s["frames"]["missing"] == pytest.approx(frames["lost"], abs=2)
     else:
         # every frame comes 3 ms late, so every answer misses the rig's 1 ms window: counted
-        # by the rig (late: all but the hello that opened the session) and by the host (the
-        # frame after an answered one names an older command), and played a tick later
+        # by the rig (late: every command; the answer that opened the session is not one,
+        # docs/protocol.md 10.5) and by the host (the frame after an answered one names an
+        # older command), and played a tick later
         commands = s["emulator"]["commands"]
         assert frames["delayed"] == frames["sent"] + frames["queued"]
-        assert commands["on_time"] == 0 and commands["late"] == commands["accepted"] - 1
+        assert commands["on_time"] == 0 and commands["late"] == commands["accepted"]
         # the host's own account of the same, judged on the frame after each answer when that
         # frame follows it directly (a superseded frame in a drain is not answered, not judged)
         assert 0.9 * s["commands_sent"] <= s["commands_not_applied"] <= s["commands_sent"]
