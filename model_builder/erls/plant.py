@@ -11,6 +11,7 @@ sees the friction the same way.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -295,3 +296,61 @@ class ErlsPlant(SteppedPlant):
     def energies(self) -> tuple[float, float, float]:
         """Kinetic, gravity, strain energy (J) of the current state (see statics.energies)."""
         return energies(self.model, self._st[0], self._st[1])
+
+    def snapshot(self) -> PlantSnapshot:
+        """Everything a later :meth:`restore` needs to continue exactly from here.
+
+        The integrator's rows (state, rate, accelerations), the Newton contraction estimate and
+        its age, the counters and the status: a restored plant takes the same steps, to the
+        last bit, as this one would have (what an FMU's ``getFMUstate`` promises).
+        """
+        return PlantSnapshot(self._st.copy(), self._out.copy(), self.t_s, self.n_steps,
+                             self.n_iterations, self.friction_torque_nm, self._holding,
+                             self.status, self.message)
+
+    def restore(self, snapshot: PlantSnapshot) -> None:
+        """Put the plant back to a :meth:`snapshot` of a plant of the same mesh.
+
+        The model's parameters stay this plant's own (a snapshot carried to a plant of other
+        damping or friction continues the same motion under the new parameters).
+
+        Raises
+        ------
+        ArgumentError
+            If the snapshot is of another mesh.
+        """
+        if snapshot.integrator.shape != self._st.shape or snapshot.out.shape != self._out.shape:
+            raise ArgumentError("snapshot", f"expected a snapshot of a plant with state shape "
+                                f"{self._st.shape}, got {snapshot.integrator.shape}")
+        self._st[:] = snapshot.integrator
+        self._out[:] = snapshot.out
+        self.t_s, self.n_steps = float(snapshot.t_s), int(snapshot.n_steps)
+        self.n_iterations = int(snapshot.n_iterations)
+        self.friction_torque_nm = float(snapshot.friction_torque_nm)
+        self._holding = float(snapshot.holding_torque_nm)
+        self.status, self.message = snapshot.status, snapshot.message
+
+
+@dataclass(frozen=True, eq=False)
+class PlantSnapshot:
+    """A copy of an :class:`ErlsPlant`'s whole dynamic state (see :meth:`ErlsPlant.snapshot`).
+
+    Attributes
+    ----------
+    integrator : ndarray, shape (4, n)
+        State x = [u_in, q] (m, rad), its rate, the algorithmic and the true accelerations.
+    out : ndarray
+        The last tick's result slots, with the Newton contraction estimate and its age.
+    t_s, n_steps, n_iterations, friction_torque_nm, holding_torque_nm, status, message
+        The plant's attributes of the same names.
+    """
+
+    integrator: np.ndarray
+    out: np.ndarray
+    t_s: float
+    n_steps: int
+    n_iterations: int
+    friction_torque_nm: float
+    holding_torque_nm: float
+    status: str
+    message: str

@@ -10,13 +10,13 @@ import sys
 
 from model_builder.errors import TwinError
 from twin import package_version
-from twin.cli import (bench, calibrate, job, modes, replay, rig_emulator, run, simulate, step,
-                      sweep, tune, validate)
+from twin.cli import (bench, calibrate, export_fmu, job, modes, replay, rig_emulator, run,
+                      simulate, step, sweep, tune, validate)
 from twin.cli.common import (EXIT_BAD_INPUT, EXIT_CODES_HELP, EXIT_INTERRUPTED, Console,
                              HelpFormatter, join_negative_values, stop_on_sigint)
 
 COMMANDS = (run, job, modes, simulate, step, validate, replay, rig_emulator, bench, sweep, tune,
-            calibrate)
+            calibrate, export_fmu)
 DESCRIPTION = """\
 Digital twin of the flexible four-bar linkage of Trevisani (J. Sound Vib. 268, 2003): the ERLS
 finite-element model, its Exudyn reference, the paper's controller in one 2 ms loop.
