@@ -41,4 +41,6 @@ try:
 except ModuleNotFoundError:
     add_environment()
 
-from twin.fmu.slave import FlexibleFourBarTwin  # noqa: E402,F401  (the class pythonfmu runs)
+from twin.fmu.slave import FlexibleFourBarTwin, hold_entry_namespace  # noqa: E402,F401
+
+hold_entry_namespace(globals())     # pythonfmu 0.7.0 releases one reference per instantiation

@@ -57,7 +57,7 @@ class FmuPlant(SteppedPlant):
         self.fmu = FMU2Slave(guid=self.description.guid, unzipDirectory=self._unzipped,
                              modelIdentifier=self.description.coSimulation.modelIdentifier,
                              instanceName="twin")
-        self.fmu.instantiate(callbacks=self._callbacks)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         self._instantiated = True
         self._initialised = False
         self._signals = [self.references[n] for n in SIGNALS]
@@ -102,7 +102,7 @@ class FmuPlant(SteppedPlant):
         if self._instantiated:
             self._instantiated = False
             try:
-                if self._initialised:
+                if self._initialised and self.status == "running":
                     self.fmu.terminate()
             finally:
                 self.fmu.freeInstance()

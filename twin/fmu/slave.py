@@ -46,6 +46,22 @@ EXPORT_FILE = "export.json"
 DEFAULT_STOP_S = 1.5
 
 
+ENTRY_NAMESPACES: list[dict] = []
+"""One reference to the entry script's namespace per execution of it (see
+:func:`hold_entry_namespace`)."""
+
+
+def hold_entry_namespace(namespace: dict) -> None:
+    """Hold a reference to the FMU entry script's namespace, once per execution of the script.
+
+    pythonfmu 0.7.0's binary executes the entry script at every ``fmi2Instantiate`` and then
+    releases a reference to the script module's namespace that it never owned (the borrowed
+    dict of ``PyModule_GetDict``): without a reference held for each execution the namespace
+    is freed by the third instantiation in a process, which then crashes (seen with fmpy).
+    """
+    ENTRY_NAMESPACES.append(namespace)
+
+
 def spec_parameters(spec: LinkageSpec, alpha0_deg: float) -> dict[str, float]:
     """The FMU's parameters (:data:`~twin.fmu.interface.PARAMETERS`) as ``spec`` sets them."""
     friction = spec.motor_friction
@@ -156,9 +172,13 @@ class FlexibleFourBarTwin(Fmi2Slave):
         return root
 
     def _set_parameter(self, name: str, value: float, fixed: bool) -> None:
+        """Store a parameter; a fixed one set after initialisation is ignored with a warning
+        (pythonfmu turns any exception into fmi2Fatal, which would end every instance)."""
         if fixed and self.plant is not None:
-            raise ArgumentError(name, "is a fixed parameter: set it before initialisation "
-                                "(or reset the FMU)")
+            self.log(f"{name} is a fixed parameter: the value {value!r} set after "
+                     f"initialisation is ignored (set it before, or reset the FMU)",
+                     Fmi2Status.warning)
+            return
         self.parameters[name] = value
 
     def exit_initialization_mode(self) -> None:
@@ -170,20 +190,19 @@ class FlexibleFourBarTwin(Fmi2Slave):
         self._publish(m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """Advance by ``step_size`` (s); false (``fmi2Discard``) if the plant failed."""
+        """Advance by ``step_size`` (s); false (``fmi2Discard``, the reason logged) if the plant
+        failed or refused its input (a torque that is not finite, a tunable parameter out of
+        range)."""
         plant = self.plant
         if plant is None:
             raise ArgumentError("doStep", "expected an initialised FMU (exitInitializationMode "
                                 "first)")
-        if self.parameters != self._applied:
-            self._retune()
-        if not math.isfinite(self.torque_nm):
-            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got "
-                                f"{self.torque_nm!r}")
         n = max(1, math.ceil(step_size / self.sampling_time_s - 1e-9))
         dt = step_size / n
         torque = plant.holding_torque_nm + self.torque_nm
         try:
+            if self.parameters != self._applied:
+                self._retune()
             for _ in range(n):
                 m = plant.advance(torque, dt)
                 if self.with_sensors:
