@@ -14,8 +14,9 @@ elastic field is split between the ERLS and the displacements:
   between the two ends, the bow of the link.
 
 Both are linear in the nodal displacements with coefficients set by the mesh and the link's
-angle: :func:`deflection_stations` gathers those once per mesh, :func:`link_deflections` applies
-them to a state.
+angle: :func:`deflection_stations` gathers those once per mesh, the compiled
+:func:`deflections_k` applies them to a state (a few hundred nanoseconds: an FMU computes them
+every step), :func:`link_deflections` is its checked wrapper.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from model_builder.erls.mesh import ErlsModel
-from model_builder.kinematics import link_angles
+from model_builder.jit import njit
+from model_builder.kinematics import closure_angles
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,19 +92,30 @@ def link_deflections(stations: DeflectionStations, model: ErlsModel, x: np.ndarr
         Of ``model``'s mesh.
     model : ErlsModel
     x : ndarray
-        The state ``[u_in, q]`` (m, rad).
+        The state ``[u_in, q]`` (m, rad).  NaN where the linkage cannot close at q.
     """
-    xv = np.append(np.asarray(x, dtype=float), 0.0)   # index -1 reads the fixed zero
-    theta = link_angles(model.spec.geometry, float(x[-1]))
     out = np.empty((3, 2))
+    deflections_k(stations.dofs, stations.mid_weights, stations.lengths_m,
+                  model.arrays.geom, np.asarray(x, dtype=float), out)
+    return out
+
+
+@njit
+def deflections_k(dofs, mid_weights, lengths, geom, x, out):
+    """:func:`link_deflections` into ``out`` (3, 2) on the arrays of a
+    :class:`DeflectionStations` and the mesh's geometry ``(l1, l2, l3, xD, yD, branch)``."""
+    theta = closure_angles(x[-1], geom[0], geom[1], geom[2], geom[3], geom[4], geom[5])
+    v = np.empty(4)
+    phi = np.empty(4)
     for link in range(3):
         c, s = math.cos(theta[link]), math.sin(theta[link])
-        nodes = xv[stations.dofs[link]]                 # (4, 3): x, y, rotation per node
-        v = -s * nodes[:, 0] + c * nodes[:, 1]
-        phi = nodes[:, 2]
-        length = stations.lengths_m[link]
-        w = stations.mid_weights[link]
+        for k in range(4):
+            ix, iy, ir = dofs[link, k, 0], dofs[link, k, 1], dofs[link, k, 2]
+            ux = x[ix] if ix >= 0 else 0.0
+            uy = x[iy] if iy >= 0 else 0.0
+            v[k] = -s * ux + c * uy
+            phi[k] = x[ir] if ir >= 0 else 0.0
+        w = mid_weights[link]
         mid = w[0] * v[2] + w[1] * phi[2] + w[2] * v[3] + w[3] * phi[3]
-        out[link, 0] = v[1] - v[0] - length * phi[0]
+        out[link, 0] = v[1] - v[0] - lengths[link] * phi[0]
         out[link, 1] = mid - 0.5 * (v[0] + v[1])
-    return out
