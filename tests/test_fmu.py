@@ -6,6 +6,7 @@ import hashlib
 import json
 import math
 import zipfile
+from pathlib import Path
 from xml.etree import ElementTree
 
 import numpy as np
@@ -248,3 +249,56 @@ def test_bad_export_arguments_are_clear_errors(capsys, tmp_path, monkeypatch, ar
     captured = capsys.readouterr()
     assert captured.out == "" and problem in captured.err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.fixture(scope="module")
+def c_host_run(sensors_fmu, tmp_path_factory):
+    """tests/fmu_host.c, a master that is not Python (as OMSimulator and Simulink are), built
+    with the machine's C compiler and run on the unpacked FMU in a clean environment: only the
+    variables docs/fmu.md names for such a host (the interpreter's library preloaded, its home,
+    the numba cache)."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import sysconfig
+    from fmpy import extract, read_model_description
+    folder = tmp_path_factory.mktemp("c-host")
+    host = folder / "fmu_host"
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    assert compiler, "a C compiler (the machine's gcc) is needed for the non-Python host"
+    subprocess.run([compiler, "-O1", "-o", str(host), str(Path(__file__).with_name("fmu_host.c")),
+                    "-ldl"], check=True, capture_output=True, timeout=120)
+    unzipped = extract(str(sensors_fmu), unzipdir=str(folder / "fmu"))
+    description = read_model_description(str(sensors_fmu))
+    refs = {v.name: v.valueReference for v in description.modelVariables}
+    library = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY")
+    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "LD_PRELOAD": str(library),
+           "PYTHONHOME": sys.base_prefix,
+           "NUMBA_CACHE_ROOT": os.environ.get("NUMBA_CACHE_ROOT", "")}
+    result = subprocess.run([str(host), unzipped, description.coSimulation.modelIdentifier,
+                             description.guid, str(refs["torque_nm"]), str(refs["alpha_rad"]),
+                             "0.3", str(T_S), "50"], env=env, capture_output=True, text=True,
+                            timeout=600)
+    return result
+
+
+def test_the_fmu_runs_in_a_host_that_embeds_python(sensors_fmu, c_host_run):
+    """The FMU starts its own interpreter, finds the project's environment from its export
+    record and computes what it computes under fmpy: alpha after 50 steps of +0.3 N m to the
+    last digit printed."""
+    rows = [line.split() for line in c_host_run.stdout.splitlines()]
+    assert len(rows) == 50, c_host_run.stderr[-2000:]
+    with FmuPlant(sensors_fmu) as plant:
+        plant.reset(0.0)
+        expected = [plant.advance(plant.holding_torque_nm + 0.3, T_S).alpha_rad
+                    for _ in range(50)]
+    assert [float(r[1]) for r in rows] == pytest.approx(expected, rel=1e-15, abs=1e-18)
+
+
+@pytest.mark.xfail(strict=True, reason="pythonfmu 0.7.0 in a host that is not Python: the "
+                   "process aborts when the FMU is terminated or unloaded (glibc 'free(): "
+                   "corrupted unsorted chunks'); a 10-line pythonfmu slave importing numpy "
+                   "aborts at exit too (docs/fmu.md, Known problems)")
+def test_a_host_that_embeds_python_ends_cleanly(c_host_run):
+    assert c_host_run.returncode == 0, c_host_run.stderr[-500:]
