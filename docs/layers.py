@@ -12,13 +12,15 @@ import grimp
 from matplotlib.figure import Figure
 
 LAYERS = ("twin.cli", "validation", "twin.calibration", "twin.studies", "twin.logs", "twin.view",
-          "twin.lockstep", "twin.loop", "hil", "controller", "model_builder")
+          "twin.fmu", "twin.lockstep", "twin.loop", "hil", "controller", "model_builder")
 ROLES = {"twin.cli": "the command line, one module per command",
          "validation": "pure functions over records: features, spectra, comparisons, reports",
          "twin.calibration": "fits of the twin to a rig's logs",
          "twin.studies": "sweeps and robust tuning on Dask",
          "twin.logs": "MCAP schemas, writer, reader, replay and rerun",
          "twin.view": "the scene's poses, the meshcat view, its server",
+         "twin.fmu": "the FMU export and what runs inside it (beside lockstep: neither "
+                     "imports the other)",
          "twin.lockstep": "observer twin, gains, divergence monitor, the rig run",
          "twin.loop": "configuration, the one 2 ms loop, experiments, metrics",
          "hil": "the rig's side of the wire: signal chain, protocol, adapter, emulator",
