@@ -239,7 +239,7 @@ def test_an_fmu_of_a_spec_the_project_never_saw_runs(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, problem", [
-    (["x.fmu", "--model", "exudyn"], "--model: expected erls"),
+    (["x.fmu", "--model", "exudyn"], "argument --model: invalid choice: 'exudyn'"),
     (["x.zip"], "OUT.fmu: expected a file name ending in .fmu"),
     (["missing/x.fmu"], "OUT.fmu: expected an existing folder"),
 ])

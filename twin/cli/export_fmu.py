@@ -6,10 +6,9 @@ import argparse
 import math
 from pathlib import Path
 
-from model_builder.errors import ArgumentError
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
-                             number_type)
+                             mesh_type, number_type)
 
 
 def add_parser(sub) -> None:
@@ -30,7 +29,12 @@ def add_parser(sub) -> None:
                     "fmpy's validation (exit 1 if it reports a problem).")
     p.add_argument("fmu", type=Path, metavar="OUT.fmu", help="the FMU file to write (replaced "
                    "if it exists)")
-    add_common(p)
+    add_common(p, model=False)
+    p.add_argument("--model", choices=("erls",), default="erls",
+                   help="the plant the FMU carries (the ERLS model)")
+    p.add_argument("--mesh", type=mesh_type, default=None, metavar="N1,N2,N3",
+                   help="ERLS elements on crank,coupler,follower (default: the spec's [mesh] "
+                        "erls_elements)")
     p.add_argument("--with-sensors", action="store_true",
                    help="also output the rig's signals through the signal chain of `twin run`: "
                         "encoder counter after the drive's low-pass, unwrapped sectors, ADC "
@@ -42,9 +46,6 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
-    if args.model != "erls":
-        raise ArgumentError("--model", f"expected erls (the plant an FMU carries), got "
-                            f"{args.model}")
     configuration = load_checked(args, console)
     check_crank_angle(configuration.linkage, math.radians(args.alpha0), "--alpha0", console)
     from twin.fmu.export import export_fmu
