@@ -11,7 +11,7 @@ from xml.etree import ElementTree
 
 import numpy as np
 import pytest
-from fmpy import simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
@@ -208,7 +208,7 @@ def test_the_follower_s_stiffness_raises_the_follower_mode_by_its_square_root(se
 
 
 def test_an_fmu_of_a_spec_the_project_never_saw_runs(capsys, tmp_path):
-    """A lab's own linkage (every length x1.2, other masses and stiffness, no [controller] or
+    """A lab's own linkage (every length x1.2, a stiffer crank, a heavier B, no [controller] or
     [signals] table) exports and runs: its FMU holds its own static equilibrium and moves as
     the ERLS plant of that spec does, to round-off."""
     text = DEFAULT_SPEC_PATH.read_text()
@@ -224,8 +224,14 @@ def test_an_fmu_of_a_spec_the_project_never_saw_runs(capsys, tmp_path):
         text = text.replace(old, new)
     spec_path = tmp_path / "lab_rig_b.toml"
     spec_path.write_text(text)
-    report = export(capsys, tmp_path / "lab.fmu", "--spec", str(spec_path), "--mesh", "2,2,3")
+    report = export(capsys, tmp_path / "lab.fmu", "--spec", str(spec_path), "--mesh", "2,2,3",
+                    "--alpha0", "10")
     assert report["validation_problems"] == [] and report["mesh"] == [2, 2, 3]
+    variables = {v.name: v for v in read_model_description(str(tmp_path / "lab.fmu"))
+                 .modelVariables}
+    assert float(variables["alpha0_deg"].start) == 10.0
+    assert float(variables["crank_ej_nm2"].start) == 35.0
+    assert "c1_per_m" in variables and "encoder_count" not in variables
     assert report["spec_sha256"] == hashlib.sha256(spec_path.read_bytes()).hexdigest()
     spec = load_spec(spec_path)
     erls = ErlsPlant(spec, (2, 2, 3))
@@ -245,7 +251,11 @@ def test_an_fmu_of_a_spec_the_project_never_saw_runs(capsys, tmp_path):
 ])
 def test_bad_export_arguments_are_clear_errors(capsys, tmp_path, monkeypatch, argv, problem):
     monkeypatch.chdir(tmp_path)
-    assert main(["export-fmu", *argv]) == 2
+    try:
+        status = main(["export-fmu", *argv])
+    except SystemExit as exc:              # argparse's own refusal of a choice
+        status = exc.code
+    assert status == 2
     captured = capsys.readouterr()
     assert captured.out == "" and problem in captured.err
     assert not list(tmp_path.iterdir())

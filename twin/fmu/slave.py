@@ -132,7 +132,8 @@ class FlexibleFourBarTwin(Fmi2Slave):
         self.with_sensors = bool(self.record["with_sensors"])
         self.sampling_time_s = self.configuration.sampling_time_s
         self.default_experiment = DefaultExperiment(0.0, DEFAULT_STOP_S, self.sampling_time_s)
-        self.parameters = spec_parameters(self.configuration.linkage, 0.0)
+        self.parameters = spec_parameters(self.configuration.linkage,
+                                          float(self.record["alpha0_deg"]))
         self.torque_nm = 0.0
         self.plant: ErlsPlant | None = None
         self._applied: dict[str, float] = {}
