@@ -16,6 +16,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from model_builder.erls import ErlsPlant, build_erls, modes
+from model_builder.errors import PlantStateError
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from twin.cli import main
 from twin.fmu.host import FmuPlant
@@ -147,11 +148,15 @@ def test_fmu_state_is_saved_restored_and_serialised(sensors_fmu):
 
 
 def test_bad_parameters_are_refused_by_name(sensors_fmu):
+    """A parameter out of range is named in the FMU's log and every step is discarded (not
+    fmi2Fatal: see FlexibleFourBarTwin.exit_initialization_mode); a fixed parameter set after
+    initialisation is ignored with a warning; a torque that is not finite discards the step."""
     with FmuPlant(sensors_fmu, parameters={"coupler_ej_nm2": -1.0}) as plant:
-        with pytest.raises(FMICallException):
+        with pytest.raises(PlantStateError, match="initialisation failed: coupler_ej_nm2: "
+                                                  "expected a positive value, got -1.0"):
             plant.reset(0.0)
-        assert any("coupler_ej_nm2: expected a positive value, got -1.0" in m
-                   for m in plant.messages)
+        with pytest.raises(FMICallException, match="status 2"):        # fmi2Discard
+            plant.fmu.doStep(0.0, T_S)
     with FmuPlant(sensors_fmu) as plant:
         plant.reset(0.0)
         plant.fmu.setReal([plant.references["follower_ej_nm2"]], [30.0])

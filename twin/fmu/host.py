@@ -13,6 +13,7 @@ import shutil
 from ctypes import byref
 from pathlib import Path
 
+from model_builder.errors import PlantStateError
 from model_builder.plant import Measurement, SteppedPlant
 
 SIGNALS = ("alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m")
@@ -80,7 +81,11 @@ class FmuPlant(SteppedPlant):
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         self._initialised = True
-        return self._measurement(0.0), self.real("holding_torque_nm")
+        holding = self.real("holding_torque_nm")
+        if not math.isfinite(holding):
+            raise PlantStateError(f"the FMU did not initialise: "
+                                  f"{self.messages[-1] if self.messages else 'no message'}")
+        return self._measurement(0.0), holding
 
     def _advance_impl(self, torque_nm: float, dt_s: float
                       ) -> tuple[Measurement | None, int, float, str]:

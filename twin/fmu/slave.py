@@ -136,6 +136,7 @@ class FlexibleFourBarTwin(Fmi2Slave):
                                           float(self.record["alpha0_deg"]))
         self.torque_nm = 0.0
         self.plant: ErlsPlant | None = None
+        self.failure = ""
         self._applied: dict[str, float] = {}
         self._chain_state = np.zeros(3)
         self._cards = np.zeros(8)
@@ -183,9 +184,23 @@ class FlexibleFourBarTwin(Fmi2Slave):
         self.parameters[name] = value
 
     def exit_initialization_mode(self) -> None:
-        """Build the plant from the parameters and put it at the static equilibrium."""
-        self.plant = self._build_plant(self.parameters)
-        m = self.plant.reset(math.radians(self.parameters["alpha0_deg"]))
+        """Build the plant from the parameters and put it at the static equilibrium.
+
+        A parameter out of range or an equilibrium that cannot be found is logged as an error
+        and leaves the outputs NaN; every ``doStep`` then returns ``fmi2Discard`` with the
+        reason.  Raising instead would make pythonfmu 0.7.0 release the slave twice (its
+        exception handler and its destructor both drop their references), corrupting the
+        host's heap.
+        """
+        self.failure = ""
+        try:
+            plant = self._build_plant(self.parameters)
+            m = plant.reset(math.radians(self.parameters["alpha0_deg"]))
+        except TwinError as exc:
+            self.failure = f"initialisation failed: {exc}"
+            self.log(self.failure, Fmi2Status.error)
+            return
+        self.plant = plant
         if self.with_sensors:
             self._reset_chain(m.alpha_rad, m.c1_per_m, m.c3_per_m)
         self._publish(m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m)
@@ -196,8 +211,9 @@ class FlexibleFourBarTwin(Fmi2Slave):
         range)."""
         plant = self.plant
         if plant is None:
-            raise ArgumentError("doStep", "expected an initialised FMU (exitInitializationMode "
-                                "first)")
+            self.log(self.failure or "doStep before exitInitializationMode",
+                     Fmi2Status.discard)
+            return False
         n = max(1, math.ceil(step_size / self.sampling_time_s - 1e-9))
         dt = step_size / n
         torque = plant.holding_torque_nm + self.torque_nm
