@@ -51,7 +51,7 @@ DEFAULT_SILENCE_S = 0.5
 """How long a ``silence`` without a value lasts (s)."""
 
 
-class FaultError(TwinError):
+class FaultError(TwinError, ValueError):
     """A fault's text cannot be understood.
 
     Parameters

@@ -3,6 +3,10 @@
 Every error the packages raise on purpose derives from :class:`TwinError`, so a caller (the CLI,
 the lockstep loop) can tell a reported problem from a bug.  Each message names what was wrong
 (the field, the argument) and the value it got.
+
+The errors of bad input -- a wrong field of a file (:class:`SpecError`), a wrong argument
+(:class:`ArgumentError`) -- are also :class:`ValueError` s, as scipy's and python-control's are,
+so a library user catches them the usual way (``except ValueError``) as well as by the root.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ class TwinError(Exception):
     """Root of every error raised on purpose by the twin."""
 
 
-class SpecError(TwinError):
+class SpecError(TwinError, ValueError):
     """A field of a specification file (linkage, controller, signals, profile, study) is wrong.
 
     Parameters
@@ -33,7 +37,7 @@ class SpecError(TwinError):
         super().__init__(f"{where}field '{field}': {problem}")
 
 
-class ArgumentError(TwinError):
+class ArgumentError(TwinError, ValueError):
     """An argument of a function or a command is wrong.
 
     Parameters

@@ -33,19 +33,49 @@ EXIT_CODES_HELP = ("exit status: 0 done and every check passed; 1 ran but a chec
                    "130 interrupted by Ctrl-C (what was computed is kept)")
 
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Show every default that says something and keep the descriptions' line breaks.
+_REST_ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`([^`]+)`")
+_REST_LITERAL = re.compile(r"``([^`]+)``|(?<![\w`])`([^`]+)`(?![\w`])")
+_REST_EMPHASIS = re.compile(r"\*\*([^*]+)\*\*|(?<![\w*])\*(\S[^*]*?)\*(?![\w*])")
 
-    A help text that states its default already, a flag (default off), an empty list and a
-    None (the help says what happens without the option) get no "(default: ...)".
+
+def _role_text(match: re.Match) -> str:
+    """What Sphinx shows of a cross-reference: its title, or its target (``~``: the last name)."""
+    body = match.group(1)
+    title = re.fullmatch(r"(.+?)\s*<[^>]+>", body)
+    if title:
+        return title.group(1)
+    return body[1:].rsplit(".", 1)[-1] if body.startswith("~") else body
+
+
+def plain_text(text: str) -> str:
+    """A docstring's reST inline markup as plain text, for a terminal.
+
+    A cross-reference (``:func:`~a.b.c```) becomes what Sphinx shows of it (``c``), a literal
+    (````x```` or ```x```) ``'x'``, emphasis (``**x**``, ``*x*``) its words.
     """
+    text = _REST_ROLE.sub(_role_text, text)
+    text = _REST_LITERAL.sub(lambda m: f"'{m.group(1) or m.group(2)}'", text)
+    return _REST_EMPHASIS.sub(lambda m: m.group(1) or m.group(2), text)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Plain text, every default that says something, the descriptions' line breaks kept.
+
+    Descriptions are often a module's docstring: their reST markup is shown as plain text
+    (:func:`plain_text`).  A help text that states its default already, a flag (default off),
+    an empty list and a None (the help says what happens without the option) get no
+    "(default: ...)".
+    """
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return super()._fill_text(plain_text(text), width, indent)
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         default = action.default
         if "default" in text or default is None or default is False or default == []:
-            return text
-        return super()._get_help_string(action)
+            return plain_text(text)
+        return plain_text(super()._get_help_string(action))
 
 
 # --- argument types: checked at parse time, before any work -----------------------------------
