@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 from model_builder.jit import njit
+from model_builder.tables import table_field
 
 FRICTION_SAMPLING_LIMIT = 0.5
 """Largest fraction of the hub's speed one held friction sample may remove."""
@@ -31,21 +32,22 @@ FRICTION_SAMPLING_LIMIT = 0.5
 
 @dataclass(frozen=True)
 class MotorFriction:
-    """Friction on the motor shaft at A (SI units).
+    """Friction on the motor shaft at A (SI units): the spec's ``[motor]`` table.
 
     Attributes
     ----------
     coulomb_nm : float
-        Coulomb friction torque Tc (N m).
+        Coulomb friction torque Tc (N m), ``coulomb_friction_nm``.
     viscous_nm_s_per_rad : float
-        Viscous friction coefficient b (N m s/rad).
+        Viscous friction coefficient b (N m s/rad), ``viscous_friction_nm_s_per_rad``.
     smoothing_rad_per_s : float
-        Speed scale w_s of the smoothed Coulomb term Tc tanh(w / w_s) (rad/s).
+        Speed scale w_s of the smoothed Coulomb term Tc tanh(w / w_s) (rad/s),
+        ``friction_smoothing_rad_per_s``.
     """
 
-    coulomb_nm: float = 0.0
-    viscous_nm_s_per_rad: float = 0.0
-    smoothing_rad_per_s: float = 0.2
+    coulomb_nm: float = table_field(key="coulomb_friction_nm", minimum=0.0)
+    viscous_nm_s_per_rad: float = table_field(key="viscous_friction_nm_s_per_rad", minimum=0.0)
+    smoothing_rad_per_s: float = table_field(key="friction_smoothing_rad_per_s", positive=True)
 
     @property
     def is_zero(self) -> bool:
@@ -56,8 +58,6 @@ class MotorFriction:
         """-d tau_f / d w at w = 0: Tc / w_s + b (N m s/rad)."""
         return self.coulomb_nm / self.smoothing_rad_per_s + self.viscous_nm_s_per_rad
 
-
-NO_FRICTION = MotorFriction()
 
 
 @njit

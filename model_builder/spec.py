@@ -8,6 +8,7 @@ code trusts a spec it is given.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -16,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from model_builder.errors import ArgumentError, SpecError
-from model_builder.friction import NO_FRICTION, MotorFriction
+from model_builder.friction import MotorFriction
 from model_builder.kinematics import FourBarGeometry, can_assemble, dx_c_dq
 from model_builder.link_mesh import check_mesh
-from model_builder.tables import TableReader, read_toml
+from model_builder.tables import TableReader, read_table, read_toml
 
 LINKAGES_DIR = Path(__file__).parent / "linkages"
 DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
@@ -28,8 +29,6 @@ DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
 FOREIGN_TABLES = ("controller", "signals", "monitor")
 LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping", "gravity",
                   "sensors", "operating_range", "mesh", "motor")
-MOTOR_FIELDS = ("coulomb_friction_nm", "viscous_friction_nm_s_per_rad",
-                "friction_smoothing_rad_per_s")
 
 
 @dataclass(frozen=True)
@@ -75,8 +74,9 @@ class LinkageSpec:
     erls_mesh, exudyn_mesh
         Elements per link (crank, coupler, follower) for each engine.
     motor_friction : MotorFriction
-        Friction on the motor shaft at A (the optional ``[motor]`` table; none by default, as
-        in the paper's model).  The ERLS plant adds it to the torque it is given.
+        Friction on the motor shaft at A (the ``[motor]`` table; the built-in spec's, none as
+        in the paper's model, where a spec leaves it out).  The ERLS plant adds it to the
+        torque it is given.
     source
         Where the spec was loaded from.
     """
@@ -99,7 +99,7 @@ class LinkageSpec:
     alpha_range_rad: tuple[float, float]
     erls_mesh: tuple[int, int, int]
     exudyn_mesh: tuple[int, int, int]
-    motor_friction: MotorFriction = NO_FRICTION
+    motor_friction: MotorFriction
     source: str = "<memory>"
 
     @property
@@ -126,6 +126,32 @@ class LinkageSpec:
 
     def without_damping(self) -> LinkageSpec:
         return replace(self, rayleigh_mass_1_per_s=0.0, rayleigh_stiffness_s=0.0)
+
+
+@functools.cache
+def _builtin_tables() -> tuple[dict[str, Any], str]:
+    return read_toml(DEFAULT_SPEC_PATH)
+
+
+def builtin_table(name: str) -> TableReader:
+    """The built-in spec's table ``name`` (dotted for a sub-table, ``"monitor.observer"``).
+
+    The built-in spec (:data:`DEFAULT_SPEC_PATH`, the paper's prototype) is the one source of
+    every default: a table, or a field of an optional table, that a spec leaves out is read
+    from here (:class:`~model_builder.tables.TableReader` ``defaults``).
+    """
+    data, source = _builtin_tables()
+    reader = TableReader(data, "", source)
+    for part in name.split("."):
+        reader = reader.sub(part)
+    return reader
+
+
+def optional_table(top: TableReader, name: str) -> TableReader:
+    """The reader of ``top``'s table ``name`` (empty when left out) whose missing fields are
+    the built-in spec's."""
+    table = top.table.get(name, {})
+    return TableReader(table, top.name(name), top.source, defaults=builtin_table(name))
 
 
 def load_spec(path: str | Path | None = None) -> LinkageSpec:
@@ -200,16 +226,9 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
 
 
 def _motor_friction(top: TableReader) -> MotorFriction:
-    """The optional ``[motor]`` table: every field optional, absent means no friction."""
-    if not top.has("motor"):
-        return NO_FRICTION
-    motor = top.sub("motor", MOTOR_FIELDS)
-    return MotorFriction(
-        coulomb_nm=motor.number("coulomb_friction_nm", minimum=0.0, default=0.0),
-        viscous_nm_s_per_rad=motor.number("viscous_friction_nm_s_per_rad", minimum=0.0,
-                                          default=0.0),
-        smoothing_rad_per_s=motor.number("friction_smoothing_rad_per_s", positive=True,
-                                         default=NO_FRICTION.smoothing_rad_per_s))
+    """The ``[motor]`` table: every field optional, the built-in spec's (no friction) if left
+    out."""
+    return read_table(MotorFriction, optional_table(top, "motor"))
 
 
 def _mesh(table: TableReader, key: str) -> tuple[int, int, int]:

@@ -72,7 +72,7 @@ def with_motor(text: str, table: str) -> str:
 def test_the_prototype_and_a_spec_without_motor_have_no_friction(tmp_path):
     assert SPEC.motor_friction.is_zero
     bare = spec_file(tmp_path, with_motor(SPEC_TEXT, ""))
-    assert load_spec(bare).motor_friction == MotorFriction()
+    assert load_spec(bare).motor_friction == SPEC.motor_friction
 
 
 @pytest.mark.parametrize("table, field", [

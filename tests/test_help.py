@@ -25,15 +25,18 @@ def test_every_help_text_is_plain_text():
                                               for name, sub in commands.items()}
     for name, text in texts.items():
         found = MARKUP.search(text)
-        assert found is None, f"twin {name} --help shows {text[max(0, found.start() - 40):found.end() + 40]!r}"
+        context = found and text[max(0, found.start() - 40):found.end() + 40]
+        assert found is None, f"twin {name} --help shows {context!r}"
 
 
 @pytest.mark.parametrize("rest, plain", [
     ("1. **Step per engine.**  The", "1. Step per engine.  The"),
-    ("(:func:`validation.spectra.response_frequencies`, as", "(validation.spectra.response_frequencies, as"),
+    ("(:func:`validation.spectra.response_frequencies`, as",
+     "(validation.spectra.response_frequencies, as"),
     ("the twin (:class:`~twin.lockstep.observer.LockstepTwin`)", "the twin (LockstepTwin)"),
     ("see :mod:`the loop <twin.loop.compiled>` here", "see the loop here"),
-    ("as ``benchmarks/erls_open_loop.py`` does, `make run` too", "as 'benchmarks/erls_open_loop.py' does, 'make run' too"),
+    ("as ``benchmarks/erls_open_loop.py`` does, `make run` too",
+     "as 'benchmarks/erls_open_loop.py' does, 'make run' too"),
     ("a *stiff* link, 2 * 3 = 6, --x*", "a stiff link, 2 * 3 = 6, --x*"),
 ])
 def test_plain_text_of_rest_markup(rest, plain):

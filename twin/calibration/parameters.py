@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from model_builder.errors import ArgumentError
+from model_builder.spec import builtin_table
 from twin.studies.document import number_at
 
 ALIASES = {
@@ -133,11 +134,13 @@ def fit_parameters(document: Mapping[str, Any], paths: tuple[str, ...]) -> tuple
 
 def with_motor_paths(document: dict, paths: tuple[str, ...]) -> dict:
     """``document`` (parsed TOML, changed in place) with every ``motor.*`` path of ``paths``
-    present: 0.0 where the spec has no value (its optional ``[motor]`` table, absent: no
-    friction)."""
+    present: the built-in spec's value where the spec has none (its ``[motor]`` fields are
+    optional, no friction where left out)."""
+    defaults = builtin_table("motor")
     for path in paths:
         if path.startswith("motor."):
-            document.setdefault("motor", {}).setdefault(path.split(".", 1)[1], 0.0)
+            key = path.split(".", 1)[1]
+            document.setdefault("motor", {}).setdefault(key, defaults.number(key))
     return document
 
 

@@ -129,7 +129,7 @@ class LockstepTwin:
     """
 
     def __init__(self, spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
-                 settings: ObserverSettings = ObserverSettings(),
+                 settings: ObserverSettings,
                  schedule: GainSchedule | None = None) -> None:
         self.spec = spec
         self.signals = signals

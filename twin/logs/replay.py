@@ -33,13 +33,12 @@ from hil.signals import DecodedSensors
 from model_builder.erls.shapes import link_shapes
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.kinematics import FourBarGeometry
-from model_builder.tables import TableReader, read_toml
-from twin.loop.configuration import Configuration, load_configuration
-from twin.loop.configuration import MonitorSettings, monitor_settings_from_table
+from model_builder.tables import read_toml
+from twin.loop.configuration import (Configuration, MonitorSettings, load_configuration,
+                                     lockstep_settings)
 from twin.lockstep.events import Event
 from twin.loop.experiments import Stop, never
 from twin.logs.reader import RunLog
-from twin.loop.configuration import observer_settings_from_table
 from twin.lockstep.rig_run import LockstepWatch
 from twin.view.scene import LinkageFrame, decimate, rigid_frame
 
@@ -241,11 +240,8 @@ def logged_configuration(log: RunLog, spec: Path | None = None, monitor: Path | 
     data, source = read_toml(monitor)
     if "monitor" not in data:
         raise SpecError("monitor", "is missing (expected a table)", source)
-    table = TableReader(data["monitor"], "monitor", source)
-    observer = (table.sub("observer") if table.has("observer")
-                else TableReader({}, "monitor.observer", source))
-    return replace(configuration, monitor=monitor_settings_from_table(table),
-                   observer=observer_settings_from_table(observer))
+    settings, observer = lockstep_settings(data, source)
+    return replace(configuration, monitor=settings, observer=observer)
 
 
 def _named(configuration: Configuration, read_from: str, source: str) -> Configuration:

@@ -1,21 +1,28 @@
 """Everything a run is configured by, read from one spec file and checked as a whole.
 
 A spec file holds the linkage (:mod:`model_builder.spec`), the controller's ``[controller]``
-table, the rig's ``[signals]`` table and the lockstep twin's ``[monitor]`` table.  :func:`load_configuration` reads the file once and has
-every table checked, so a typo in a table a command does not use is still reported.  A linkage
-file without those tables takes them from the prototype (``trevisani2003.toml``), and says so in
-``Configuration.sources``.
+table, the rig's ``[signals]`` table and the lockstep twin's ``[monitor]`` and
+``[monitor.observer]`` tables.  :func:`load_configuration` reads the file once and has every
+table checked, so a typo in a table a command does not use is still reported.
+
+Defaults have one source, the built-in spec (``model_builder/linkages/trevisani2003.toml``, the
+paper's prototype; :func:`model_builder.spec.builtin_table`): a file without ``[controller]`` or
+``[signals]`` takes the built-in table whole (and says so in ``Configuration.sources``); a field
+that ``[monitor]``, ``[monitor.observer]`` or ``[motor]`` leaves out is the built-in table's.
+The dataclasses below declare how each field is read and checked
+(:func:`model_builder.tables.table_field`) and hold no values.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from controller.config import ControllerConfig, controller_config_from_table
 from hil.signals import SignalConfig, signal_config_from_table
-from model_builder.spec import DEFAULT_SPEC_PATH, LinkageSpec, spec_from_dict
-from model_builder.tables import TableReader, read_toml
+from model_builder.spec import (DEFAULT_SPEC_PATH, LinkageSpec, builtin_table, optional_table,
+                                spec_from_dict)
+from model_builder.tables import TableReader, read_table, read_toml, table_field
 
 
 @dataclass(frozen=True)
@@ -48,42 +55,20 @@ class MonitorSettings:
         How long the channels of an event raise no new alarm.
     """
 
-    learn_s: float = 1.0
-    noise_floor: tuple[float, float, float, float] = (0.5, 1e-4, 5e-5, 0.005)
-    excitation_memory_s: float = 0.03
-    spike_sigma: float = 25.0
-    average_ticks: tuple[int, int, int] = (1, 8, 8)
-    cusum_drift: float = 1.0
-    cusum_threshold: float = 60.0
-    torque_threshold_nm: float = 0.06
-    torque_hold_s: float = 0.05
-    frequency_tolerance: float = 0.03
-    classify_s: float = 0.15
-    hold_s: float = 2.5
-
-
-def monitor_settings_from_table(r: TableReader) -> MonitorSettings:
-    """Read the scalar fields of a ``[monitor]`` table (every field optional)."""
-    d = MonitorSettings()
-    names = [f for f in asdict(d) if f not in ("noise_floor", "average_ticks")]
-    r.only([*names, "noise_floor", "average_ticks", "observer"])
-    values = {}
-    for name in names:
-        default = getattr(d, name)
-        if isinstance(default, int):
-            values[name] = r.integer(name, minimum=1, default=default)
-        else:
-            values[name] = r.number(name, positive=True, default=default)
-    floor = r.value("noise_floor", list, list(d.noise_floor))
-    if len(floor) != 4 or not all(isinstance(v, (int, float)) and v > 0 for v in floor):
-        raise r.error("noise_floor", f"expected four positive levels (alpha sectors, C1, C3 "
-                      f"1/m, torque N m), got {floor!r}")
-    ticks = r.value("average_ticks", list, list(d.average_ticks))
-    if len(ticks) != 3 or not all(isinstance(v, int) and 1 <= v <= 100 for v in ticks):
-        raise r.error("average_ticks", f"expected three frame counts in [1, 100] (alpha, C1, "
-                      f"C3), got {ticks!r}")
-    return MonitorSettings(noise_floor=tuple(float(v) for v in floor),
-                           average_ticks=tuple(ticks), **values)
+    learn_s: float = table_field(positive=True)
+    noise_floor: tuple[float, float, float, float] = table_field(
+        "numbers", count=4, positive=True, meaning="alpha sectors, C1, C3 1/m, torque N m")
+    excitation_memory_s: float = table_field(positive=True)
+    spike_sigma: float = table_field(positive=True)
+    average_ticks: tuple[int, int, int] = table_field(
+        "numbers", count=3, integer=True, minimum=1, maximum=100, meaning="alpha, C1, C3")
+    cusum_drift: float = table_field(positive=True)
+    cusum_threshold: float = table_field(positive=True)
+    torque_threshold_nm: float = table_field(positive=True)
+    torque_hold_s: float = table_field(positive=True)
+    frequency_tolerance: float = table_field(positive=True)
+    classify_s: float = table_field(positive=True)
+    hold_s: float = table_field(positive=True)
 
 
 @dataclass(frozen=True)
@@ -93,7 +78,7 @@ class ObserverSettings:
     Attributes
     ----------
     mesh : tuple of int
-        ERLS elements per link of the twin.  The default equals the emulator's 2,3,3 mesh: both
+        ERLS elements per link of the twin.  The built-in spec's is the emulator's 2,3,3: both
         engines interpolate the links by cubic Hermite functions on the same elements, so their
         gauge curvatures share the discretisation error (static C3 within 1 ADC count of each
         other, 4 % off the converged value); a real rig calls for a finer mesh.
@@ -113,35 +98,32 @@ class ObserverSettings:
         are added from the signal chain.
     """
 
-    mesh: tuple[int, int, int] = (2, 3, 3)
-    max_step_s: float = 5e-4
-    grid_step_deg: float = 5.0
-    grid_margin_deg: float = 25.0
-    torque_walk_nm_per_sqrt_s: float = 0.5
-    torque_noise_nm: float = 0.01
-    force_noise_n: float = 0.005
-    gauge_noise_per_m: tuple[float, float] = (1e-4, 1e-4)
+    mesh: tuple[int, int, int] = table_field("mesh")
+    max_step_s: float = table_field(positive=True)
+    grid_step_deg: float = table_field(positive=True)
+    grid_margin_deg: float = table_field(minimum=0.0)
+    torque_walk_nm_per_sqrt_s: float = table_field(positive=True)
+    torque_noise_nm: float = table_field(minimum=0.0)
+    force_noise_n: float = table_field(minimum=0.0)
+    gauge_noise_per_m: tuple[float, float] = table_field(
+        "numbers", count=2, minimum=0.0, meaning="C1, C3 1/m")
 
 
-def observer_settings_from_table(r: TableReader) -> ObserverSettings:
-    """Read a ``[monitor.observer]`` table (every field optional, defaults above)."""
-    d = ObserverSettings()
-    r.only([f for f in asdict(d)])
-    mesh = r.mesh("mesh") if r.has("mesh") else d.mesh
-    noise = r.value("gauge_noise_per_m", list, list(d.gauge_noise_per_m))
-    if len(noise) != 2 or not all(isinstance(v, (int, float)) and v >= 0 for v in noise):
-        raise r.error("gauge_noise_per_m", f"expected two noise levels >= 0 (C1, C3), "
-                      f"got {noise!r}")
-    return ObserverSettings(
-        mesh=mesh,
-        max_step_s=r.number("max_step_s", positive=True, default=d.max_step_s),
-        grid_step_deg=r.number("grid_step_deg", positive=True, default=d.grid_step_deg),
-        grid_margin_deg=r.number("grid_margin_deg", minimum=0.0, default=d.grid_margin_deg),
-        torque_walk_nm_per_sqrt_s=r.number("torque_walk_nm_per_sqrt_s", positive=True,
-                                           default=d.torque_walk_nm_per_sqrt_s),
-        torque_noise_nm=r.number("torque_noise_nm", minimum=0.0, default=d.torque_noise_nm),
-        force_noise_n=r.number("force_noise_n", minimum=0.0, default=d.force_noise_n),
-        gauge_noise_per_m=(float(noise[0]), float(noise[1])))
+def lockstep_settings(data: dict, source: str) -> tuple[MonitorSettings, ObserverSettings]:
+    """The ``[monitor]`` and ``[monitor.observer]`` tables of a parsed file: every field
+    optional, the built-in spec's where left out.
+
+    Raises
+    ------
+    SpecError
+        Naming the first wrong field.
+    """
+    top = TableReader(data, "", source)
+    monitor = optional_table(top, "monitor")
+    observer = TableReader(monitor.table.get("observer", {}), "monitor.observer", source,
+                           defaults=builtin_table("monitor.observer"))
+    return (read_table(MonitorSettings, monitor, also=("observer",)),
+            read_table(ObserverSettings, observer))
 
 
 @dataclass(frozen=True)
@@ -191,18 +173,9 @@ def load_configuration(path: str | Path | None = None) -> Configuration:
     path = Path(path) if path is not None else DEFAULT_SPEC_PATH
     data, source = read_toml(path)
     linkage = spec_from_dict(data, source)
-    tables = {}
-    for name in ("controller", "signals"):
-        if name in data:
-            tables[name] = TableReader(data[name], name, source)
-        else:
-            fallback, fallback_source = read_toml(DEFAULT_SPEC_PATH)
-            tables[name] = TableReader(fallback[name], name, fallback_source)
-    monitor = TableReader(data.get("monitor", {}), "monitor", source)
-    observer = (monitor.sub("observer") if monitor.has("observer")
-                else TableReader({}, "monitor.observer", source))
+    tables = {name: TableReader(data[name], name, source) if name in data
+              else builtin_table(name) for name in ("controller", "signals")}
+    monitor, observer = lockstep_settings(data, source)
     return Configuration(linkage, controller_config_from_table(tables["controller"]),
-                         signal_config_from_table(tables["signals"]),
-                         monitor_settings_from_table(monitor),
-                         observer_settings_from_table(observer),
+                         signal_config_from_table(tables["signals"]), monitor, observer,
                          path.read_text(encoding="utf-8-sig"))
