@@ -3,9 +3,15 @@
 The control loop sees only this: it resets a plant to a static equilibrium, then advances it one
 zero-order-hold torque interval at a time and reads what the sensors would see.  Every plant
 has the same status model (``unset`` -> ``running`` -> ``failed``) and counters;
-:class:`SteppedPlant` implements it once (like scipy's ``OdeSolver.step``: one public door that
-alone changes the status, time and counters, delegating the physics to ``_reset_impl`` and
-``_advance_impl``).
+:class:`SteppedPlant` implements it once, after scipy's ``OdeSolver``: the physics is delegated
+to ``_reset_impl`` and ``_advance_impl``, and the status, the time and the counters move in one
+place each -- :meth:`SteppedPlant.reset` starts them, :meth:`SteppedPlant._record` alone moves
+them after a step.  :meth:`SteppedPlant.advance` is the door every plant has; a plant may open
+others onto the same step (the ERLS plant's ``advance_signals``, the same step without a
+:class:`Measurement`; its ``account`` and ``fail``, a step that a compiled loop took on the
+plant's own arrays), each through :meth:`SteppedPlant._check_step` and
+:meth:`SteppedPlant._record`.  Changing the state of a running plant (an observer's correction)
+moves neither time nor counters.
 """
 
 from __future__ import annotations
@@ -138,20 +144,37 @@ class SteppedPlant:
             If the integration fails (the plant is then ``failed``; ``t_s`` is where it
             stopped).
         """
+        self._check_step(torque_nm, dt_s)
+        measurement, n_done, dt_done, message = self._advance_impl(float(torque_nm), float(dt_s))
+        self._record(n_done, dt_done, failure=message if measurement is None else "")
+        if measurement is None:
+            raise SolverError(message)
+        return measurement
+
+    def _check_running(self) -> None:
+        """Raise :class:`PlantStateError` unless the plant is ``running``."""
         if self.status != "running":
             raise PlantStateError(f"{self.name} plant is {self.status}: "
                                   f"{self.message or 'reset it first'}")
+
+    def _check_step(self, torque_nm: float, dt_s: float) -> None:
+        """The checks of every door that steps the plant (see :meth:`advance`)."""
+        self._check_running()
         if not math.isfinite(torque_nm):
             raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
-        measurement, n_done, dt_done, message = self._advance_impl(float(torque_nm), float(dt_s))
-        self.n_steps += n_done
-        self.t_s += dt_done
-        if measurement is None:
-            self.status, self.message = "failed", message
-            raise SolverError(message)
-        return measurement
+
+    def _record(self, n_steps: int, dt_s: float, *, n_intervals: int = 1,
+                failure: str = "") -> None:
+        """The one place time, counters and status move after a step: ``n_intervals``
+        intervals of ``dt_s`` (added one by one, as that many ticks would) and ``n_steps``
+        integration steps were done; a ``failure`` message leaves the plant ``failed``."""
+        for _ in range(n_intervals):
+            self.t_s += dt_s
+        self.n_steps += n_steps
+        if failure:
+            self.status, self.message = "failed", failure
 
     def _reset_impl(self, alpha0_rad: float) -> tuple[Measurement, float]:
         raise NotImplementedError

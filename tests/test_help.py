@@ -9,7 +9,8 @@ from twin.cli import build_parser
 from twin.cli.common import plain_text
 
 # reST inline markup a terminal would show raw: strong/emphasis, literals, roles.
-MARKUP = re.compile(r"\*\*|``|:[a-z]+:`|(?<![\w'])\*\w[^*\n]*\*(?!\w)|`")
+MARKUP = re.compile(r"\*\*|``|:[a-z]+:`|`"
+                    r"|(?:^|(?<=[\s(]))\*[A-Za-z][^*\n]*\*(?=[\s.,;:)]|$)", re.MULTILINE)
 
 
 def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
@@ -38,6 +39,8 @@ def test_every_help_text_is_plain_text():
     ("as ``benchmarks/erls_open_loop.py`` does, `make run` too",
      "as 'benchmarks/erls_open_loop.py' does, 'make run' too"),
     ("a *stiff* link, 2 * 3 = 6, --x*", "a stiff link, 2 * 3 = 6, --x*"),
+    ("DIR/parts/*.parquet as it ends, DIR/figures/*.png", "DIR/parts/*.parquet as it ends, "
+                                                         "DIR/figures/*.png"),
 ])
 def test_plain_text_of_rest_markup(rest, plain):
     assert plain_text(rest) == plain

@@ -9,7 +9,7 @@ from controller.scheme import PaperController
 from hil.signals import dac_to_torque, load_signal_config, torque_to_dac
 from model_builder.errors import PlantStateError, SolverError
 from model_builder.rigid import gravity_torque_nm
-from model_builder.plant import Measurement, Plant, SteppedPlant
+from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from controller.references import StepReference
 from twin.loop.discrete import ControlLoop, ticks_for
@@ -55,10 +55,6 @@ def make_loop(plant, **kw) -> ControlLoop:
     ctl = PaperController(load_controller_config(DEFAULT_SPEC_PATH), SPEC)
     ref = StepReference(0.0, math.radians(45.0), 0.1)
     return ControlLoop(plant, ctl, SIGNALS, ref, **kw)
-
-
-def test_fake_plant_is_a_plant():
-    assert isinstance(RigidCrank(), Plant)
 
 
 def test_ticks_for_covers_both_ends():

@@ -20,7 +20,7 @@ from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
                                         A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick)
-from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
+from model_builder.errors import ArgumentError, AssemblyError, SolverError
 from model_builder.friction import friction_torque_k, sampling_divisions
 from model_builder.jit import njit
 from model_builder.kinematics import dx_c_dq
@@ -170,20 +170,12 @@ class ErlsPlant(SteppedPlant):
         PlantStateError, ArgumentError, SolverError
             As :meth:`advance`.
         """
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: "
-                                  f"{self.message or 'reset it first'}")
-        if not math.isfinite(torque_nm):
-            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
+        self._check_step(torque_nm, dt_s)
         n_done, h, ok = self._integrate(torque_nm, dt_s)
-        self.n_steps += n_done
+        self._record(n_done, dt_s if ok else n_done * h,
+                     failure="" if ok else self._failure(n_done, h))
         if not ok:
-            self.t_s += n_done * h
-            self.status, self.message = "failed", self._failure(n_done, h)
             raise SolverError(self.message)
-        self.t_s += dt_s
         return self.signals
 
     @property
@@ -220,20 +212,19 @@ class ErlsPlant(SteppedPlant):
         return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
 
     def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:
-        """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by."""
-        for _ in range(n_ticks):
-            self.t_s += dt_s
-        self.n_steps += n_steps
+        """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by
+        (``n_steps`` integration steps, ``n_iterations`` Newton iterations in all)."""
+        self._check_running()
+        self._record(n_steps, dt_s, n_intervals=n_ticks)
         self.n_iterations += n_iterations
 
     def fail(self, n_done: int, dt_s: float) -> str:
         """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
         returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
+        self._check_running()
         h = dt_s / max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
         message = self._failure(n_done, h)
-        self.n_steps += n_done
-        self.t_s += n_done * h
-        self.status, self.message = "failed", message
+        self._record(n_done, n_done * h, failure=message)
         return message
 
     def _failure(self, n_done: int, h: float) -> str:
@@ -264,8 +255,7 @@ class ErlsPlant(SteppedPlant):
         The integrator's accelerations are kept: the next step's Newton iteration satisfies
         eq. (23) at its end whatever they are, and a correction of an observer is small.
         """
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        self._check_running()
         x = np.asarray(x, dtype=float)
         v = np.asarray(v, dtype=float)
         shape = self._st[0].shape
@@ -276,8 +266,7 @@ class ErlsPlant(SteppedPlant):
 
     def add_to_state(self, dx: np.ndarray, dv: np.ndarray) -> None:
         """``set_state(x + dx, v + dv)`` in place, without copies (an observer's correction)."""
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        self._check_running()
         self._st[0] += dx
         self._st[1] += dv
 

@@ -35,7 +35,9 @@ EXIT_CODES_HELP = ("exit status: 0 done and every check passed; 1 ran but a chec
 
 _REST_ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`([^`]+)`")
 _REST_LITERAL = re.compile(r"``([^`]+)``|(?<![\w`])`([^`]+)`(?![\w`])")
-_REST_EMPHASIS = re.compile(r"\*\*([^*]+)\*\*|(?<![\w*])\*(\S[^*]*?)\*(?![\w*])")
+_REST_EMPHASIS = re.compile(r"\*\*([^*\n]+)\*\*"
+                            r"|(?:^|(?<=[\s(]))\*([A-Za-z][^*\n]*?)\*(?=[\s.,;:)]|$)",
+                            re.MULTILINE)
 
 
 def _role_text(match: re.Match) -> str:

@@ -26,8 +26,23 @@ def scheduler_type(text: str) -> str:
     return text
 
 
+def add_study_command(sub, name: str, *, help_text: str, description: str, file_dest: str,
+                      file_metavar: str, file_help: str, out_help: str, run) -> None:
+    """A command over a study-like file (``twin sweep``, ``twin tune``): the file (``args.<
+    file_dest>``), the common options without a model, --spec replacing the file's base spec,
+    the cluster options."""
+    p = sub.add_parser(name, formatter_class=HelpFormatter, help=help_text,
+                       description=f"{description}\n\n--spec replaces the {file_help}'s base "
+                                   f"spec.")
+    p.add_argument(file_dest, type=Path, metavar=file_metavar, help=f"the {file_help}")
+    add_common(p, model=False, out=out_help)
+    p.set_defaults(spec=None)
+    add_cluster_options(p)
+    p.set_defaults(func=run)
+
+
 def add_cluster_options(p: argparse.ArgumentParser) -> None:
-    """--scheduler and --workers (shared with ``twin tune``)."""
+    """--scheduler and --workers of a command on Dask."""
     p.add_argument("--scheduler", type=scheduler_type, default=None, metavar="ADDR",
                    help="a running Dask scheduler (tcp://HOST:PORT; see docs/studies.md for "
                         "SLURM); default: an embedded LocalCluster on 127.0.0.1")
@@ -43,9 +58,9 @@ def warn_cluster_options(args: argparse.Namespace, console: Console) -> None:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser(
-        "sweep", formatter_class=HelpFormatter,
-        help="a parameter study (grid or Monte Carlo) on Dask, results in Parquet",
+    add_study_command(
+        sub, "sweep", help_text="a parameter study (grid or Monte Carlo) on Dask, results in "
+                                "Parquet",
         description="Runs every point of STUDY.toml (any number of the spec by its TOML path, "
                     "as a grid or seeded Monte Carlo draws; docs/studies.md) on Dask and "
                     "streams each run's row -- Table 4 features, peak torque, C1/C3 decay, "
@@ -53,13 +68,10 @@ def add_parser(sub) -> None:
                     "Run it again with the same --out to resume: only the missing runs run. "
                     "At the end it writes DIR/results.parquet, DIR/figures/*.png "
                     "(histograms, each feature against each parameter) and "
-                    "DIR/summary.json.\n\n--spec replaces the study's base spec.")
-    p.add_argument("study", type=Path, metavar="STUDY.toml", help="the study file")
-    add_common(p, model=False, out="the study's folder, kept between runs for resume "
-                                   "(default: ./NAME.sweep, NAME from the study file)")
-    p.set_defaults(spec=None)
-    add_cluster_options(p)
-    p.set_defaults(func=run)
+                    "DIR/summary.json.",
+        file_dest="study", file_metavar="STUDY.toml", file_help="study file",
+        out_help="the study's folder, kept between runs for resume (default: ./NAME.sweep, "
+                 "NAME from the study file)", run=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,9 +9,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
-                             HelpFormatter, add_common, stop_on_sigint)
-from twin.cli.sweep import add_cluster_options, warn_cluster_options
+from twin.cli.common import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console, stop_on_sigint
+from twin.cli.sweep import add_study_command, warn_cluster_options
 from twin.loop.outputs import OutputDir
 from twin.studies.task import run_one
 from twin.studies.tune_file import load_tune
@@ -23,9 +22,8 @@ from twin.studies.tuning import tune
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser(
-        "tune", formatter_class=HelpFormatter,
-        help="controller gains by CMA-ES, robust over sampled plants (Dask)",
+    add_study_command(
+        sub, "tune", help_text="controller gains by CMA-ES, robust over sampled plants (Dask)",
         description="Tunes the gains TUNE.toml names (any of Kp, Kd, Ki, Kc1, Kc3) from the "
                     "spec's (the paper's) to minimise the worst settling time over the "
                     "nominal plant and the sampled ones, subject to overshoot, peak torque "
@@ -33,13 +31,10 @@ def add_parser(sub) -> None:
                     "plant) run is one Dask task. Re-checks the start and the tuned gains on "
                     "Exudyn and prints both. Writes DIR/tuned.toml (the spec with the tuned "
                     "gains), DIR/convergence.png, DIR/evaluations.parquet and "
-                    "DIR/summary.json.\n\n--spec replaces the tuning file's base spec.")
-    p.add_argument("tune", type=Path, metavar="TUNE.toml", help="the tuning file")
-    add_common(p, model=False, out="output folder (default: ./NAME.tune, NAME from the file); "
-                                   "written whole when the command ends")
-    p.set_defaults(spec=None)
-    add_cluster_options(p)
-    p.set_defaults(func=run)
+                    "DIR/summary.json.",
+        file_dest="tune", file_metavar="TUNE.toml", file_help="tuning file",
+        out_help="output folder (default: ./NAME.tune, NAME from the file); written whole "
+                 "when the command ends", run=run)
 
 
 def run(args: argparse.Namespace) -> int:

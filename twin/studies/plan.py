@@ -31,6 +31,7 @@ import json
 import math
 import re
 from dataclasses import asdict, dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any
 
@@ -127,8 +128,9 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
-class Study:
-    """A checked study file.
+class StudyFile:
+    """What a study file and a tuning file both are (:class:`Study`,
+    :class:`~twin.studies.tune_file.TuneProblem`).
 
     Attributes
     ----------
@@ -137,6 +139,26 @@ class Study:
     spec_source, spec_text : str
         The base spec's file and text (the text is what every run starts from).
     experiment : Experiment
+    """
+
+    name: str
+    description: str
+    source: str
+    spec_source: str
+    spec_text: str
+    experiment: Experiment
+
+    @property
+    def spec_sha256(self) -> str:
+        return text_sha256(self.spec_text)
+
+
+@dataclass(frozen=True)
+class Study(StudyFile):
+    """A checked study file: the fields of :class:`StudyFile`, then its plan.
+
+    Attributes
+    ----------
     method : {"grid", "monte_carlo"}
     seed : int
     parameters : tuple of GridAxis or Distribution
@@ -146,21 +168,11 @@ class Study:
         Runs batched into one Dask task; None: chosen from the cluster's size.
     """
 
-    name: str
-    description: str
-    source: str
-    spec_source: str
-    spec_text: str
-    experiment: Experiment
     method: str
     seed: int
     parameters: tuple[GridAxis | Distribution, ...]
     n_runs: int
     runs_per_task: int | None
-
-    @property
-    def spec_sha256(self) -> str:
-        return text_sha256(self.spec_text)
 
     @property
     def parameter_paths(self) -> tuple[str, ...]:
@@ -205,13 +217,17 @@ def draw_parameters(distributions: tuple[Distribution, ...], seed: int
 @dataclass(frozen=True)
 class FileHead:
     """What a study or tuning file starts with: its top table (only ``allowed`` keys), its
-    base spec (path, parsed document, source) checked as a configuration, its experiment."""
+    base spec (path, parsed document) checked as a configuration, and the
+    :class:`StudyFile` of both."""
 
     top: TableReader
     spec_path: Path
     document: dict[str, Any]
-    spec_source: str
-    experiment: Experiment
+    file: StudyFile
+
+    def fields(self) -> dict[str, Any]:
+        """The :class:`StudyFile` fields by name, to build a study or a tuning problem."""
+        return {f.name: getattr(self.file, f.name) for f in dataclass_fields(StudyFile)}
 
 
 def read_head(path: str | Path, spec: str | Path | None, allowed: tuple[str, ...]
@@ -231,7 +247,9 @@ def read_head(path: str | Path, spec: str | Path | None, allowed: tuple[str, ...
     load_configuration(spec_path)
     experiment = read_experiment(top.sub("experiment") if top.has("experiment")
                                  else TableReader({}, "experiment", source))
-    return FileHead(top, spec_path, document, spec_source, experiment)
+    shared = StudyFile(read_name(top), top.value("description", str, default=""), source,
+                       spec_source, spec_path.read_text(encoding="utf-8-sig"), experiment)
+    return FileHead(top, spec_path, document, shared)
 
 
 def load_study(path: str | Path, spec: str | Path | None = None) -> Study:
@@ -244,8 +262,8 @@ def load_study(path: str | Path, spec: str | Path | None = None) -> Study:
         the base spec.
     """
     head = read_head(path, spec, _TOP)
-    top, source, spec_path = head.top, head.top.source, head.spec_path
-    document, spec_source, experiment = head.document, head.spec_source, head.experiment
+    top, source, document, spec_source = (head.top, head.top.source, head.document,
+                                          head.file.spec_source)
     sampling = (top.sub("sampling", ["method", "seed", "n_runs"]) if top.has("sampling")
                 else TableReader({}, "sampling", source))
     method = sampling.choice("method", METHODS, default="grid")
@@ -269,9 +287,8 @@ def load_study(path: str | Path, spec: str | Path | None = None) -> Study:
     execution = top.sub("execution", ["runs_per_task"]) if top.has("execution") else None
     per_task = (execution.integer("runs_per_task", minimum=1, maximum=10_000, default=None)
                 if execution is not None else None)
-    study = Study(read_name(top), top.value("description", str, default=""), source,
-                  spec_source, spec_path.read_text(encoding="utf-8-sig"), experiment, method,
-                  seed, params, n_runs, per_task)
+    study = Study(**head.fields(), method=method, seed=seed, parameters=params, n_runs=n_runs,
+                  runs_per_task=per_task)
     check_values(document, study.run(0).values(), source)
     return study
 

@@ -47,9 +47,8 @@ from typing import Any
 from model_builder.errors import SpecError
 from model_builder.tables import TableReader
 from twin.studies.document import Number
-from twin.studies.plan import (Distribution, Experiment, base_number, check_values,
-                               draw_parameters, read_distributions, read_head, read_name,
-                               run_seed)
+from twin.studies.plan import (Distribution, StudyFile, base_number, check_values,
+                               draw_parameters, read_distributions, read_head, run_seed)
 
 GAINS = ("kp_nm_per_sector", "kd_nm_s_per_sector", "ki_nm_per_sector_s", "kc1_nm2", "kc3_nm2")
 """The gains ``twin tune`` may vary: Kp, Kd, Ki, Kc1, Kc3 of the ``[controller]`` table."""
@@ -104,8 +103,9 @@ class Optimizer:
 
 
 @dataclass(frozen=True)
-class TuneProblem:
-    """A checked tuning file.
+class TuneProblem(StudyFile):
+    """A checked tuning file: the fields of :class:`~twin.studies.plan.StudyFile`, then the
+    problem.
 
     Attributes
     ----------
@@ -116,12 +116,6 @@ class TuneProblem:
         The seed of each plant (0 for the nominal one).
     """
 
-    name: str
-    description: str
-    source: str
-    spec_source: str
-    spec_text: str
-    experiment: Experiment
     gains: tuple[Gain, ...]
     constraints: Constraints
     plant_parameters: tuple[Distribution, ...]
@@ -151,11 +145,11 @@ def load_tune(path: str | Path, spec: str | Path | None = None) -> TuneProblem:
         value, an unknown plant parameter path, ...).
     """
     head = read_head(path, spec, _TOP)
-    top, source, spec_path = head.top, head.top.source, head.spec_path
-    document, spec_source, experiment = head.document, head.spec_source, head.experiment
-    if experiment.kind != "step":
+    top, source, document, spec_source = (head.top, head.top.source, head.document,
+                                          head.file.spec_source)
+    if head.file.experiment.kind != "step":
         raise top.error("experiment.kind", f"expected \"step\" (gains are tuned on the step "
-                        f"experiment), got {experiment.kind!r}")
+                        f"experiment), got {head.file.experiment.kind!r}")
     gains = _gains(top.sub("gains"), document, spec_source)
     constraints = _constraints(top)
     plants_table = top.sub("plants", ["n_plants", "seed", "parameters"])
@@ -168,10 +162,11 @@ def load_tune(path: str | Path, spec: str | Path | None = None) -> TuneProblem:
                                  f"parameter to draw, got none")
     seeds = tuple(run_seed(plant_seed, j) for j in range(n_plants))
     plants = ({}, *(dict(draw_parameters(distributions, s)) for s in seeds))
-    problem = TuneProblem(
-        read_name(top), top.value("description", str, default=""), source,
-        spec_source, spec_path.read_text(encoding="utf-8-sig"), experiment, gains, constraints,
-        distributions, plants, (0, *seeds), _optimizer(top), *_check(top))
+    exudyn_plants, exudyn_mesh = _check(top)
+    problem = TuneProblem(**head.fields(), gains=gains, constraints=constraints,
+                          plant_parameters=distributions, plants=plants,
+                          plant_seeds=(0, *seeds), optimizer=_optimizer(top),
+                          exudyn_plants=exudyn_plants, exudyn_mesh=exudyn_mesh)
     for plant in problem.plants:
         check_values(document, {**plant, **problem.start}, source)
     return problem

@@ -17,7 +17,7 @@ import pyarrow as pa
 from matplotlib.figure import Figure
 
 from twin.loop.experiments import Stop, never
-from twin.studies.document import text_sha256, toml_text, with_numbers
+from twin.studies.document import toml_text, with_numbers
 from twin.studies.plan import RunSpec
 from twin.studies.runner import execute
 from twin.studies.store import atomic_write, result_schema
@@ -45,7 +45,7 @@ def run_designs(client, problem: TuneProblem, designs: list[dict[str, float]], *
     if engine == "exudyn":
         experiment = replace(experiment, engine="exudyn", mesh=problem.exudyn_mesh, modes=False)
     found: dict[int, dict[str, Any]] = {}
-    execute(client, experiment, problem.spec_text, text_sha256(problem.spec_text),
+    execute(client, experiment, problem.spec_text, problem.spec_sha256,
             plant_runs(problem, designs, plants), 1,
             lambda rows: found.update({r["run_id"]: r for r in rows}), stop)
     n = len(problem.plants)
