@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-all bench lock clean
+.PHONY: run test test-all bench mutate lock clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,11 @@ test-all: $(STAMP) $(CHROMIUM)
 
 bench: $(STAMP)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 $(BIN)/twin bench
+
+# The named mutants of tests/mutants.toml against the tests they name (docs/testing.md); not
+# part of `make test`.
+mutate: $(STAMP)
+	$(BIN)/python tests/mutate.py
 
 # Resolve the newest versions pyproject.toml allows in a scratch venv and pin them.
 lock:

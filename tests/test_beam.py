@@ -63,6 +63,18 @@ def test_mass_matrix_carries_the_bar_mass_and_rotary_inertia():
     assert rigid_rotation @ m @ rigid_rotation == pytest.approx(MU * L**3 / 3, rel=1e-12)
 
 
-def test_rotation_inertia_matrix_is_antisymmetric():
+def test_rotation_inertia_matrix_carries_the_bar_mass_and_first_moment():
+    """G = int rho A N^T J N dx, J the +90 deg rotation: for nodal vectors a, b of two
+    displacement fields w_a = N a, w_b = N b, a^T G b = int rho A w_a . (J w_b) dx
+    = -int rho A (w_a x w_b)_z dx.  A rigid x-translation against a rigid y-translation
+    gives -m (the bar's mass), against a rigid rotation about node 1 (w = (0, x)) -m L / 2
+    (its first moment about node 1); a y-translation against that rotation 0 (parallel
+    fields), and a field against itself 0 (antisymmetry)."""
     g = beam.rotation_inertia_matrix(L, MU)
-    assert np.allclose(g, -g.T)
+    along_x = np.array([1.0, 0, 0, 1.0, 0, 0])
+    along_y = np.array([0, 1.0, 0, 0, 1.0, 0])
+    about_node_1 = np.array([0, 0, 1.0, 0, L, 1.0])
+    assert along_x @ g @ along_y == pytest.approx(-MU * L, rel=1e-12)
+    assert along_x @ g @ about_node_1 == pytest.approx(-MU * L**2 / 2, rel=1e-12)
+    assert along_y @ g @ about_node_1 == pytest.approx(0.0, abs=1e-15)
+    assert np.allclose(g, -g.T, rtol=0, atol=1e-15)

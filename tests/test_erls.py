@@ -8,6 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from model_builder.erls import ErlsPlant, build_erls, modes, static_equilibrium
+from model_builder.erls.statics import linearized
 from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
@@ -89,23 +90,31 @@ def test_rigid_link_limit_matches_lagrange_model():
     assert np.max(np.abs(alpha - ref)) < 5e-3 * np.max(np.abs(ref))
 
 
-def test_holding_torque_at_zero_is_the_rigid_kinetostatic_torque():
-    st = static_equilibrium(build_erls(SPEC), 0.0)
-    assert st.alpha_rad == pytest.approx(0.0, abs=1e-12)
-    assert st.torque_nm == pytest.approx(gravity_torque_nm(SPEC, 0.0), rel=1e-2)
+@pytest.mark.parametrize("mesh", [(1, 2, 2), (2, 3, 3)])
+@pytest.mark.parametrize("alpha_deg", [0.0, 30.0])
+def test_holding_torque_is_the_rigid_kinetostatic_torque_at_q(mesh, alpha_deg):
+    """Eq. (22) at rest: tau = -S^T f_g / S_A is the rigid kinetostatic torque at the ERLS
+    angle q *exactly* (the shape functions carry rigid motion exactly, the lumped masses sit
+    at the joints): equal to round-off, against model_builder.rigid's weights (link masses
+    at mid-length, bearings at B and C), which know no element.  The measured angle differs:
+    alpha = q + phi_A, the crank's elastic rotation at A (-0.39 deg at alpha = 0)."""
+    st = static_equilibrium(build_erls(SPEC, mesh), math.radians(alpha_deg))
+    assert st.alpha_rad == pytest.approx(math.radians(alpha_deg), abs=1e-12)
+    assert st.torque_nm == pytest.approx(gravity_torque_nm(SPEC, st.q_rad), rel=1e-12)
+    assert 0.2 < math.degrees(st.alpha_rad - st.q_rad) < 0.6      # phi_A > 0: gravity sags it
 
 
-def test_energy_balance_without_damping():
-    spec = SPEC.without_damping()
-    plant = ErlsPlant(spec)
+def _energy_gap(max_step_s: float, n_ticks: int = 500) -> float:
+    """Largest |motor work - energy change| over a rocking run without damping, relative to
+    the largest energy change."""
+    plant = ErlsPlant(SPEC.without_damping(), max_step_s=max_step_s)
     plant.reset(0.0)
-    rate = modes(plant.model, 0.0).rigid_rate_1_per_s
-    rocking = RockingTorque(0.2, 2.0, rate)
+    rocking = RockingTorque(0.2, 2.0, modes(plant.model, 0.0).rigid_rate_1_per_s)
     hold = plant.holding_torque_nm
     e0 = sum(plant.energies())
     alpha_prev, work = 0.0, 0.0
     gap, change = [], []
-    for k in range(500):
+    for k in range(n_ticks):
         tau = hold + rocking(k * TICK)
         m = plant.advance(tau, TICK)
         work += tau * (m.alpha_rad - alpha_prev)     # exact for a zero-order-hold torque
@@ -114,7 +123,21 @@ def test_energy_balance_without_damping():
         gap.append(work - de)
         change.append(de)
     assert abs(math.degrees(alpha_prev)) < 10                    # it rocked, did not run off
-    assert np.max(np.abs(gap)) < 1e-2 * np.max(np.abs(change))
+    return float(np.max(np.abs(gap)) / np.max(np.abs(change)))
+
+
+def test_energy_balance_without_damping_closes_as_the_step_shrinks():
+    """Without damping the motor's work is the change of kinetic + gravity + strain energy.
+    What is left is the time integration's: it halves with the step (measured 9.0e-4,
+    4.7e-4, 2.5e-4 of the energy change at 0.25, 0.125, 0.0625 ms; the same at rho_inf = 1,
+    so not the algorithmic damping), and extrapolates (Richardson, first order) to 3e-5 at
+    h -> 0.  A model whose energy and equations disagree (a mass in one and not in the
+    other: the lumped mass at C set to B's leaves 2.2e-3 at 0.25 ms) keeps a gap that does
+    not shrink, so the extrapolated gap must stay below 1e-4."""
+    coarse, fine = _energy_gap(2.5e-4), _energy_gap(1.25e-4)
+    assert coarse < 1.2e-3
+    assert fine < 0.6 * coarse                               # first order in the step
+    assert 2.0 * fine - coarse < 1e-4                        # nothing left at h -> 0
 
 
 def test_modes_converge_from_the_paper_mesh():
@@ -156,3 +179,23 @@ def test_trajectory_does_not_depend_on_how_it_is_cut_into_ticks():
         return np.array(out)
     coarse, fine = run(TICK), run(2.5e-4)
     assert np.max(np.abs(coarse - fine)) < 1e-5 * np.ptp(fine)
+
+
+def test_linearised_modes_carry_rayleighs_damping_ratios():
+    """Rayleigh damping C = beta M + gamma K (eq. 21) gives each mode of circular frequency w
+    the damping ratio beta / (2 w) + gamma w / 2 (0.52 % for the follower's 35.7 Hz, 1.08 %
+    for the crank's 75.8 Hz): the eigenvalues of the linearised (Mhat, C, Klin) of eq. (23)
+    have it to 1e-3 (measured 4e-5; the q row's coupling makes the damping not exactly
+    proportional)."""
+    model = build_erls(SPEC, (2, 3, 3))
+    M, C, K = linearized(model, static_equilibrium(model, 0.0))
+    n = M.shape[0]
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+    lam = np.linalg.eigvals(A)
+    lam = lam[lam.imag > 1.0]
+    lam = lam[np.argsort(lam.imag)][:5]
+    w = np.abs(lam)
+    rayleigh = SPEC.rayleigh_mass_1_per_s / (2 * w) + SPEC.rayleigh_stiffness_s * w / 2
+    assert w[0] / (2 * math.pi) == pytest.approx(35.7, abs=0.1)
+    np.testing.assert_allclose(-lam.real / w, rayleigh, rtol=1e-3)

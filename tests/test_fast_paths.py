@@ -3,29 +3,32 @@
 * the element-by-element ERLS residual and iteration matrix equal eq. (23) from the assembled
   dense matrices (``kernels.system``) and their analytic velocity Jacobian;
 * the compiled simulation loop gives the same ticks as the Python :class:`ControlLoop`;
-* the compiled laws behind the controller and the signal chain are those of the classes;
+* the compiled laws of the controller and of the signal chain are sections 4.3 and 5 of the
+  paper written out here, independently of the code under test;
 * the plant's fast observer API is the checked door without the Measurement;
 * the lockstep twin's compiled predict-correct is the Kalman correction written with that API.
 """
 
+import collections
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
+import scipy.signal
 
-from controller.laws import (controller_parameters, controller_reset, controller_state,
-                             controller_step)
 from controller.scheme import PaperController
-from hil.signals import (O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_SECTORS,
-                         adc_to_curvature, chain_parameters, curvature_to_adc, decode_sensors,
-                         encode_sensors, lowpass_coefficients, lowpass_step, rad_to_sectors,
-                         sense_k)
+from hil.signals import (O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_DRIVE, O_SECTORS,
+                         actuate_k, adc_to_curvature, chain_parameters, curvature_to_adc,
+                         decode_sensors, encode_sensors, lowpass_coefficients, lowpass_step,
+                         rad_to_sectors, sense_k)
 from model_builder.erls import ErlsPlant, build_erls, pack_state, static_equilibrium
 from model_builder.erls.integrator import gen_alpha_coefficients
 from model_builder.erls.kernels import system
 from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.stepper import W_R, evaluate
 from model_builder.errors import PlantStateError
+from model_builder.rigid import gravity_torque_nm
 from twin.loop import compiled as compiled_loop
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import StepExperiment, run_step
@@ -107,43 +110,128 @@ def test_compiled_run_continues_where_the_python_loop_stands():
     assert len(runs[0].records) == len(runs[1].records) == 51
 
 
-def test_controller_law_is_the_scheme():
-    ctrl = PaperController(CFG.controller, SPEC)
-    params = controller_parameters(CFG.controller, SPEC)
-    state = controller_state(CFG.controller.n_detrend_samples)
+class WrittenOut:
+    """Section 4.3 of [Trevisani 2003] written out sample by sample from the paper, with no
+    code of ``controller``: D(s) = s / (1 + s Tc) (eq. 24) by Tustin's rule or the backward
+    difference, limited to +-S1 (eq. 26) on its output or also in its memory; M_p = Kp e
+    (eq. 27), M_d = Kd Dlim (eq. 25); the integral of eqs. (28)-(31), each e limited to +-S2,
+    the sum to +-S3, M_i = Ki T sum (eq. 29) or Ki sum; the rigid kinetostatic gravity torque
+    (section 4.3.1, model_builder.rigid); M_ci = sign_i Kci Cbar_i (eq. 32) with Cbar = C -
+    the mean of the n samples before it; the total clipped at the motor's limit."""
+
+    def __init__(self, c, spec):
+        self.c, self.spec = c, spec
+        T, tc = c.sampling_time_s, c.tc_s
+        if c.derivative_discretisation == "tustin":
+            self.b, self.a = 2.0 / (T + 2.0 * tc), (2.0 * tc - T) / (T + 2.0 * tc)
+        else:
+            self.b, self.a = 1.0 / (T + tc), tc / (T + tc)
+        self.ki = c.ki_nm_per_sector_s * (T if c.integral_reading == "eq29" else 1.0)
+
+    def reset(self, reference, measured, c1, c3):
+        n = self.c.n_detrend_samples
+        self.e_prev, self.y, self.sum = reference - measured, 0.0, 0.0
+        self.past = [collections.deque([c] * n, maxlen=n) for c in (c1, c3)]
+
+    def step(self, reference, measured, alpha_rad, c1, c3) -> dict:
+        c = self.c
+        e = reference - measured
+        y = self.b * (e - self.e_prev) + self.a * self.y
+        y_lim = min(max(y, -c.s1_sectors_per_s), c.s1_sectors_per_s)
+        self.e_prev, self.y = e, (y_lim if c.derivative_limit == "state" else y)
+        self.sum = min(max(self.sum + min(max(e, -c.s2_sectors), c.s2_sectors),
+                           -c.s3_sectors), c.s3_sectors)
+        cbar = []
+        for past, value in zip(self.past, (c1, c3)):
+            cbar.append(value - sum(past) / len(past))
+            past.append(value)
+        torques = [c.kp_nm_per_sector * e, c.kd_nm_s_per_sector * y_lim, self.ki * self.sum,
+                   gravity_torque_nm(self.spec, alpha_rad),
+                   c.vibration_sign_c1 * c.kc1_nm2 * cbar[0],
+                   c.vibration_sign_c3 * c.kc3_nm2 * cbar[1]]
+        total = sum(torques)
+        limit = c.torque_limit_nm
+        return dict(zip(("error_sectors", "rate_sectors_per_s", "rate_limited_sectors_per_s",
+                         "integral_sum_sectors", "c1_detrended_per_m", "c3_detrended_per_m",
+                         "proportional_nm", "derivative_nm", "integral_nm", "gravity_nm",
+                         "vibration_c1_nm", "vibration_c3_nm", "total_unlimited_nm",
+                         "total_nm"),
+                        (e, y, y_lim, self.sum, *cbar, *torques, total,
+                         min(max(total, -limit), limit))))
+
+
+@pytest.mark.parametrize("variant", [
+    {},
+    {"derivative_discretisation": "backward_euler", "derivative_limit": "state",
+     "integral_reading": "per_sample", "vibration_sign_c1": 1, "vibration_sign_c3": -1},
+    {"kc1_nm2": 0.0, "kc3_nm2": 0.0, "n_detrend_samples": 3}])
+def test_controller_law_is_section_4_3_written_out(variant):
+    """The compiled law (controller.laws.controller_step through PaperController.step, the
+    loop's path) against the paper's equations written out above, on a run that drives every
+    limit: a 45 deg reference step (the rate saturates at S1), errors beyond S2, a sum that
+    reaches S3, curvature spikes that push the total past the motor's 11 N m."""
+    config = replace(CFG.controller, **variant)
+    ctrl, paper = PaperController(config, SPEC), WrittenOut(config, SPEC)
     ctrl.reset(0.0, 3.0, 1e-3, -2e-3)
-    controller_reset(params, state, 0.0, 3.0, 1e-3, -2e-3)
+    paper.reset(0.0, 3.0, 1e-3, -2e-3)
     rng = np.random.default_rng(3)
-    out = np.zeros(16)
-    for k in range(80):
-        meas = 2048.0 * math.sin(0.05 * k) + rng.integers(-3, 4)
-        c1, c3 = 1e-3 * rng.standard_normal(2)
-        terms = ctrl.step(2048.0, meas, meas * 2 * math.pi / 16384, c1, c3)
-        controller_step(params, state, 2048.0, meas, meas * 2 * math.pi / 16384, c1, c3, out)
-        assert list(vars(terms).values()) == out.tolist()
+    limits = collections.Counter()
+    for k in range(120):
+        reference = 2048.0 if k >= 10 else 0.0
+        measured = 2048.0 * (1.0 - math.exp(-k / 30.0)) * (k >= 10) + rng.integers(-3, 4)
+        c1, c3 = (0.8, -0.1) if k in (40, 41) else 1e-3 * rng.standard_normal(2)
+        alpha = measured * 2 * math.pi / 16384
+        terms = ctrl.step(reference, measured, alpha, c1, c3)
+        expected = paper.step(reference, measured, alpha, c1, c3)
+        for name, value in expected.items():
+            assert getattr(terms, name) == pytest.approx(value, rel=1e-12, abs=1e-15), (k, name)
+        limits.update({"S1": abs(expected["rate_sectors_per_s"]) > config.s1_sectors_per_s,
+                       "S3": abs(expected["integral_sum_sectors"]) == config.s3_sectors,
+                       "torque": terms.saturated})
+    assert limits["S1"] and limits["S3"] and (limits["torque"] or not config.kc1_nm2)
 
 
-def test_signal_chain_kernel_is_the_python_chain():
-    cfg = CFG.signals
-    cp = chain_parameters(cfg, CFG.sampling_time_s)
-    coefficients = lowpass_coefficients(cfg.lowpass_rad_per_s, CFG.sampling_time_s,
-                                        cfg.lowpass_discretisation)
-    ds = np.array([0.3, 0.3, 0.0])
-    previous = decode_sensors(encode_sensors(0.3, 0.0, 0.0, cfg), 0, cfg).sectors
-    ds[2] = previous
+def test_signal_chain_kernel_is_section_5_written_out():
+    """The compiled chain (hil.signals.sense_k, actuate_k: the simulation's and the twin's path)
+    against section 5 written out: the drive's low-pass 1 / (1 + s/w) sampled ramp-invariant at
+    T (scipy.signal.cont2discrete, first-order hold), the angle in whole sectors (round half to
+    even) on a 24-bit counter that wraps (it does, here: the counter starts 40 sectors below
+    2^24), 12-bit bipolar ADC codes of C / full scale clipped at the rails (C1 spikes past
+    them), decoded back, and the DAC's codes of torque / 11 N m."""
+    cfg = replace(CFG.signals, counter_at_start=2**24 - 40)
+    T = CFG.sampling_time_s
+    span, half = 2**24, 2**11
+    numd, dend, _ = scipy.signal.cont2discrete(([1.0], [1.0 / cfg.lowpass_rad_per_s, 1.0]),
+                                               T, method="foh")
+    b0, b1, a1 = numd[0][0], numd[0][1], dend[1]
+    cp = chain_parameters(cfg, T)
+    ds = np.array([0.0, 0.0, 0.0])
     out = np.zeros(8)
     rng = np.random.default_rng(4)
-    for alpha in 0.3 + np.cumsum(0.01 * rng.standard_normal(50)):
+    y = x_prev = 0.0
+    wrapped = clipped = False
+    for alpha in np.linspace(0.0, 0.06, 60) + 1e-3 * rng.standard_normal(60):
         c1, c3 = 0.02 * rng.standard_normal(2)
-        lp = lowpass_step(coefficients, ds[1], ds[0], alpha)
+        c1 = 0.7 if rng.random() < 0.1 else c1
         sense_k(cp, ds, alpha, c1, c3, out)
-        frame = encode_sensors(lp, c1, c3, cfg)
-        decoded = decode_sensors(frame, previous, cfg)
-        previous = decoded.sectors
-        assert (out[O_COUNT], out[O_ADC1], out[O_ADC3]) == (frame.encoder_count, frame.adc_c1,
-                                                            frame.adc_c3)
-        assert (out[O_SECTORS], out[O_ALPHA], out[O_C1], out[O_C3]) == (
-            decoded.sectors, decoded.alpha_rad, decoded.c1_per_m, decoded.c3_per_m)
+        y = -a1 * y + b0 * alpha + b1 * x_prev
+        x_prev = alpha
+        sectors = round(y * 16384 / (2 * math.pi))
+        codes = [max(-half, min(half - 1, round(v / fs * half)))
+                 for v, fs in ((c1, cfg.c1_full_scale_per_m), (c3, cfg.c3_full_scale_per_m))]
+        assert out[O_DRIVE] == pytest.approx(y, rel=1e-12, abs=1e-15)
+        assert (out[O_COUNT], out[O_ADC1], out[O_ADC3]) == ((sectors + span - 40) % span, *codes)
+        assert out[O_SECTORS] == sectors                    # unwrapped across the wrap
+        assert out[O_ALPHA] == pytest.approx(sectors * 2 * math.pi / 16384, rel=1e-15)
+        assert (out[O_C1], out[O_C3]) == pytest.approx(
+            (codes[0] * cfg.c1_full_scale_per_m / half,
+             codes[1] * cfg.c3_full_scale_per_m / half), rel=1e-15)
+        wrapped |= out[O_COUNT] < 1000
+        clipped |= codes[0] == half - 1
+    assert wrapped and clipped
+    for torque in (1.2345, -3.0, 11.0, 12.5, -20.0):
+        code = max(-half, min(half - 1, round(torque / 11.0 * half)))
+        assert actuate_k(cp, torque) == (code, pytest.approx(code * 11.0 / half, rel=1e-15))
 
 
 def test_advance_signals_is_advance_without_the_measurement():

@@ -27,9 +27,14 @@ def test_an_edit_of_a_compiled_callee_in_another_package_changes_the_key(tmp_pat
         copy = tmp_path / path.relative_to(jit.ROOT_DIR)
         copy.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, copy)
+    original = jit.source_hash()
     monkeypatch.setattr(jit, "ROOT_DIR", tmp_path)
     before = jit.source_hash()
-    assert before == jit.source_hash()
+    # the key is the sources' bytes and names, not where the tree is or when it was written
+    assert before == original
+    path = tmp_path / "model_builder" / "kinematics.py"
+    path.write_bytes(path.read_bytes())
+    assert jit.source_hash() == before
     for edited in ("hil/signals.py", "controller/laws.py"):
         path = tmp_path / edited
         path.write_text(path.read_text(encoding="utf-8") + "\n# an edit\n", encoding="utf-8")
