@@ -24,7 +24,9 @@ from chromium import WINDOW_PX, screenshot
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import FourBarGeometry, pose
 from model_builder.spec import load_spec
-from twin.view.meshcat_view import MAX_RATE_HZ, LiveView, export_html
+from twin.view.export import export_html
+from twin.view.live import LiveView
+from twin.view.meshcat_view import MAX_RATE_HZ
 from twin.view.scene import (ALARM_RGB, BACKGROUND_RGB, NORMAL_RGB, WARNING_RGB, LinkageFrame,
                             NodePose, body_poses, colour_keys, decimate, drawn_points,
                             ghost_matrix, layout_for, residual_rgb, rigid_frame)
@@ -344,7 +346,7 @@ def test_server_stops_when_its_owner_is_killed():
     code = textwrap.dedent("""
         import time
         from model_builder.spec import load_spec
-        from twin.view.meshcat_view import LiveView
+        from twin.view.live import LiveView
         from twin.view.scene import layout_for
         spec = load_spec()
         with LiveView(layout_for(spec.geometry, spec.alpha_range_rad)) as view:

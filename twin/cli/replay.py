@@ -14,7 +14,8 @@ from twin.logs.reader import RunLog, read_log
 from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_configuration,
                          logged_events, logged_frames, match_events, plant_frames, rerun,
                          residual_differences, sampling_time_s)
-from twin.view.meshcat_view import MAX_RATE_HZ, export_html
+from twin.view.export import export_html
+from twin.view.meshcat_view import MAX_RATE_HZ
 from twin.view.scene import layout_for
 from validation.run_figures import EventMark, write_run_figure
 

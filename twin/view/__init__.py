@@ -1,8 +1,10 @@
-"""Looking at the linkage: the scene's poses, the meshcat view (live and HTML), its server.
+"""Looking at the linkage: the scene's poses, meshcat drawing, the live view, the HTML replay.
 
 :mod:`~twin.view.scene` turns plant states into drawable poses (pure data);
-:mod:`~twin.view.meshcat_view` draws them with meshcat, live beside a running loop or as a
-self-contained HTML replay; :mod:`~twin.view.server` runs the meshcat server on loopback in a
-process of its own; :mod:`~twin.view.process` and :mod:`~twin.view.feed` move the live view off
-the 2 ms loop into a side process.  Imports :mod:`twin.loop` and :mod:`twin.lockstep` only.
+:mod:`~twin.view.meshcat_view` draws them with meshcat (the scene, the bodies, their poses and
+animation tracks); :mod:`~twin.view.live` is the live view beside a running loop and
+:mod:`~twin.view.export` the self-contained HTML replay of a run; :mod:`~twin.view.server` runs
+the meshcat server on loopback in a process of its own; :mod:`~twin.view.process` and
+:mod:`~twin.view.feed` move the live view off the 2 ms loop into a side process.  Imports
+:mod:`twin.loop` and :mod:`twin.lockstep` only.
 """

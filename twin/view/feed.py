@@ -17,7 +17,7 @@ from pathlib import Path
 from model_builder.erls import ErlsPlant
 from model_builder.spec import LinkageSpec
 from twin.view.process import ViewProcess, frames
-from twin.view.meshcat_view import export_html
+from twin.view.export import export_html
 from twin.view.scene import layout_for
 
 FRAME_RATE_HZ = 30.0

@@ -1,40 +1,30 @@
-"""The meshcat view of the bending four-bar: live beside a running loop, and as an HTML replay.
+"""The bending four-bar drawn with meshcat: the scene, its bodies, their poses and tracks.
 
 The scene (built by :func:`build_static_scene` and :func:`build_body` from the poses of
 :mod:`twin.view.scene`): the twin's links as tubes coloured by the residual of an open divergence
 event, bearings at B and C, the ground with pivots A and D, the rig as a translucent ghost, a
 caption with the deflection magnification, and a camera framing the motion face on.
-
-:class:`LiveView` takes frames from the 2 ms loop without blocking it: :meth:`LiveView.push`
-only stores the newest frames, a worker thread draws at most :data:`MAX_RATE_HZ` times a second.
-:func:`export_html` writes a self-contained replay of a run (three.js inlined, no network),
-decimated to at most :data:`MAX_RATE_HZ` frames a second.  Both run their meshcat server on
-127.0.0.1 only (:mod:`twin.view.server`).
+:func:`draw_body` poses a body at one frame (the live view, :mod:`twin.view.live`);
+:func:`add_body_tracks` keys a run's frames into an animation (the HTML replay,
+:mod:`twin.view.export`).  Both show at most :data:`MAX_RATE_HZ` frames a second.
 """
 
 from __future__ import annotations
 
 import io
-import logging
 import math
-import sys
-import threading
-import time
-from collections.abc import Callable, Sequence
-from pathlib import Path
+from collections.abc import Sequence
 
 import meshcat.geometry as mg
 import numpy as np
 from meshcat.animation import Animation
-from meshcat.commands import SetAnimation
 from PIL import Image, ImageDraw, ImageFont
 
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import LINK_NAMES
 from twin.view.scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, TWIN, LinkageFrame,
-                            NodePose, SceneLayout, body_poses, colour_keys, decimate,
-                            ghost_matrix, joint_path, residual_rgb, root_matrix, segment_path)
-from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer
+                            NodePose, SceneLayout, body_poses, colour_keys, ghost_matrix,
+                            joint_path, root_matrix, segment_path)
 
 MAX_RATE_HZ = 30.0
 _GHOST_RGB = (0.25, 0.25, 0.28)
@@ -44,7 +34,6 @@ _GROUND_RGB = (0.30, 0.30, 0.32)
 _LABEL_PX_PER_M = 2000.0
 _AXIS_Y_TO_Z = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0],
                          [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-_LOG = logging.getLogger(__name__)
 
 
 def _material(rgb: Sequence[float], opacity: float = 1.0) -> mg.MeshPhongMaterial:
@@ -167,204 +156,8 @@ def add_body_tracks(anim: Animation, vis, layout: SceneLayout,
                         "material.color", "color", list(rgb))
 
 
-class _SetAnimationAfterScene(SetAnimation):
-    """meshcat's ``set_animation``, filed by the server under a node after the scene.
-
-    The server writes the static HTML in the order of its scene tree and files an animation at
-    the root, i.e. before every object: the page then binds the tracks to placeholders, and the
-    tracks on a mesh's material (the residual colour) are lost.  The viewer ignores the path.
-    """
-
-    def lower(self):
-        return {**super().lower(), "path": f"/meshcat/{ROOT}_animation"}
-
-
-def _check_rate(name: str, rate_hz: float) -> float:
+def check_rate(name: str, rate_hz: float) -> float:
+    """``rate_hz`` as a float, refused outside (0, :data:`MAX_RATE_HZ`] (naming ``name``)."""
     if not 0 < rate_hz <= MAX_RATE_HZ:
         raise ArgumentError(name, f"expected a rate in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz}")
     return float(rate_hz)
-
-
-class LiveView:
-    """The live meshcat view of a running loop: the twin solid, the rig as a ghost.
-
-    Starts a :class:`~twin.view.server.MeshcatServer` on loopback, draws the static scene and
-    prints the viewer's URL on stderr.  :meth:`push` only stores the newest frames; a worker
-    thread draws them, starting draws at least 1 / ``max_rate_hz`` apart.  The thread and the
-    server stop on every exit path of the ``with`` block.  When drawing fails (the server gone)
-    the thread stops and keeps the exception in :attr:`failure`; :meth:`push` goes on working.
-
-    Parameters
-    ----------
-    layout : SceneLayout
-        Framing and sizes, from :func:`twin.view.scene.layout_for`.
-    max_rate_hz : float
-        Upper bound on draws per second, at most :data:`MAX_RATE_HZ`.
-    reply_timeout_s : float
-        How long a draw command may wait for the server before the view gives up (s).
-    """
-
-    def __init__(self, layout: SceneLayout, *, max_rate_hz: float = MAX_RATE_HZ,
-                 reply_timeout_s: float = REPLY_TIMEOUT_S) -> None:
-        self._layout = layout
-        self._period_s = 1.0 / _check_rate("max_rate_hz", max_rate_hz)
-        self._join_timeout_s = 2.0 * reply_timeout_s
-        self._lock = threading.Lock()
-        self._fresh = threading.Event()
-        self._closing = threading.Event()
-        self._drawn = threading.Condition()
-        self._pending: tuple[Callable[[], tuple], int] | None = None
-        self._seq = self._drawn_seq = self.n_draws = 0
-        self._built: dict[str, tuple[int, ...]] = {}
-        self._twin_rgb = NORMAL_RGB
-        self.failure: BaseException | None = None
-        self._server = MeshcatServer(reply_timeout_s=reply_timeout_s)
-        try:
-            self._vis = self._server.visualizer()
-            build_static_scene(self._vis, layout)
-            self._thread = threading.Thread(target=self._run, name="meshcat-live", daemon=True)
-            self._thread.start()
-        except BaseException:
-            self._server.close()
-            raise
-        print(f"meshcat live view: {self.url}", file=sys.stderr)
-
-    @property
-    def url(self) -> str:
-        """The viewer page, http://127.0.0.1:PORT/static/."""
-        return self._server.web_url
-
-    @property
-    def server_pid(self) -> int:
-        """Process id of the meshcat server."""
-        return self._server.pid
-
-    @property
-    def thread(self) -> threading.Thread:
-        """The drawing thread."""
-        return self._thread
-
-    def push(self, twin: LinkageFrame, rig: LinkageFrame | None = None) -> None:
-        """Offer the newest twin frame (and rig frame); returns at once, never draws."""
-        self.offer(lambda: (twin, rig))
-
-    def offer(self, make: Callable[[], tuple[LinkageFrame, LinkageFrame | None]]) -> None:
-        """Offer the newest frames unbuilt: ``make()`` returns (twin, rig) and is called on
-        the drawing thread, only if these are still the newest when it draws (so it must read
-        only data that no longer changes); returns at once."""
-        with self._lock:
-            self._seq += 1
-            self._pending = (make, self._seq)
-        self._fresh.set()
-
-    def flush(self, timeout_s: float = 5.0) -> bool:
-        """Wait until what was pushed so far is drawn; False on timeout or drawing failure."""
-        with self._lock:
-            target = self._seq
-        with self._drawn:
-            self._drawn.wait_for(lambda: self._drawn_seq >= target or self.failure is not None
-                                 or not self._thread.is_alive(), timeout_s)
-            return self._drawn_seq >= target
-
-    def _run(self) -> None:
-        next_draw_s = time.perf_counter()
-        try:
-            while True:
-                self._fresh.wait()
-                delay = next_draw_s - time.perf_counter()
-                if self._closing.is_set() or (delay > 0 and self._closing.wait(delay)):
-                    return
-                with self._lock:
-                    make, seq = self._pending
-                    self._fresh.clear()
-                next_draw_s = time.perf_counter() + self._period_s
-                self._draw(*make())
-                with self._drawn:
-                    self.n_draws += 1
-                    self._drawn_seq = seq
-                    self._drawn.notify_all()
-        except Exception as exc:  # the view dies, the loop it watches goes on
-            self.failure = exc
-            _LOG.warning("meshcat live view stopped drawing: %s", exc)
-            with self._drawn:
-                self._drawn.notify_all()
-
-    def _draw(self, twin: LinkageFrame, rig: LinkageFrame | None) -> None:
-        """(Re)build a body when its points per link change or the twin's colour changes."""
-        for body, frame in ((TWIN, twin), (RIG, rig)):
-            if frame is None:
-                continue
-            rgb = residual_rgb(frame.residual) if body == TWIN else NORMAL_RGB
-            if self._built.get(body) != frame.n_points:
-                build_body(self._vis, self._layout, body, frame.n_points, rgb)
-                self._built[body] = frame.n_points
-            elif body == TWIN and rgb != self._twin_rgb:
-                build_links(self._vis, self._layout, body, frame.n_points, rgb)
-            if body == TWIN:
-                self._twin_rgb = rgb
-            draw_body(self._vis, self._layout, frame, body)
-
-    def close(self) -> None:
-        """Stop the drawing thread, then the server (idempotent)."""
-        self._closing.set()
-        self._fresh.set()
-        self._thread.join(timeout=self._join_timeout_s)
-        self._server.close()
-
-    def __enter__(self) -> LiveView:
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
-
-
-def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneLayout, *,
-                rig_frames: Sequence[LinkageFrame] | None = None,
-                fps: float = MAX_RATE_HZ) -> Path:
-    """Write a self-contained meshcat replay of a run (three.js inlined, no network).
-
-    Parameters
-    ----------
-    frames : sequence of LinkageFrame
-        The twin, in time order, at any rate, all with the same points per link; shown at
-        ``fps`` (:func:`twin.view.scene.decimate`).  The page shows the first frame, then plays.
-    path : str or Path
-        The HTML file to write.
-    layout : SceneLayout
-        Framing and sizes.
-    rig_frames : sequence of LinkageFrame, optional
-        The rig, one per twin frame, all with the same points per link, drawn as the ghost.
-    fps : float
-        Replay frame rate (Hz), at most :data:`MAX_RATE_HZ`.
-
-    Returns
-    -------
-    Path
-        The file written.
-    """
-    frames = list(frames)
-    fps = _check_rate("fps", fps)
-    if not frames or any(f.n_points != frames[0].n_points for f in frames):
-        raise ArgumentError("frames", "expected at least one frame, all with the same points "
-                                      "per link")
-    if rig_frames is not None and (len(rig_frames) != len(frames) or any(
-            f.n_points != rig_frames[0].n_points for f in rig_frames)):
-        raise ArgumentError("rig_frames", f"expected {len(frames)} frames (one per twin frame), "
-                                          f"all with the same points per link")
-    keep = decimate([f.t_s for f in frames], fps)
-    bodies = [(TWIN, [frames[i] for i in keep])]
-    if rig_frames is not None:
-        bodies.append((RIG, [rig_frames[i] for i in keep]))
-    with MeshcatServer() as server:
-        vis = server.visualizer()
-        build_static_scene(vis, layout)
-        anim = Animation(default_framerate=fps)
-        for body, shown in bodies:
-            build_body(vis, layout, body, shown[0].n_points, residual_rgb(shown[0].residual))
-            draw_body(vis, layout, shown[0], body)
-            add_body_tracks(anim, vis, layout, shown, body)
-        vis.window.send(_SetAnimationAfterScene(anim, play=True, repetitions=1))
-        html = vis.static_html()
-    out = Path(path)
-    out.write_text(html, encoding="utf-8")
-    return out

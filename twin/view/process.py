@@ -5,7 +5,7 @@ milliseconds at a time (:mod:`twin.lockstep.side_process`); :class:`ViewProcess`
 the twin's ERLS state, the rig's measured angle and the residual colour to a child process, at
 most 30 times a second and dropped rather than queued when the child is behind.  The child keeps
 its own model of the same spec and mesh, turns each state into frames through the element shape
-functions and draws the newest on a :class:`~twin.view.meshcat_view.LiveView` (whose meshcat server and page it
+functions and draws the newest on a :class:`~twin.view.live.LiveView` (whose meshcat server and page it
 owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death, stops it.
 """
 
@@ -20,7 +20,7 @@ from model_builder.erls.mesh import build_erls
 from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
 from twin.lockstep.side_process import SideProcess
-from twin.view.meshcat_view import LiveView
+from twin.view.live import LiveView
 from twin.view.scene import LinkageFrame, layout_for, rigid_frame
 
 
