@@ -195,8 +195,8 @@ def test_signal_chain_kernel_is_section_5_written_out():
     """The compiled chain (hil.signals.sense_k, actuate_k: the simulation's and the twin's path)
     against section 5 written out: the drive's low-pass 1 / (1 + s/w) sampled ramp-invariant at
     T (scipy.signal.cont2discrete, first-order hold), the angle in whole sectors (round half to
-    even) on a 24-bit counter that wraps (it does, here: the counter starts 40 sectors below
-    2^24), 12-bit bipolar ADC codes of C / full scale clipped at the rails (C1 spikes past
+    even) on a 24-bit counter that wraps (it does, here, out and back: the counter starts 40
+    sectors below 2^24), 12-bit bipolar ADC codes of C / full scale clipped at the rails (C1 spikes past
     them), decoded back, and the DAC's codes of torque / 11 N m."""
     cfg = replace(CFG.signals, counter_at_start=2**24 - 40)
     T = CFG.sampling_time_s
@@ -210,7 +210,9 @@ def test_signal_chain_kernel_is_section_5_written_out():
     rng = np.random.default_rng(4)
     y = x_prev = 0.0
     wrapped = clipped = False
-    for alpha in np.linspace(0.0, 0.06, 60) + 1e-3 * rng.standard_normal(60):
+    sectors_seen = []
+    out_and_back = 0.06 * np.sin(np.linspace(0.0, math.pi, 60))
+    for alpha in out_and_back + 1e-3 * rng.standard_normal(60):
         c1, c3 = 0.02 * rng.standard_normal(2)
         c1 = 0.7 if rng.random() < 0.1 else c1
         sense_k(cp, ds, alpha, c1, c3, out)
@@ -228,7 +230,9 @@ def test_signal_chain_kernel_is_section_5_written_out():
              codes[1] * cfg.c3_full_scale_per_m / half), rel=1e-15)
         wrapped |= out[O_COUNT] < 1000
         clipped |= codes[0] == half - 1
-    assert wrapped and clipped
+        sectors_seen.append(sectors)
+    # the crank goes out and back: the counter wraps both ways
+    assert wrapped and clipped and sectors_seen[-1] < 40 < max(sectors_seen)
     for torque in (1.2345, -3.0, 11.0, 12.5, -20.0):
         code = max(-half, min(half - 1, round(torque / 11.0 * half)))
         assert actuate_k(cp, torque) == (code, pytest.approx(code * 11.0 / half, rel=1e-15))
