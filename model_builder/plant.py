@@ -11,7 +11,8 @@ others onto the same step (the ERLS plant's ``advance_signals``, the same step w
 :class:`Measurement`; its ``account`` and ``fail``, a step that a compiled loop took on the
 plant's own arrays), each through :meth:`SteppedPlant._check_step` and
 :meth:`SteppedPlant._record`.  Changing the state of a running plant (an observer's correction)
-moves neither time nor counters.
+moves neither time nor counters; putting back a whole snapshot (the ERLS plant's ``restore``,
+an FMU's state) puts back its time, counters and status with it.
 """
 
 from __future__ import annotations

@@ -105,12 +105,15 @@ def _assignments(path: Path) -> dict[str, set[str]]:
 
 def test_only_reset_and_record_move_status_time_and_counters():
     """Every plant of model_builder: the contract's attributes are assigned in
-    SteppedPlant.__init__, reset (start) and _record (after a step), nowhere else."""
+    SteppedPlant.__init__, reset (start) and _record (after a step), and in the ERLS plant's
+    restore (a snapshot put back whole, an FMU's setFMUstate), nowhere else."""
     root = Path(__file__).resolve().parent.parent / "model_builder"
     plants = [p for p in root.rglob("*.py") if "SteppedPlant" in p.read_text(encoding="utf-8")]
     assert {"plant.py", "exudyn_model.py"} <= {p.name for p in plants}
+    doors = {root / "plant.py": {"__init__", "reset", "_record"},
+             root / "erls" / "plant.py": {"restore"}}
     for path in plants:
-        allowed = {"__init__", "reset", "_record"} if path == root / "plant.py" else set()
+        allowed = doors.get(path, set())
         movers = _assignments(path)
         assert set(movers) <= allowed, f"{path.relative_to(root)}: {movers}"
     assert SteppedPlant._record.__qualname__ == "SteppedPlant._record"
