@@ -18,7 +18,7 @@ ROLES = {"twin.cli": "the command line, one module per command",
          "twin.calibration": "fits of the twin to a rig's logs",
          "twin.studies": "sweeps and robust tuning on Dask",
          "twin.logs": "MCAP schemas, writer, reader, replay and rerun",
-         "twin.view": "the scene's poses, the meshcat view, its server",
+         "twin.view": "poses, meshcat drawing, live view, HTML replay, server",
          "twin.fmu": "the FMU export and what runs inside it (beside lockstep: neither "
                      "imports the other)",
          "twin.lockstep": "observer twin, gains, divergence monitor, the rig run",
