@@ -22,8 +22,9 @@ from urllib.parse import urlsplit
 from hil.protocol import ProtocolError, Reject
 from hil.session_keys import KEY_BYTES, hkdf_sha256
 
-class ProtocolConfigError(ProtocolError):
-    """A bad endpoint, key file or endpoint policy, found at configuration time."""
+class ProtocolConfigError(ProtocolError, ValueError):
+    """A bad endpoint, key file or endpoint policy, found at configuration time (an input error:
+    also a ``ValueError``)."""
 
 
 # --- keys ----------------------------------------------------------------------------------------

@@ -64,8 +64,9 @@ class ProtocolError(TwinError):
     """Root of the protocol's errors."""
 
 
-class MessageRangeError(ProtocolError):
-    """A message to encode has a field outside its range (docs/protocol.md, sections 1.2-1.7)."""
+class MessageRangeError(ProtocolError, ValueError):
+    """A message to encode has a field outside its range (docs/protocol.md, sections 1.2-1.7); an
+    input error, so also a ``ValueError``."""
 
 
 class MessageKey(Protocol):

@@ -72,6 +72,14 @@ def test_decay_of_a_damped_oscillation():
     assert math.isnan(curvature_decay_s(t, np.sin(2 * np.pi * f * t), 0.1, N))
 
 
+def test_decay_of_a_record_without_samples_after_the_step_is_not_a_number():
+    """A record cut short at the step, or whose frames after it never came (NaN), shows no decay."""
+    t = np.arange(0.0, 0.5, SAMPLING_TIME_S)
+    c = np.sin(2 * np.pi * 76.0 * t)
+    assert math.isnan(curvature_decay_s(t, c, 1.0, N))
+    assert math.isnan(curvature_decay_s(t, np.where(t >= 0.1, np.nan, c), 0.1, N))
+
+
 # --- the experiment against Table 4 --------------------------------------------------------------
 
 def test_overshoot_matches_table4(with_vc):

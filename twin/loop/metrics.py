@@ -99,13 +99,17 @@ def curvature_decay_s(t_s: np.ndarray, curvature_per_m: np.ndarray, step_time_s:
 
     The curvature is detrended as the controller does it (minus the mean of the previous
     ``n_detrend_samples``), so only the oscillation is measured.  NaN if it still exceeds the
-    threshold within the last ``n_detrend_samples`` of the record (not shown to have decayed).
+    threshold within the last ``n_detrend_samples`` of the record (not shown to have decayed),
+    and NaN if no finite sample follows the step (a record cut short, frames a rig never sent).
     """
     t = np.asarray(t_s, float)
     cbar = np.abs(detrend_previous_mean(curvature_per_m, n_detrend_samples))
     after = t >= step_time_s
-    threshold = DECAY_FRACTION * float(np.max(cbar[after]))
-    above = np.nonzero(after & (cbar >= threshold))[0]
+    measured = after & np.isfinite(cbar)
+    if not measured.any():
+        return math.nan
+    threshold = DECAY_FRACTION * float(np.max(cbar[measured]))
+    above = np.nonzero(measured & (cbar >= threshold))[0]
     i = int(above[-1])
     if i >= t.size - n_detrend_samples:
         return math.nan
