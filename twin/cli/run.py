@@ -69,8 +69,9 @@ def add_parser(sub) -> None:
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run")
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
-                   help="shared key (32 bytes or 64 hex) authenticating every datagram; "
-                        "required off loopback")
+                   help="shared key (a regular file of 32 bytes or 64 hex, mode 0600): every "
+                        "session's datagrams authenticated with keys derived from it; required "
+                        "off loopback")
     p.set_defaults(func=run)
 
 
@@ -139,7 +140,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             console.note("starting the rig emulator (Exudyn, a separate process)")
             emulator = stack.enter_context(EmulatorProcess(
                 mode=session.mode, faults=session.faults,
-                profile=session.profile, seed=session.seed, key_file=session.key_file))
+                profile=session.profile, seed=session.seed, key_file=session.key_file,
+                stop=stop))
             rig = parse_rig_url(emulator.url)
         link = stack.enter_context(RigLink(rig, key=key))
         logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,

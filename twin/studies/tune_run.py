@@ -46,7 +46,7 @@ def run_designs(client, problem: TuneProblem, designs: list[dict[str, float]], *
     if engine == "exudyn":
         experiment = replace(experiment, engine="exudyn", mesh=problem.exudyn_mesh, modes=False)
     found: dict[int, dict[str, Any]] = {}
-    execute(client, experiment, problem.spec_text, text_sha256(problem.spec_text),
+    execute(client, experiment, problem.spec_text, problem.spec_sha256,
             plant_runs(problem, designs, plants), 1,
             lambda rows: found.update({r["run_id"]: r for r in rows}), stop)
     n = len(problem.plants)
