@@ -206,6 +206,7 @@ class DivergenceMonitor:
             if t >= self.settings.learn_s:
                 if not self.noise.learned:
                     self._learn_noise()
+                self._confirm(t, raw - self._provisional)
                 events += self._spikes(t, raw - self._provisional)
             events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
             if t >= self.settings.mismatch_s:
@@ -288,6 +289,8 @@ class DivergenceMonitor:
                 continue
             del self._confirming[name]
             half = len(values) // 2
+            if half == 0:          # a window that ended before it gathered two frames
+                continue
             first, second = float(np.median(values[:half])), float(np.median(values[half:]))
             j = CHANNELS.index(name)
             level = self.noise.sigma[j] * self.noise.averaged_sigma[j]
