@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from load import judge_timing, run_queue_wait, too_busy
 from twin.logs.writer import STATS_METADATA, LogError, McapLog, Topic
 from twin.logs.reader import JsonDecoderFactory, LogFormatError, read_log
 from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
@@ -193,6 +194,27 @@ def test_measurements_past_the_hard_cap_are_refused_and_counted(tmp_path):
     assert run.metadata[STATS_METADATA]["/m.enqueued"] == "10"
 
 
+def test_close_writes_everything_queued_however_long_it_takes(tmp_path):
+    """A disk stalled while 20,000 measurements queued up (40 s of a 500 Hz run): the close
+    drains them all -- each drain pass is bounded by the flush interval, the close is not --
+    and the log's own stats say so (before issue 19 a close wrote one flush interval's worth
+    and the rest was neither written nor counted as dropped)."""
+    log, stream = stalled_log(queue_capacity=4096, measurement_cap=65536)
+    t_ns = CLOCK.t_ns(0.0)
+    for k in range(20_000):
+        log.write("/m", tick(k), t_ns)
+    log.add_metadata("count", lambda: {"written": str(log.stats().written["/m"])})
+    stream.gate.set()
+    log.close()
+    run = reopen(stream, tmp_path)
+    assert [m.data["k"] for m in run.on("/m")] == list(range(20_000))
+    stats = run.metadata[STATS_METADATA]
+    assert (stats["/m.enqueued"], stats["/m.written"], stats["/m.dropped"],
+            stats["/m.unwritten"]) == ("20000", "20000", "0", "0")
+    # a metadata record made when the writer reaches it: every message before it written
+    assert run.metadata["count"] == {"written": "20000"}
+
+
 CHILD = """
 import math, os, sys, time
 import numpy as np
@@ -226,6 +248,9 @@ with McapLog(path, topics) as log:
 
 @pytest.mark.parametrize("rate_hz, run_s", [(500.0, 0.8), (20.0, 0.8)])
 def test_sigkill_loses_at_most_the_last_100_ms(tmp_path, rate_hz, run_s):
+    """The writer flushes every 50 ms, so a killed process loses at most ~100 ms -- if its
+    writer thread gets a CPU when it needs one: on a machine too busy for that (measured by
+    the child's run-queue wait) the loss is reported, not judged."""
     script, path = tmp_path / "child.py", tmp_path / "killed.mcap"
     script.write_text(CHILD)
     child = subprocess.Popen([sys.executable, str(script), str(path), str(rate_hz)],
@@ -236,6 +261,7 @@ def test_sigkill_loses_at_most_the_last_100_ms(tmp_path, rate_hz, run_s):
             last_enqueued = int(line)
             if last_enqueued >= rate_hz * run_s:
                 break
+        scheduling = run_queue_wait(child.pid)
         os.kill(child.pid, signal.SIGKILL)
         tail = child.stdout.read().split()
         child.wait(10.0)
@@ -254,7 +280,9 @@ def test_sigkill_loses_at_most_the_last_100_ms(tmp_path, rate_hz, run_s):
     for ks in recovered:                    # every tick from the start up to the cut
         assert ks == list(range(len(ks)))
     last_recovered = min(len(ks) for ks in recovered) - 1
-    assert (last_enqueued - last_recovered) / rate_hz <= 0.100
+    lost_s = (last_enqueued - last_recovered) / rate_hz
+    judge_timing(lost_s <= 0.100, f"a SIGKILL lost {lost_s * 1e3:.0f} ms of the log (<= 100 ms "
+                 f"promised)", too_busy(scheduling, "the logging process"))
 
 
 def complete_log_bytes(tmp_path) -> bytes:

@@ -248,8 +248,13 @@ class McapLog:
             self._scenes.popleft()[1].dropped += 1
         return n
 
-    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+    def add_metadata(self, name: str,
+                     data: Mapping[str, str] | Callable[[], Mapping[str, str]]) -> None:
         """Queue an MCAP metadata record (spec text, rig profile, parameters, command line...).
+
+        ``data`` may be a function of no arguments returning the record, called on the writer
+        thread when it reaches the record (after every message queued before it is written):
+        a record that counts what was written.
 
         Raises
         ------
@@ -257,16 +262,16 @@ class McapLog:
             A name used before (or ``"log_stats"``, reserved), a non-string key or value, or
             the log is closed.
         """
-        bad = [(k, v) for k, v in data.items() if not (isinstance(k, str) and isinstance(v, str))]
-        if bad:
-            raise LogError(f"metadata {name!r}: expected str keys and values, got {bad[:3]}")
+        if not callable(data):
+            _check_metadata(name, data)
+            data = dict(data)
         if name in self._metadata_names:
             raise LogError(f"metadata {name!r}: name already used")
         with self._lock:
             if not self._open:
                 raise LogError(self._closed_reason())
             self._metadata_names.add(name)
-            self._measurements.append((self._order, None, (name, dict(data)), 0, 0, 0))
+            self._measurements.append((self._order, None, (name, data), 0, 0, 0))
             self._order += 1
 
     def _closed_reason(self) -> str:
@@ -299,8 +304,8 @@ class McapLog:
                 stopping = self._stop.wait(max(0.0, deadline - time.monotonic()))
                 self._drain()
                 self._writer.flush()
-                if stopping:
-                    break
+                if stopping and (not self.backlog or self._abort.is_set()):
+                    break           # closing: every queued message written, however long
                 deadline = max(deadline, time.monotonic())
             self._writer.add_metadata(STATS_METADATA, self._stats_record())
             self._writer.finish()
@@ -335,7 +340,11 @@ class McapLog:
             burst_start = time.perf_counter()
             for _, chan, message, log_ns, publish_ns, seq in heapq.merge(measurements, scenes):
                 if chan is None:
-                    self._writer.add_metadata(*message)
+                    name, data = message
+                    if callable(data):
+                        data = data()
+                        _check_metadata(name, data)
+                    self._writer.add_metadata(name, data)
                 else:
                     if callable(message):
                         message = message()
@@ -361,13 +370,17 @@ class McapLog:
             record[f"{name}.enqueued"] = str(stats.enqueued[name])
             record[f"{name}.written"] = str(stats.written[name])
             record[f"{name}.dropped"] = str(stats.dropped[name])
+            record[f"{name}.unwritten"] = str(stats.enqueued[name] - stats.written[name]
+                                              - stats.dropped[name])
         return record
 
     def close(self) -> None:
         """Drain the queue, write the ``log_stats`` metadata, finish the file, join the thread.
 
-        A second call does nothing.  An interrupt (Ctrl-C) while draining stops the drain (what
-        is still queued is lost) but still finishes the file and joins the thread.
+        The drain takes as long as the queue needs.  A second call does nothing.  An interrupt
+        (Ctrl-C) while draining stops the drain (what is still queued is not written: counted
+        per topic as ``unwritten`` in ``log_stats``) but still finishes the file and joins the
+        thread.
 
         Raises
         ------
@@ -404,6 +417,12 @@ class McapLog:
             self.close()
         except LogError as err:
             exc.add_note(str(err))
+
+
+def _check_metadata(name: str, data: Mapping[str, str]) -> None:
+    bad = [(k, v) for k, v in data.items() if not (isinstance(k, str) and isinstance(v, str))]
+    if bad:
+        raise LogError(f"metadata {name!r}: expected str keys and values, got {bad[:3]}")
 
 
 def _split(queue: deque, n: int) -> tuple[deque, deque]:
