@@ -19,36 +19,23 @@ import numpy as np
 from model_builder.erls.mesh import build_erls
 from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
-from twin.lockstep.side_process import SideProcess
+from twin.lockstep.side_process import SideProcess, SideWorker
 from twin.view.meshcat_view import LiveView
 from twin.view.scene import LinkageFrame, layout_for, rigid_frame
 
 
-class ViewProcess:
-    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process."""
+class ViewProcess(SideWorker):
+    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process (frames
+    dropped, and counted in ``dropped``, while it is still drawing older ones; closing stops
+    the view, its server and page)."""
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
-        self._process = SideProcess(_draw, spec, tuple(mesh), name="meshcat-view")
-        self._process.expect_ready()
-
-    @property
-    def failure(self) -> str:
-        """Why the view stopped taking frames ("" while it draws); the run goes on without it."""
-        return self._process.failure
-
-    @property
-    def dropped(self) -> int:
-        """Frames dropped because the view was still drawing older ones."""
-        return self._process.dropped
+        super().__init__(SideProcess(_draw, spec, tuple(mesh), name="meshcat-view"))
 
     def offer(self, t_s: float, x: np.ndarray, residual: float | None,
               rig_alpha_rad: float) -> None:
         """The twin's state ``x`` (a copy) and the rig's angle at ``t_s``; never blocks."""
         self._process.post((t_s, x, residual, rig_alpha_rad), droppable=True)
-
-    def close(self) -> None:
-        """Stop the view (its server and page)."""
-        self._process.close()
 
 
 def frames(model, x: np.ndarray, geometry, t_s: float, residual: float | None,
