@@ -26,12 +26,9 @@ import numpy as np
 from model_builder.errors import ArgumentError
 from model_builder.plant import Measurement, SteppedPlant
 
-from hil.link import COMMAND_DEADLINE_S, HELLO_INTERVAL_S, RigError, RigLink
+from hil.link import COMMAND_DEADLINE_S, HELLO_INTERVAL_S, TICK_S, RigError, RigLink
 from hil.protocol import CommandBits, Frame, FrameStatus
 from hil.signals import SensorFrame, SignalConfig, dac_to_torque, decode_sensors, torque_to_dac
-
-TICK_S = 2e-3
-"""The rig's tick T (s): one frame, one command."""
 HOST_SILENCE_S = 10e-3
 """No valid frame for this long (s): the host commands zero torque and records ``rig-silent``."""
 RESET_TIMEOUT_S = 2.0
@@ -54,9 +51,10 @@ class RigEvent:
     kind : str
         One of :data:`EVENT_KINDS`.
     t_s : float
-        Host monotonic time since the reset (s).
-    rig_t_s : float
-        Rig clock of the newest valid frame, since the reset's frame (s).
+        Rig time of the newest valid frame (s): its sequence number since the reset's frame,
+        times T (for a silence: the frame after which the rig fell silent).
+    host_t_s : float
+        Host monotonic time since the reset's frame arrived (s), when the event was recorded.
     frame_sequence : int
         Sequence of that frame.
     silence_s : float
@@ -67,7 +65,7 @@ class RigEvent:
 
     kind: str
     t_s: float
-    rig_t_s: float
+    host_t_s: float
     frame_sequence: int
     silence_s: float
     message: str
@@ -111,8 +109,8 @@ class RigAdapter(SteppedPlant):
     ----------
     link : RigLink
         The open link (the caller closes it); an in-process fake with the same ``rig``,
-        ``receive``, ``send_command``, ``send_hello``, ``arrival_ns``, ``counters`` and
-        ``resync`` will do (``send_hello`` is used only by a reset whose first frame does not
+        ``receive``, ``send_command``, ``send_hello``, ``arrival_ns``, ``passed_over``,
+        ``counters`` and ``resync`` will do (``send_hello`` is used only by a reset whose first frame does not
         come within ``silence_s``).
     signals : SignalConfig
         The signal chain: DAC codes <-> torque, counter and ADC codes -> alpha, C1, C3.
@@ -143,7 +141,8 @@ class RigAdapter(SteppedPlant):
     Notes
     -----
     Measurements: alpha from the unwrapped encoder counter, C1 and C3 from the ADC codes, C2 NaN
-    (no gauge on the coupler), ``t_s`` the rig clock since the reset's frame, no drawing points.
+    (no gauge on the coupler), ``t_s`` the rig time (the frame's sequence number since the
+    reset's frame, times T: one time base however the frames' clocks run), no drawing points.
     The loop's :class:`~hil.sensors.Sensors` is :attr:`sensors` (``reset`` means something else
     to a plant and to sensors, so one object cannot be both).
 
@@ -180,6 +179,7 @@ class RigAdapter(SteppedPlant):
             raise ArgumentError("timing_window", f"expected >= 1 commands, got {timing_window}")
         self.link, self.signals, self.mode = link, signals, mode
         self.tick_s, self.silence_s, self.reset_timeout_s = tick_s, silence_s, reset_timeout_s
+        self._tick_ns = round(tick_s * _NS)
         self.hello_interval_s = hello_interval_s
         self.on_event = on_event
         self.while_waiting: Callable[[], None] | None = None
@@ -199,13 +199,19 @@ class RigAdapter(SteppedPlant):
         self._answer_sequence = self._stop_sequence = -1
         self._bits = CommandBits(0)
         self._sectors = 0
-        self._first_clock_ns = self._reset_ns = self._arrival_ns = self._silent_tick_ns = 0
-        self._first_sequence = 0
+        self._reset_ns = self._arrival_ns = self._silent_tick_ns = 0
+        self._first_sequence = self._before_start = 0
 
     @property
     def frame(self) -> Frame | None:
         """The rig frame of the current measurement."""
         return self._frame
+
+    @property
+    def before_start(self) -> int:
+        """Valid frames the reset read before the newest one it started from (passed over:
+        the rig was already streaming when the host began to read)."""
+        return self._before_start
 
     @property
     def first_sequence(self) -> int:
@@ -251,8 +257,24 @@ class RigAdapter(SteppedPlant):
         return dac_to_torque(frame.dac_code, self.signals)
 
     def rig_time_s(self, frame: Frame) -> float:
-        """``frame``'s rig clock from the reset's frame (s)."""
-        return (frame.clock_ns - self._first_clock_ns) / _NS
+        """``frame``'s rig time (s): its sequence number since the reset's frame, times T
+        (exact to the nanosecond: the frame's clock may be anything its checks let through)."""
+        return (frame.sequence - self._first_sequence) % 2**32 * self._tick_ns / _NS
+
+    @property
+    def arrival_ns(self) -> int:
+        """Host monotonic clock (ns) when the current frame was read."""
+        return self._arrival_ns
+
+    @property
+    def reset_ns(self) -> int:
+        """Host monotonic clock (ns) when the reset's frame was read: the host's time 0."""
+        return self._reset_ns
+
+    @property
+    def silent_for_s(self) -> float:
+        """How long the rig has been silent (s since the last valid frame; 0 while it is not)."""
+        return (self._clock_ns() - self._arrival_ns) / _NS if self._silent else 0.0
 
     @property
     def events(self) -> tuple[RigEvent, ...]:
@@ -293,7 +315,8 @@ class RigAdapter(SteppedPlant):
                               if observing else "expects commands (no OBSERVE_MODE): use "
                               "control mode"))
         self._reset_ns = self.link.arrival_ns
-        self._first_clock_ns, self._first_sequence = frame.clock_ns, frame.sequence
+        self._first_sequence = frame.sequence
+        self._before_start = len(self.link.passed_over)
         self._take(frame)
         return self._measurement, self.applied_torque_nm
 
@@ -407,8 +430,8 @@ class RigAdapter(SteppedPlant):
                       else CommandBits(0))
 
     def _event(self, kind: str, silence_s: float, message: str) -> None:
-        event = RigEvent(kind, (self._clock_ns() - self._reset_ns) / _NS,
-                         (self._frame.clock_ns - self._first_clock_ns) / _NS,
+        event = RigEvent(kind, self.rig_time_s(self._frame),
+                         (self._clock_ns() - self._reset_ns) / _NS,
                          self._frame.sequence, silence_s, message)
         self._events.append(event)
         if self.on_event is not None:

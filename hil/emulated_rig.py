@@ -262,6 +262,21 @@ class EmulatedRig:
         return RigSample(0, 0.0, self._frame, 0, None, False, False, False, observe, False,
                          reference, m, 0.0, 0.0, 0.0)
 
+    def warm_up(self, alpha0_rad: float) -> None:
+        """Reset and play two ticks, to be reset again before the run: the plant's first ticks
+        after its first reset pay the solver's first-call costs (22-25 ms measured, against
+        0.6-1 ms), which a rig's first frames must not: the host would take them for a
+        silence.
+
+        Raises
+        ------
+        TwinError
+            If the plant's equilibrium or its ticks fail.
+        """
+        self.reset(alpha0_rad)
+        self.tick()
+        self.tick()
+
     def tick(self, dac_code: int | None = None, command_seq: int | None = None,
              enable: bool = False, *, stop: bool = False, clear_trip: bool = False
              ) -> RigSample:

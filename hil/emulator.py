@@ -203,6 +203,7 @@ class RigEmulator:
             raise PlantStateError(f"the emulator at {self.bind.url} "
                                   + ("is closed" if self._ran is False else "has run already"))
         self._ran = True
+        self.rig.warm_up(self.alpha0_rad)
         sample = self.rig.reset(self.alpha0_rad)
         with frozen_heap():
             return self._play(sample, duration_s, stop)

@@ -28,6 +28,8 @@ COMMAND_DEADLINE_S = 1e-3
 """How long after t_k the rig waits for the command of frame k; later ones are late (s)."""
 HELLO_INTERVAL_S = 0.1
 """While waiting for a rig's first frame, the host says hello this often (s)."""
+TICK_S = 2e-3
+"""The rig's tick T (s): one frame, one command; a frame's clock moves T per sequence number."""
 
 _RECEIVE_BUFFER_BYTES = 1 << 20  # ~ 1000 queued datagrams; the kernel may grant less
 _MAX_BATCH = 256                 # datagrams read between two deadline checks
@@ -91,6 +93,9 @@ class RigLink:
     bind : Endpoint or str, optional
         Local endpoint.  Default: port 0 (ephemeral) on the loopback address of the rig's IP
         version for a loopback rig, on the unspecified address otherwise.
+    tick_s : float
+        The rig's T (s): a frame whose clock is more than T/2 off ``T`` per sequence number
+        since the newest accepted one is refused as ``clock-jump`` (section 5).
 
     Raises
     ------
@@ -105,7 +110,7 @@ class RigLink:
     """
 
     def __init__(self, rig: Endpoint | str, *, key: AuthKey | None = None,
-                 bind: Endpoint | str | None = None) -> None:
+                 bind: Endpoint | str | None = None, tick_s: float = TICK_S) -> None:
         self.rig = parse_rig_url(rig) if isinstance(rig, str) else rig
         if bind is None:
             hosts = _LOOPBACK if self.rig.is_loopback else _ANY_ADDRESS
@@ -130,7 +135,7 @@ class RigLink:
                                       ) from None
         self._buffer = bytearray(MAX_DATAGRAM_BYTES + 1)  # one more: a longer one is seen
         self._view = memoryview(self._buffer)
-        self._guard = ReplayGuard()
+        self._guard = ReplayGuard(period_ns=round(tick_s * _NS))
         self._dropped = Counter(dict.fromkeys(REJECT_REASONS, 0))
         self._last_drop: Reject | None = None
         self._received = self._superseded = self._gaps = self._missing = 0

@@ -40,7 +40,7 @@ ADC_BITS = 12
 DAC_BITS = 12
 
 REJECT_REASONS = ("size", "magic", "version", "type", "flags", "crc", "unauthenticated", "auth",
-                  "range", "duplicate", "stale", "out_of_order", "source")
+                  "range", "duplicate", "stale", "out_of_order", "clock-jump", "source")
 """Every reason a datagram is refused for; the meaning of each is in docs/protocol.md, section 4."""
 
 

@@ -6,6 +6,7 @@ be refused before any socket exists (checked with ``socket.socket`` patched out)
 
 import ipaddress
 import math
+import os
 import queue
 import random
 import select
@@ -18,14 +19,17 @@ from collections import Counter, deque
 from dataclasses import replace
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
+from load import judge_timing, run_queue_wait, schedstat, too_busy
 from controller.config import load_controller_config
 from controller.scheme import PaperController
 from hil.adapter import HOST_SILENCE_S, RESET_TIMEOUT_S, RigAdapter, RigTimeoutError
 from hil.endpoints import AuthKey, ProtocolConfigError, parse_rig_url
 import hil.link as link_module
 from hil.link import LinkCounters, RigError, RigLink
+from hil.replay import ReplayGuard
 from hil.protocol import (REJECT_REASONS, Command, CommandBits, Frame, FrameStatus, Reject,
                           decode_command, decode_frame, encode_frame)
 from hil.signals import (adc_to_curvature, dac_to_torque, encoder_count, encoder_sectors,
@@ -34,6 +38,8 @@ from model_builder.errors import ArgumentError, PlantStateError
 from model_builder.plant import Plant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from controller.references import StepReference
+from twin.lockstep.rig_run import run_lockstep
+from twin.loop.configuration import load_configuration
 from twin.loop.discrete import ControlLoop
 
 SIGNALS = load_signal_config(DEFAULT_SPEC_PATH)
@@ -52,8 +58,14 @@ DRIVE_WATCHDOG_TICKS = 10       # the drive watchdog: 20 ms (docs/protocol.md, s
 LOCKSTEP_WAIT_NS = 1_000_000_000
 # The host watchdog's threshold where the watchdog is not under test.  The fake rig is a Python
 # thread on a shared runner: stalls of 20-75 ms were measured on this 2-core machine under a load
-# average of 4.5 (other jobs), and the default 10 ms would take them for rig silence.
-PATIENT_S = 1.0
+# average of 4.5 (other jobs), over 1 s at 12 (the test's process waiting for a CPU 89 % of its
+# runnable time), and the default 10 ms would take them for rig silence -- or, before the first
+# frame, make the reset say hello, which a lockstep rig takes as the answer to its frame 0.
+PATIENT_S = 10.0
+PATIENT_RESET_S = 30.0
+PATIENT_TICKS = 10**6
+"""The fake rig's drive watchdog where it is not under test (ticks)."""
+"""The reset's wait for the fake rig's first frame where that wait is not under test (s)."""
 
 
 def code_for(sequence: int) -> int:
@@ -81,6 +93,10 @@ class FakeRig:
     before it sends the next: a stall of a loaded test runner then delays the exchange instead of
     making the host skip frames, and the delay is measured (:meth:`latency_ns`), not hidden.
 
+    ``clocks``: tick -> function of t_k giving the clock that tick's frame carries instead (a
+    rig whose clock jumps).
+    ``watchdog_ticks``: the drive's watchdog (patient where it is not under test: a loaded
+    test process can hold the host's thread up past 1 s, the lockstep wait).
     ``silent``: ticks whose frame is not sent and whose commands do not reach the drive (the
     link is down both ways; the commands are still recorded for the test).  ``withhold_every``:
     every n-th frame is held back and queued in ``withheld`` once its successor is out (for the
@@ -88,12 +104,14 @@ class FakeRig:
     """
 
     def __init__(self, *, key=None, observe=False, lockstep=True, silent=range(0),
-                 withhold_every=0):
+                 withhold_every=0, watchdog_ticks=DRIVE_WATCHDOG_TICKS, clocks=None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.url = f"udp://127.0.0.1:{self.sock.getsockname()[1]}"
         self.key, self.observe, self.lockstep = key, observe, lockstep
         self.silent, self.withhold_every = silent, withhold_every
+        self.watchdog_ticks = watchdog_ticks
+        self.clocks = clocks or {}
         self.sent = []              # (monotonic ns, Frame) of every frame sent, in order
         self.commands = []          # (monotonic ns, Command, reached the drive)
         self.bad_commands = 0
@@ -143,17 +161,21 @@ class FakeRig:
             self.error = exc
 
     def _ticks(self) -> None:
-        t_ns, held = time.monotonic_ns(), None
+        # the frames carry the rig's tick times t_k = t_0 + k T (docs/protocol.md, section 7),
+        # whatever the thread's own lateness (a late frame is late, its clock is t_k)
+        t0_ns = t_ns = time.monotonic_ns()
+        held = None
         for k in range(10**9):
             if self._stop.is_set():
                 return
             up = k not in self.silent
             self._starving += 1
-            if self.enabled and not self.observe and self._starving > DRIVE_WATCHDOG_TICKS:
+            if self.enabled and not self.observe and self._starving > self.watchdog_ticks:
                 self.enabled, self.tripped = False, True
             sent = False
             if up:
-                data = encode_frame(self._frame(k, t_ns), self.key)
+                clock_ns = self.clocks.get(k, lambda t: t)(t0_ns + k * T_NS)
+                data = encode_frame(self._frame(k, clock_ns), self.key)
                 if self.withhold_every and k % self.withhold_every == self.withhold_every - 1:
                     held = data
                 else:
@@ -221,8 +243,11 @@ class FakeRig:
 
 
 def start(rig: FakeRig, **adapter_options):
-    """A link and an adapter talking to ``rig``, and the rig started towards the link."""
+    """A link and an adapter talking to ``rig``, and the rig started towards the link (the
+    reset's wait for the first frame made generous: a thread of a loaded test process may
+    take seconds to send it, and the wait is not under test)."""
     link = RigLink(rig.url, key=adapter_options.pop("key", None))
+    adapter_options.setdefault("reset_timeout_s", PATIENT_RESET_S)
     adapter = RigAdapter(link, SIGNALS, **adapter_options)
     rig.start(link.local.sockaddr)
     return link, adapter
@@ -244,14 +269,21 @@ def drive(adapter: RigAdapter, until, max_ticks: int = 3000) -> list:
 
 
 def answers(rig: FakeRig) -> list:
-    return [c for _, c, up in rig.commands if up]
+    """The commands that reached the rig's drive, without the hellos of a reset that waited
+    for the first frame (numbered first in the host's stream: frame 0, code 0, no bits)."""
+    up = [c for _, c, up in rig.commands if up]
+    hellos = 0
+    while hellos < len(up) and (up[hellos].frame_sequence, up[hellos].dac_code,
+                                up[hellos].command_bits) == (0, 0, C(0)):
+        hellos += 1
+    return up[hellos:] if hellos < len(up) else up
 
 
 # --- control mode --------------------------------------------------------------------------------
 
 def test_control_mode_answers_every_frame_with_the_commanded_code():
-    with FakeRig() as rig, RigLink(rig.url) as link:
-        adapter = RigAdapter(link, SIGNALS, silence_s=PATIENT_S)
+    with FakeRig(watchdog_ticks=PATIENT_TICKS) as rig, RigLink(rig.url) as link:
+        adapter = RigAdapter(link, SIGNALS, silence_s=PATIENT_S, reset_timeout_s=PATIENT_RESET_S)
         assert isinstance(adapter, Plant)
         rig.start(link.local.sockaddr)
         m0 = adapter.reset(0.0)
@@ -297,7 +329,7 @@ def test_the_control_loop_runs_on_the_adapter():
     """The shared loop, unchanged: plant = the adapter, sensors = its cards' frames."""
     spec = load_spec()
     controller = PaperController(load_controller_config(DEFAULT_SPEC_PATH), spec)
-    with FakeRig() as rig:
+    with FakeRig(watchdog_ticks=PATIENT_TICKS) as rig:
         link, adapter = start(rig, silence_s=PATIENT_S)
         with link:
             loop = ControlLoop(adapter, controller, SIGNALS, StepReference(0.0, 0.1, 0.02),
@@ -319,7 +351,7 @@ def test_the_control_loop_runs_on_the_adapter():
 # --- the link on its own -------------------------------------------------------------------------
 
 def _frame(k, clock_ns=None, **changes):
-    fields = dict(sequence=k, clock_ns=1_000 + k if clock_ns is None else clock_ns,
+    fields = dict(sequence=k, clock_ns=1_000 + k * T_NS if clock_ns is None else clock_ns,
                   encoder_count=k, adc_c1=0, adc_c3=0, dac_code=0, command_sequence=0,
                   reference_sectors=0, status=S(0)) | changes
     return Frame(**fields)
@@ -372,6 +404,61 @@ def test_receive_waits_its_timeout_and_no_longer(monkeypatch):
         assert link.receive(0.0) is None and len(waits_s) == 1
     with pytest.raises(RigError, match="closed"):
         link.receive(0.0)
+
+
+# --- a rig whose clock jumps ----------------------------------------------------------------------
+
+# One frame each with its clock 1 s ahead, 2^40 ns ahead, and at 2^63 ns (issue 20): each is
+# refused as clock-jump, counted, and changes nothing (the frames after it are not stale).
+CLOCK_JUMPS = {40: lambda t: t + 10**9, 41: lambda t: t + 2**40, 42: lambda t: 2**63}
+
+
+def test_a_clock_more_than_half_a_period_from_its_sequence_is_refused_and_changes_nothing():
+    guard = ReplayGuard(period_ns=T_NS)
+    assert guard.check(10, 5 * T_NS).first
+    assert guard.check(11, 6 * T_NS + T_NS // 2).gap == 0     # half a period off: that tick
+    late = guard.check(12, 7 * T_NS + T_NS + 1)               # a period and more after it
+    assert isinstance(late, Reject) and late.reason == "clock-jump"
+    assert guard.check(12, 7 * T_NS + T_NS // 2).gap == 0      # nothing was changed by it
+    assert guard.check(15, 10 * T_NS + T_NS // 2).gap == 2     # frames lost: a gap
+    slow = guard.check(17, 11 * T_NS)                          # 2 ahead, its clock 1 T on
+    assert isinstance(slow, Reject) and slow.reason == "clock-jump"
+    unruled = ReplayGuard()                                   # commands: any later clock
+    assert unruled.check(1, 1).first and unruled.check(3, 10**18).gap == 1
+
+
+def test_a_frame_whose_clock_jumps_is_dropped_and_counted_and_the_loop_goes_on():
+    with FakeRig(clocks=CLOCK_JUMPS, watchdog_ticks=PATIENT_TICKS) as rig:
+        link, adapter = start(rig, silence_s=PATIENT_S)
+        with link:
+            seen = drive(adapter, lambda: adapter.frame.sequence >= 120)
+            counters = link.counters
+    taken = [sequence for fresh, sequence in seen if fresh]
+    assert counters.dropped["clock-jump"] == 3 and counters.n_dropped == 3
+    assert not {40, 41, 42} & set(taken) and {39, 43} <= set(taken)
+    assert (counters.gaps, counters.missing) == (1, 3)
+    assert adapter.frame.sequence >= 120                      # the loop went on
+    assert adapter.t_s == (adapter.frame.sequence - adapter.first_sequence) * T_NS / 1e9
+    assert adapter.events == ()
+
+
+def test_the_lockstep_run_goes_on_to_its_duration_past_clock_jumps():
+    """Before issue 20 the run's time was the frames' clock: one frame at 2^63 ns ended a run
+    as completed at 9.2e9 s.  Its time is the frames' sequence now, and such a frame is
+    dropped: the run goes on to its duration."""
+    configuration = load_configuration()
+    with FakeRig(clocks=CLOCK_JUMPS, watchdog_ticks=PATIENT_TICKS) as rig:
+        link, adapter = start(rig, silence_s=PATIENT_S)
+        with link:
+            run = run_lockstep(configuration, adapter, duration_s=0.4)
+            counters = link.counters
+    assert run.status == "completed" and counters.dropped["clock-jump"] == 3
+    t = run.column("t_s")
+    assert t[-1] >= 0.4 and t[-1] == (adapter.frame.sequence - adapter.first_sequence) * T_NS / 1e9
+    # every frame read is in the record, but those the reset passed over to start from the
+    # newest (the fake rig streams before the host reads)
+    assert len(t) == counters.received - adapter.before_start
+    assert np.all(np.diff(t) > 0)
 
 
 # --- fuzz ----------------------------------------------------------------------------------------
@@ -491,7 +578,8 @@ class Fuzzer:
 
 @pytest.mark.parametrize("key", [None, KEY], ids=["plain", "keyed"])
 def test_fuzz_is_counted_by_reason_and_never_disturbs_the_loop(key):
-    with FakeRig(key=key, withhold_every=25) as rig:
+    scheduling = schedstat(os.getpid())
+    with FakeRig(key=key, withhold_every=25, watchdog_ticks=PATIENT_TICKS) as rig:
         link, adapter = start(rig, key=key, silence_s=PATIENT_S)
         with link, Fuzzer(rig, link.local.sockaddr, key, seed=947) as fuzzer:
             extra = iter(range(10))
@@ -519,7 +607,9 @@ def test_fuzz_is_counted_by_reason_and_never_disturbs_the_loop(key):
     assert rig.bad_commands == 0 and adapter.events == ()
     latency = sorted(rig.latency_ns().values())
     assert len(latency) == len(answered)
-    assert latency[-1] <= ANSWER_BOUND_NS
+    judge_timing(latency[-1] <= ANSWER_BOUND_NS, f"the slowest answer took "
+                 f"{latency[-1] / 1e6:.0f} ms (<= {ANSWER_BOUND_NS / 1e6:.0f} ms)",
+                 too_busy(run_queue_wait(os.getpid(), scheduling), "the test's process"))
 
 
 # --- host watchdog -------------------------------------------------------------------------------
@@ -534,6 +624,7 @@ class ScriptedLink:
     def __init__(self, arrivals) -> None:
         self.rig = parse_rig_url("udp://127.0.0.1:9")
         self.now_ns = self.arrival_ns = 0
+        self.passed_over = ()
         self.sent = []
         self._arrivals = deque(arrivals)
         self.counters = LinkCounters(0, 0, dict.fromkeys(REJECT_REASONS, 0), 0, 0, 0, 0, None)
@@ -597,9 +688,12 @@ def test_watchdog_timing_on_a_virtual_clock(mode):
     assert all(t[2] == 19 and t[3] == 19 * T for t in stale)       # the last measurement, held
     kinds = [(e.kind, e.frame_sequence) for e in adapter.events]
     silent, resumed = adapter.events[:2]
-    assert silent.silence_s == HOST_SILENCE_S and silent.t_s == pytest.approx(0.048)
+    # one time base: the rig time of the frame (19 T, the last before the silence), the host's
+    # time beside it (10 ms after frame 19 arrived 50 us after its tick)
+    assert silent.silence_s == HOST_SILENCE_S and silent.t_s == 19 * T_NS / 1e9
+    assert silent.host_t_s == pytest.approx(0.048)
     assert resumed.silence_s == pytest.approx(26 * T, abs=1e-12)
-    assert resumed.rig_t_s == pytest.approx(45 * T, abs=1e-12)
+    assert resumed.t_s == 45 * T_NS / 1e9
     if mode == "observe":
         assert kinds == [("rig-silent", 19), ("rig-resumed", 45)] and link.sent == []
         return
@@ -630,7 +724,7 @@ def test_watchdog_over_udp_zero_torque_then_resume():
     silent = next(e for e in events if e.kind == "rig-silent" and e.frame_sequence == 99)
     resumed = next(e for e in events if e.kind == "rig-resumed" and e.frame_sequence == 125)
     assert silent.silence_s >= HOST_SILENCE_S
-    assert resumed.rig_t_s - silent.rig_t_s >= 26 * T - 1e-9    # the rig's clock: 25 ticks lost
+    assert resumed.t_s - silent.t_s == pytest.approx(26 * T)     # rig time: 25 frames lost
     assert any(e.kind == "drive-tripped" and e.frame_sequence == 125 for e in events)
     assert (False, 99) in seen                                   # advance came back while silent
     sent_ns = {f.sequence: t for t, f in rig.sent}

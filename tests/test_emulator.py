@@ -43,6 +43,7 @@ from model_builder.rigid import gravity_torque_nm
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import PAPER_STEP, warm_up
 from twin.loop.discrete import ControlLoop
+from load import either, emulator_too_busy, judge_timing, run_queue_wait, schedstat, too_busy
 
 CONFIGURATION = load_configuration()
 SIGNALS = CONFIGURATION.signals
@@ -55,6 +56,8 @@ REFERENCE = BackAndForth(0.0, math.radians(45.0), 0.1, 2.0)
 STRANGER_SEQUENCE = 10**9   # a stranger's command numbers: far from any the host reaches here
 START_TIMEOUT_S = 60.0      # interpreter + Exudyn import + rig build; ~1 s measured
 STOP_BOUND_S = 1.0          # "exits within 1 s" of SIGINT / SIGTERM / its parent's death
+PATIENT_S = 5.0             # a wait for frames that is not under test (s)
+PATIENT_STOP_S = 30.0       # how long a stop may take before the test gives up (s)
 
 
 # --- the process -----------------------------------------------------------------------------
@@ -87,10 +90,19 @@ def _ready_url(proc) -> str:
 
 
 def finish(proc, *, signum: int | None = None, timeout_s: float = 30.0) -> tuple[dict, str]:
-    """Wait for the process to end (after ``signum``, if given): its JSON summary, stderr."""
+    """Wait for the process to end (after ``signum``, if given): its JSON summary, stderr.
+
+    Sent a signal, it must exit within :data:`STOP_BOUND_S`: judged unless the emulator was
+    measured too busy for it (its run-queue wait before the signal)."""
+    busy = too_busy(run_queue_wait(proc.pid), "the emulator") if signum is not None else None
+    stopping = time.monotonic()
     if signum is not None:
         proc.send_signal(signum)
     out, err = proc.communicate(timeout=timeout_s)
+    if signum is not None:
+        stop_s = time.monotonic() - stopping
+        judge_timing(stop_s <= STOP_BOUND_S, f"the emulator took {stop_s:.2f} s to exit after "
+                     f"{signal.Signals(signum).name} (<= {STOP_BOUND_S:g} s)", busy)
     assert proc.returncode == 0, err
     assert "Traceback" not in err, err
     [line] = out.splitlines()            # after the ready line: the summary, one JSON line
@@ -201,6 +213,8 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
 
 
 def test_a_restarted_host_takes_the_rig_over_after_the_peer_timeout():
+    scheduling = schedstat(os.getpid())
+    shares = []
     with emulator("--duration", "3") as (proc, url):
         for host in range(2):
             with RecordingLink(url) as link:
@@ -212,8 +226,7 @@ def test_a_restarted_host_takes_the_rig_over_after_the_peer_timeout():
                     adapter.advance(HOLD_NM, T)
                     frames.append(adapter.frame)
                 host_url = link.local.url
-            following, applied = echoes(frames, link.commands)
-            assert following >= 90 and applied >= 0.9 * following
+            shares.append(echoes(frames, link.commands))
             if host == 1:   # the first host stopped answering: the drive tripped meanwhile
                 assert S.WATCHDOG_TRIPPED in first.status
                 assert [e.kind for e in adapter.events][:1] == ["drive-tripped"]
@@ -222,18 +235,29 @@ def test_a_restarted_host_takes_the_rig_over_after_the_peer_timeout():
     first, second = summary["sessions"]
     assert second["peer"] == host_url and not second["restart"]
     assert second["t_s"] - first["t_s"] >= 100 * T + PEER_TIMEOUT_S
+    # each host drove the rig: the frames after its answers name them as applied (a host held
+    # up past the rig's 1 ms window answers late, a frame it passed over is not answered)
+    busy = either(too_busy(run_queue_wait(os.getpid(), scheduling), "the host's process"),
+                  emulator_too_busy(summary))
+    for following, applied in shares:
+        judge_timing(following >= 90 and applied >= 0.9 * following,
+                     f"{applied} of {following} frames after an answer name it as applied "
+                     f"(>= 90 of 100 frames, >= 90 %)", busy)
 
 
 # --- network faults ----------------------------------------------------------------------------
 
 def test_packet_loss_and_delay_as_the_host_sees_them():
     onset_s = 0.8
+    scheduling = schedstat(os.getpid())
     with emulator("--duration", "1.7", "--seed", "11", "--fault", "packet-loss=10%",
                   "--fault", f"delay=3ms@{onset_s}") as (proc, url), RigLink(url) as link:
         link.send_hello()
         offsets = {}           # rig time (s) -> host arrival - rig clock (ns, constant epoch)
         while True:
-            frame = link.receive(0.2)
+            # patient: a loaded emulator is held up for whole seconds (its clock then slips);
+            # the stream ends with the emulator's 1.7 s of rig time
+            frame = link.receive(PATIENT_S)
             if frame is None or frame.sequence * T > 1.6:
                 break
             assert S.FAULT_INJECTED in frame.status
@@ -252,13 +276,18 @@ def test_packet_loss_and_delay_as_the_host_sees_them():
     after = sorted(v for t, v in offsets.items() if t >= onset_s + 0.05)
     delay_ms = (after[len(after) // 2] - before[len(before) // 2]) * 1e-6
     # medians: scheduling jitter ~0.1-0.3 ms; a slip of the rig's clock moves the epoch
-    assert delay_ms == pytest.approx(3.0, abs=0.5 + summary["slipped_s"] * 1e3)
+    judge_timing(abs(delay_ms - 3.0) <= 0.5 + summary["slipped_s"] * 1e3,
+                 f"the frames came {delay_ms:.2f} ms later after the delay fault (3 +- 0.5 ms "
+                 f"+ the emulator's {summary['slipped_s'] * 1e3:.1f} ms of slips)",
+                 either(too_busy(run_queue_wait(os.getpid(), scheduling), "the host's process"),
+                        emulator_too_busy(summary)))
     acted = {f["fault"]: f["acted_s"] for f in summary["faults"]}
     assert onset_s <= acted[f"delay=3ms@{onset_s}"] < onset_s + 10 * T
 
 
 def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
     frames = {}
+    scheduling = schedstat(os.getpid())
     with emulator("--fault", "silence@0.5", "--duration", "30") as (proc, url), \
             RecordingLink(url) as link:
         adapter = RigAdapter(link, SIGNALS)
@@ -266,34 +295,42 @@ def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
         while adapter.frame.sequence * T < 1.2:
             adapter.advance(HOLD_NM, T)
             frames[adapter.frame.sequence] = adapter.frame
-        summary, err = finish(proc, signum=signal.SIGINT, timeout_s=STOP_BOUND_S)
-    # frames 249 and 500 are the last before and the first after the silence (a tick the
-    # emulator skipped after an overrun, rare, would move them by one)
-    last, first = round(0.5 / T) - 1, round(1.0 / T)
+        summary, err = finish(proc, signum=signal.SIGINT, timeout_s=PATIENT_STOP_S)
+    busy = either(too_busy(run_queue_wait(os.getpid(), scheduling), "the host's process"),
+                  emulator_too_busy(summary))
+    # the silence: no frame from 0.5 s to 1.0 s of rig time (frames 249 and 500 the last
+    # before and the first after it), the host's safe state answering the last frame before it
     silent = next(e for e in adapter.events if e.kind == "rig-silent"
-                  and last - 3 <= e.frame_sequence <= last)
+                  and e.frame_sequence == round(0.5 / T) - 1)
     resumed = next(e for e in adapter.events if e.kind == "rig-resumed"
-                   and first <= e.frame_sequence <= first + 3)
-    assert resumed.silence_s == pytest.approx(0.5, abs=0.05)
-    # the safe state within the drive's 20 ms: zero torque and STOP, answering the last frame,
-    # every tick until the rig resumed
-    assert silent.silence_s <= 0.020
+                   and e.frame_sequence == round(1.0 / T))
+    first_frame = adapter.first_sequence             # on the rig's time, from the first frame
+    assert (silent.t_s, resumed.t_s) == ((249 - first_frame) * T_NS / 1e9,
+                                         (500 - first_frame) * T_NS / 1e9)
     stops = [c for c in link.commands if c.frame_sequence == silent.frame_sequence][1:]
-    assert len(stops) >= 0.4 / T and all(c.dac_code == 0 and c.command_bits == C.STOP
-                                         for c in stops)
-    # the rig still heard them (late, acting a tick later): its drive, enabled before, was
-    # disabled by them, braked, its watchdog fed, so not tripped; the host then enabled it again
-    back = frames[resumed.frame_sequence]
-    assert S.DRIVE_ENABLED not in back.status and S.WATCHDOG_TRIPPED not in back.status
-    assert not {"drive-tripped", "drive-disabled"} & {e.kind for e in adapter.events}
+    assert stops and all(c.dac_code == 0 and c.command_bits == C.STOP for c in stops)
     after = [c for c in link.commands if c.frame_sequence >= resumed.frame_sequence]
     assert after[0].command_bits == C.ENABLE | C.CLEAR_TRIP
-    assert S.DRIVE_ENABLED in adapter.frame.status
+    assert S.DRIVE_ENABLED in adapter.frame.status             # enabled again, by the host
     assert summary["frames"]["silenced"] == 250
     assert summary["commands"]["late"] >= len(stops) - 5
     assert summary["stopped_by"] == "SIGINT"
     [silence] = summary["faults"]
     assert (silence["at_s"], silence["until_s"]) == (0.5, 1.0)
+    # on the wall clock: the silence lasted 0.5 s (and what the emulator's clock slipped
+    # meanwhile); the host saw it within the drive's 20 ms and sent the safe state every tick,
+    # so the drive was disabled by the STOPs, braked, its watchdog fed -- never tripped
+    judge_timing(abs(resumed.silence_s - 0.5) <= 0.05 + summary["slipped_s"],
+                 f"a silence of 0.5 s lasted {resumed.silence_s:.3f} s on the host's clock "
+                 f"(the emulator slipped {summary['slipped_s']:.3f} s)", busy)
+    judge_timing(silent.silence_s <= 0.020 and len(stops) >= 0.4 / T,
+                 f"the host saw the silence after {silent.silence_s * 1e3:.1f} ms (<= 20) "
+                 f"and sent {len(stops)} STOPs ({0.4 / T:.0f} or more)", busy)
+    back = frames[resumed.frame_sequence]
+    judge_timing(S.DRIVE_ENABLED not in back.status and S.WATCHDOG_TRIPPED not in back.status
+                 and not {"drive-tripped", "drive-disabled"} & {e.kind for e in adapter.events},
+                 f"the drive after the silence: {back.status!r}, host events "
+                 f"{[e.kind for e in adapter.events]}", busy)
 
 
 # --- observe mode --------------------------------------------------------------------------------
@@ -309,7 +346,7 @@ def test_observe_mode_the_host_listens_to_the_rigs_own_controller():
             adapter.advance(0.0, T)
             frames.append(adapter.frame)
         counters = link.counters
-        summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=STOP_BOUND_S)
+        summary, _ = finish(proc, signum=signal.SIGTERM, timeout_s=PATIENT_STOP_S)
     assert counters.sent == 0 and counters.hellos >= 1            # the host only listened
     # the rig enables its drive itself at tick 0: frame 0 is read before, every later one after
     assert S.DRIVE_ENABLED not in frames[0].status
@@ -384,12 +421,16 @@ def test_the_emulator_exits_when_its_parent_dies(stdout, tmp_path):
             lines.append(parent.stdout.readline())
         pid = int(lines[0])
         assert not _gone(pid)
+        busy = too_busy(run_queue_wait(pid), "the emulator")
         parent.kill()
         parent.wait()
-        deadline = time.monotonic() + STOP_BOUND_S
-        while not _gone(pid) and time.monotonic() < deadline:
+        killed = time.monotonic()
+        while not _gone(pid) and time.monotonic() < killed + PATIENT_STOP_S:
             time.sleep(0.01)
         assert _gone(pid)
+        gone_s = time.monotonic() - killed
+        judge_timing(gone_s <= STOP_BOUND_S, f"the emulator took {gone_s:.2f} s to exit after "
+                     f"its parent died (<= {STOP_BOUND_S:g} s)", busy)
         assert "Traceback" not in err.read_text()
         if stdout == "inherit":
             summary = json.loads(parent.stdout.read().splitlines()[-1])

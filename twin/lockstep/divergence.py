@@ -33,7 +33,8 @@ and on a log of frames.
   went away) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
 
 An event is ``{"t", "channel", "kind", "magnitude", "cause", ...}``; ``t`` is when the monitor
-knew (s from the run's start).
+knew: the rig time of the frame it knew on (s, the frame's sequence number since the run's first
+frame times T), the time base of every report of a run.
 """
 
 from __future__ import annotations
@@ -127,16 +128,13 @@ class DivergenceMonitor:
         self._ratios: dict[tuple[str, float], list[float]] = {}
         self._recent_ratios: dict[tuple[str, float], deque[float]] = {}
         self._excitation_sign = 0.0
-        self._t0: float | None = None
         self._settle_until = -math.inf
         self._tracked = False
         self._last_t = math.nan
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
         """One frame; returns the events raised on it."""
-        if self._t0 is None:
-            self._t0 = tick.t_s
-        t = tick.t_s - self._t0
+        t = tick.t_s
         # Ticks since the last frame seen: more than one when the host skipped frames.
         n_ticks = 1 if math.isnan(self._last_t) else max(1, round((t - self._last_t) /
                                                                    self.tick_s))

@@ -14,7 +14,8 @@ class Event:
     Attributes
     ----------
     t : float
-        When the monitor knew (s from the run's start).
+        When the monitor knew: the rig time of the frame it knew on (s from the run's first
+        frame, its sequence number times T).
     channel : str
         The residual that moved most: ``alpha``, ``C1``, ``C3`` or ``torque``.
     kind : str

@@ -236,7 +236,8 @@ class LockstepTwin:
         under that torque, then correcting once.
         """
         n_ticks = 1 if t_s is None else max(1, round((t_s - self._t) / self.T))
-        self._t += n_ticks * self.T
+        # the frame's own time when it has one: exact, not a sum of ticks
+        self._t = t_s if t_s is not None and t_s > self._t else self._t + n_ticks * self.T
         measured = self._compensated(measured)
         if not drive_enabled:
             self.n_reinit += 1

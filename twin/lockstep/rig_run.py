@@ -10,8 +10,14 @@ whose sensor and drive diagnoses the twin then accommodates: per frame in one
 :class:`LockstepWatch`, which the offline rerun of a run's log (:mod:`twin.logs.replay`) uses too.
 
 The reference is the paper's +45 deg step at 0.1 s, then back and forth every 2 s
-(:data:`twin.loop.experiments.LOCKSTEP_REFERENCE`).  The run ends after ``duration_s`` of rig time, when ``stop()`` says so
-(Ctrl-C), or when the rig is lost for good; its record keeps every frame up to there.
+(:data:`twin.loop.experiments.LOCKSTEP_REFERENCE`).  The run ends after ``duration_s`` of rig
+time, when ``stop()`` says so (Ctrl-C), or when the rig is lost for good (no valid frame for
+``[monitor] rig_lost_s``: status ``rig-lost``); its record keeps every frame up to there.
+
+One time base: a frame's time is its rig time, its sequence number since the run's first frame
+(the reset's) times T, exact to the nanosecond whatever its clock field says; the twin's ticks,
+the monitor's events and the adapter's events are on it, and each frame also carries the host's
+wall clock when it was read (``FrameRecord.host_ns``).
 """
 
 from __future__ import annotations
@@ -45,9 +51,11 @@ FRAME_COLUMNS = ("t_s", "reference_rad", "rig_alpha_rad", "rig_c1_per_m", "rig_c
 
 @dataclass(frozen=True, eq=False)
 class FrameRecord:
-    """What a sink gets per frame read: the frame, its decoding, the twin's tick, the loop's
-    record of the command it answered (control mode; None for a frame the host passed over to
-    answer a newer one), and the twin itself (for drawing)."""
+    """What a sink gets per frame read, the run's first frame (the reset's) included: its rig
+    time (s), the reference, the frame, its decoding, the applied torque (N m), the twin's tick,
+    the loop's record of the command it answered (control mode; None for the first frame, for a
+    frame the host passed over to answer a newer one and in observe mode), the twin itself (for
+    drawing) and the host's wall clock when the frame was read (epoch ns)."""
 
     t_s: float
     reference_rad: float
@@ -57,6 +65,7 @@ class FrameRecord:
     tick: TwinTick
     command: TickRecord | None
     twin: LockstepTwin
+    host_ns: int
 
 
 @dataclass(eq=False)
@@ -67,7 +76,7 @@ class RigRun:
     ----------
     mode : str
     rows : ndarray, shape (n, len(FRAME_COLUMNS))
-        One row per frame read (answered or passed over), in the rig's order.
+        One row per frame read (the first, answered or passed over), in the rig's order.
     events : list of Event
         The divergence monitor's events.
     rig_events : list
@@ -75,7 +84,9 @@ class RigRun:
     accommodations : list of str
         What the twin took in after a diagnosis.
     status, message : str
-        ``completed``, ``failed`` or ``interrupted``, and why.
+        ``completed``, ``failed``, ``interrupted`` or ``rig-lost``, and why.
+    rig_lost_after_s : float or None
+        For ``rig-lost``: how long the rig had been silent when the run ended (s, host time).
     """
 
     mode: str
@@ -86,6 +97,7 @@ class RigRun:
     status: str = "completed"
     message: str = ""
     monitor: DivergenceMonitor | None = None
+    rig_lost_after_s: float | None = None
 
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, FRAME_COLUMNS.index(name)]
@@ -163,15 +175,17 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
     they add nothing to the frame-to-command latency.  A host that fell behind answers the
     newest frame only, but the twin, the monitor and ``sink`` get every frame it read, in
     order.  ``sink`` gets a :class:`FrameRecord` per frame as it is made (it must not block);
-    ``on_event`` every monitor event;
-    ``progress`` the rig time now and then.
+    ``on_event`` every monitor event; ``progress`` the rig time now and then.  A rig silent
+    for ``configuration.monitor.rig_lost_s`` ends the run as ``rig-lost``.
     """
     spec, signals, T = configuration.linkage, configuration.signals, configuration.sampling_time_s
+    rig_lost_s = configuration.monitor.rig_lost_s
     warm_up(configuration)
     watch = LockstepWatch(configuration)
     control = adapter.mode == "control"
     state = {"sectors": 0, "seq": None, "record": None, "next_note": 0.0}
     rows: list[tuple] = []
+    wall_offset_ns = time.time_ns() - time.monotonic_ns()   # the link stamps on monotonic_ns
 
     def on_frame() -> None:
         """The lockstep work on the adapter's current frame (each frame once), after the frames
@@ -184,8 +198,8 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
         lockstep(frame, state["record"])
 
     def lockstep(frame: Frame, record: TickRecord | None) -> None:
-        """Twin, monitor, sink and row of one frame; ``record``: the loop's tick that answered
-        it (None: passed over, or observe mode)."""
+        """Twin and monitor on one frame; ``record``: the loop's tick that answered it (None:
+        passed over, or observe mode)."""
         state["seq"] = frame.sequence
         start = time.perf_counter()
         sensed = decode_sensors(adapter.sensor_frame_of(frame), state["sectors"], signals)
@@ -196,9 +210,15 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
         tick, events = watch.frame(sensed, applied, enabled, t)
         for event in events if on_event is not None else ():
             on_event(event)
+        keep(frame, sensed, t, applied, tick, record, start)
+
+    def keep(frame: Frame, sensed: DecodedSensors, t: float, applied: float, tick: TwinTick,
+             record: TickRecord | None, start: float) -> None:
+        """The frame's record to the sink and its row."""
         ref = (reference(t) if control else sectors_to_rad(frame.reference_sectors, signals))
         if sink is not None:
-            sink(FrameRecord(t, ref, frame, sensed, applied, tick, record, watch.twin))
+            sink(FrameRecord(t, ref, frame, sensed, applied, tick, record, watch.twin,
+                             adapter.arrival_ns + wall_offset_ns))
         compute_us = (time.perf_counter() - start) * 1e6      # twin, monitor, log and view
         rows.append((t, ref, sensed.alpha_rad, sensed.c1_per_m, sensed.c3_per_m, applied,
                      record.torque_nm if record else math.nan,
@@ -217,9 +237,11 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
             loop.reset(0.0)
         else:
             adapter.reset(0.0)
+        start = time.perf_counter()
         first = decode_sensors(adapter.sensor_frame, 0, signals)
         state["sectors"], state["seq"] = first.sectors, adapter.frame.sequence
-        watch.start(first, adapter.applied_torque_nm)
+        keep(adapter.frame, first, 0.0, adapter.applied_torque_nm,
+             watch.start(first, adapter.applied_torque_nm), None, start)
         adapter.while_waiting = on_frame
         run = RigRun(adapter.mode, np.empty((0, len(FRAME_COLUMNS))), watch.events,
                      accommodations=watch.accommodations, monitor=watch.monitor)
@@ -227,6 +249,12 @@ def run_lockstep(configuration: Configuration, adapter: RigAdapter, *, duration_
             while adapter.t_s < duration_s:
                 if stop():
                     run.status = "interrupted"
+                    break
+                silent_s = adapter.silent_for_s
+                if silent_s >= rig_lost_s:
+                    run.status, run.rig_lost_after_s = "rig-lost", silent_s
+                    run.message = (f"no valid frame from the rig for {silent_s:.3f} s "
+                                   f"([monitor] rig_lost_s = {rig_lost_s:g} s): the run ends")
                     break
                 if control:
                     loop.tick()

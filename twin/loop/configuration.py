@@ -46,6 +46,8 @@ class MonitorSettings:
         Evidence gathered after an alarm before the cause is named.
     hold_s : float
         How long the channels of an event raise no new alarm.
+    rig_lost_s : float
+        Silence of the rig (no valid frame) after which a lockstep run ends as ``rig-lost`` (s).
     """
 
     learn_s: float = 1.0
@@ -60,6 +62,7 @@ class MonitorSettings:
     frequency_tolerance: float = 0.03
     classify_s: float = 0.15
     hold_s: float = 2.5
+    rig_lost_s: float = 2.0
 
 
 def monitor_settings_from_table(r: TableReader) -> MonitorSettings:
