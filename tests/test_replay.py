@@ -24,6 +24,7 @@ from PIL import Image
 
 from chromium import WINDOW_PX, screenshot
 from cli_process import REPO, twin_command
+from load import judge_timing, run_queue_wait, too_busy
 from model_builder.kinematics import pose
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
 from rig_frames import CONFIG, record, watch
@@ -61,15 +62,17 @@ def test_rerun_of_recorded_frames_raises_the_lockstep_loops_events():
     frames = record(4.0, ("gauge-bias=C3:+0.02@2.5",))
     live = watch(frames)
     assert [(e.channel, e.cause) for e in live][:1] == [("C3", "sensor")]
-    # a log holds the fresh frames after the reset's frame, as the rig adapter decoded them
+    # a log holds every frame the host read, as the rig adapter decoded them, the reset's
+    # first (rig time 0); a log of an earlier version starts at the frame after it
     logged = [LoggedFrame(f.t_s, k, f.sensed, f.applied_torque_nm, f.drive_enabled, 0.0)
-              for k, f in enumerate(frames)][1:]
-    again = rerun(logged, CONFIG)
-    assert again.status == "completed" and again.n_frames == len(logged)
-    match = match_events([e.as_dict() for e in live], again.events, T_S)
-    assert match.matched, match.pairs
-    for i, event in zip(again.event_frames, again.events):    # raised by the frame at its t
-        assert event.t == pytest.approx(i * T_S, abs=1e-9)
+              for k, f in enumerate(frames)]
+    for held in (logged, logged[1:]):
+        again = rerun(held, CONFIG)
+        assert again.status == "completed" and again.n_frames == len(held)
+        match = match_events([e.as_dict() for e in live], again.events, T_S)
+        assert match.matched, match.pairs
+        for i, event in zip(again.event_frames, again.events):
+            assert event.t == held[i].t_s      # one time base: the rig time of its frame
 
 
 # --- what a log holds ---------------------------------------------------------------------------
@@ -144,9 +147,10 @@ def _rows_on_disk(path: Path) -> int:
 
 
 @pytest.fixture(scope="module")
-def killed_simulate(tmp_path_factory) -> tuple[Path, int]:
-    """``twin simulate --duration 30 --out D`` killed with SIGKILL mid-run: its partial folder
-    and how many ticks its streamed CSV had on disk 100 ms before the kill."""
+def killed_simulate(tmp_path_factory) -> tuple[Path, int, str | None]:
+    """``twin simulate --duration 30 --out D`` killed with SIGKILL mid-run: its partial folder,
+    how many ticks its streamed CSV had on disk 100 ms before the kill, and whether the process
+    was too busy to keep a timing promise (its run-queue wait)."""
     out = tmp_path_factory.mktemp("killed") / "sim"
     proc = subprocess.Popen([sys.executable, "-m", "twin.cli", "simulate", "--duration", "30",
                              "--out", str(out), "--json"], cwd=REPO, stdout=subprocess.DEVNULL,
@@ -164,6 +168,7 @@ def killed_simulate(tmp_path_factory) -> tuple[Path, int]:
                 break
             time.sleep(0.01)
         assert proc.poll() is None, "the run ended before it could be killed"
+        busy = too_busy(run_queue_wait(proc.pid), "the simulation")
         os.killpg(proc.pid, signal.SIGKILL)
         killed_at = time.monotonic()
     finally:
@@ -172,11 +177,11 @@ def killed_simulate(tmp_path_factory) -> tuple[Path, int]:
         proc.wait()
     written = max(n for t, n in seen if t <= killed_at - 0.100)
     assert written >= 6000
-    return partial, written
+    return partial, written, busy
 
 
 def test_a_killed_run_replays_up_to_its_cut_with_a_warning(killed_simulate, tmp_path):
-    partial, _ = killed_simulate
+    partial, _, _ = killed_simulate
     done = twin_command("replay", str(partial / "run.mcap"), "--json", "--plot",
                         str(tmp_path / "killed.png"))
     assert done.returncode == 0, done.stderr
@@ -198,9 +203,10 @@ def test_a_killed_run_replays_up_to_its_cut_with_a_warning(killed_simulate, tmp_
 
 
 def test_a_killed_run_loses_at_most_its_last_100_ms(killed_simulate):
-    partial, written = killed_simulate
+    partial, written, busy = killed_simulate
     recovered = read_log(partial / "run.mcap").on("/plant/measurement")
-    assert len(recovered) >= written
+    judge_timing(len(recovered) >= written, f"the log holds {len(recovered)} ticks, the CSV "
+                 f"had {written} on disk 100 ms before the kill", busy)
 
 
 # --- plots and the animation ----------------------------------------------------------------

@@ -1,104 +1,216 @@
-"""The lockstep run's MCAP log, written by a process of its own.
+"""The lockstep run's MCAP log, written by a process of its own from a spool.
 
 ``twin run`` is paced by the rig: its loop must not share the interpreter with a writer thread
-(:mod:`twin.lockstep.side_process` says why).  :class:`LockstepLog` sends each fresh frame -- the frame, its
-decoding, the twin's tick, the command's terms, and 30 times a second a copy of the twin's ERLS
-state for the scene -- to a child process in which a :class:`~twin.logs.run_log.RunLogger` writes
-``run.mcap`` exactly as it does in process for a simulation.  A parent killed even by SIGKILL
-closes the pipe, and the child then closes the file whole: only the frames of the last
-:data:`BATCH_S`, not yet written to the pipe, are lost.
+(:mod:`twin.lockstep.side_process` says why).  :class:`LockstepLog` turns each frame the host
+read into a flat record of numbers -- the frame's fields and decoding, the twin's tick, the
+command's terms, the host's wall clock, and 30 times a second the twin's ERLS state for the
+scene -- and appends it to a spool beside the log (``run.spool/``, :mod:`twin.lockstep.spool`)
+every :data:`BATCH_S`.  A child process follows the spool and writes ``run.mcap`` with a
+:class:`~twin.logs.run_log.RunLogger` as a simulation does in process, at its own pace and a low
+priority: it never drops a message (its writer holds it back instead), and however far behind
+a busy machine leaves it, the run's close waits for it to finish, reporting its progress.
+
+Every frame is accounted for (:class:`~twin.logs.account.FrameAccount`): the run counts the
+frames it hands over, the child those it read and wrote, and the account goes into the log's
+``frame_account`` metadata and the run's summary alike.  A run killed even by SIGKILL loses only
+the frames of its last batch (at most :data:`BATCH_S`): the child reads the spool to its end and
+closes the file whole, with the account it can give.
+
+Times: the log's time axis starts at the host's wall clock when the run's first frame was read,
+and every message is stamped with its frame's rig time on it (``RunClock``); the host's wall
+clock when each frame was read is in its ``/rig/measurement`` message (``host_time_ns``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import fields
 from functools import partial
 from pathlib import Path
 
+from controller.scheme import TorqueTerms
+from hil.protocol import Frame, FrameStatus
+from hil.signals import DecodedSensors
 from model_builder.erls.mesh import build_erls
-from twin.loop.configuration import Configuration
 from twin.lockstep.events import Event
-from twin.logs.schemas import RunClock
+from twin.lockstep.observer import TwinTick
 from twin.lockstep.rig_run import FrameRecord
+from twin.lockstep.side_process import SideProcess, SideWorker
+from twin.logs.account import ACCOUNT_METADATA, CLOSED, RUN_KILLED, FrameAccount
+from twin.logs.reader import LogFormatError, read_log
 from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
-from twin.lockstep.side_process import SideProcess
+from twin.logs.schemas import RunClock
+from twin.logs.writer import LogError
+from twin.loop.configuration import Configuration
 
 BATCH_S = 0.05
-"""Frames collected before a write to the log's process (what a SIGKILL of the run may lose:
-well inside issue 10's 100 ms)."""
+"""Frames collected before a write to the spool: what a SIGKILL of the run may lose."""
+LOG_NICENESS = 10
+"""Added to the log's process's nice value: the loop and the rig first, the log after."""
+FRAME_TOPIC = "/rig/measurement"
+_FRAME_FIELDS = tuple(f.name for f in fields(Frame))[:8]       # then the status, an int
+_TICK_FIELDS = tuple(f.name for f in fields(TwinTick))
+_TERM_FIELDS = tuple(f.name for f in fields(TorqueTerms))
 
 
-class LockstepLog:
-    """``run.mcap`` of a lockstep run, written by a side process (context manager).
+class LockstepLog(SideWorker):
+    """``run.mcap`` of a lockstep run, written by a side process from a spool (context manager).
 
     Parameters
     ----------
     path : Path
+        The log; its spool is the folder beside it, ``path`` with the suffix ``.spool``.
     configuration : Configuration
-        As for :class:`~twin.logs.run_log.RunLogger`; its observer mesh is the twin's, whose deformed
-        links the scene draws.
+        As for :class:`~twin.logs.run_log.RunLogger`; its observer mesh is the twin's, whose
+        deformed links the scene draws.
     profile_text : str
         The rig profile's text.
+
+    Attributes
+    ----------
+    account : FrameAccount or None
+        What the log holds of the frames it was given (after :meth:`close`).
     """
 
     def __init__(self, path: Path, configuration: Configuration, *, profile_text: str = ""
                  ) -> None:
-        self.clock = RunClock()
-        self._process = SideProcess(_write_log, str(path), configuration, profile_text,
-                                    self.clock.start_ns, name="run-log", batch_s=BATCH_S)
+        self.path = Path(path)
+        super().__init__(SideProcess(_write_log, str(path), configuration, profile_text,
+                                     name="run-log", spool=self.path.with_suffix(".spool"),
+                                     batch_s=BATCH_S, niceness=LOG_NICENESS))
         self._next_scene_s = 0.0
-        self._process.expect_ready()
-
-    @property
-    def failure(self) -> str:
-        """Why the log stopped taking messages ("" while it works); the run goes on without it."""
-        return self._process.failure
-
-    @property
-    def dropped(self) -> int:
-        """Messages the log could not take (its process fell behind by more than its backlog)."""
-        return self._process.dropped
+        self._started = False
+        self.seen = 0
+        self.account: FrameAccount | None = None
+        self._writer_failure = ""
 
     def lockstep_frame(self, rec: FrameRecord) -> None:
-        """One fresh frame of ``twin run`` (a ``run_lockstep`` sink)."""
+        """One frame the host read (a ``run_lockstep`` sink); the first one starts the log's
+        time axis."""
+        if not self._started:
+            self._started = True
+            self._process.post(("start", rec.host_ns - round(rec.t_s * 1e9)))
+        self.seen += 1
         state = None
         if rec.t_s >= self._next_scene_s:
             self._next_scene_s = rec.t_s + 1.0 / SCENE_RATE_HZ
             state = rec.twin.plant.state[0]
-        c = rec.command
-        self._process.post(("frame", rec.t_s, rec.reference_rad, rec.frame, rec.sensed,
-                    rec.applied_torque_nm, rec.tick,
-                    None if c is None else (c.terms, c.dac_code, c.torque_nm), state))
+        self._process.post(("frame", frame_row(rec, state)))
 
     def event(self, event: Event) -> None:
         """A divergence event."""
         self._process.post(("event", event))
 
-    def close(self) -> None:
-        """Let the process write what it was sent and close the file."""
-        self._process.close()
+    def note(self, t_s: float, message: str, *, source: str) -> None:
+        """Something that happened to the run at rig time ``t_s`` (s), for ``/twin/events``
+        (a ``foxglove.Log`` WARNING from ``source``)."""
+        self._process.post(("note", t_s, message, source))
 
-    def __enter__(self) -> LockstepLog:
-        return self
+    def close(self, progress: Callable[[float, float], None] | None = None) -> FrameAccount:
+        """Let the process write what it was sent, close the file, and give the account
+        (``progress(fraction, elapsed_s)`` now and then if that takes over a second)."""
+        if self.account is not None:
+            return self.account
+        self._process.post(("end", self.seen))
+        self._process.close(progress)
+        result = self._process.result
+        if result is None:                  # the process failed: what its file holds
+            self.account = FrameAccount.of(self.seen, 0, _frames_in(self.path),
+                                           process_failed=True)
+        else:
+            self._writer_failure = result["failure"]
+            self.account = FrameAccount.of(self.seen, result["read"], result["logged"])
+        return self.account
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    @property
+    def failure(self) -> str:
+        """Why the log stopped taking frames: its process or its writer ("" while it works)."""
+        return self._process.failure or self._writer_failure
+
+
+def _frames_in(path: Path) -> int:
+    """Frames a log holds, read back (0 when there is no readable file)."""
+    try:
+        return read_log(path, topics=()).summaries[FRAME_TOPIC].n_messages
+    except (OSError, LogFormatError, KeyError):
+        return 0
+
+
+def frame_row(rec: FrameRecord, state) -> tuple:
+    """A frame record as plain numbers (cheap to pickle and to read back: no objects)."""
+    f, s, c = rec.frame, rec.sensed, rec.command
+    return (rec.t_s, rec.reference_rad, rec.host_ns,
+            (*(getattr(f, name) for name in _FRAME_FIELDS), int(f.status)),
+            (s.sectors, s.alpha_rad, s.c1_per_m, s.c3_per_m), rec.applied_torque_nm,
+            tuple(getattr(rec.tick, name) for name in _TICK_FIELDS),
+            None if c is None else (tuple(getattr(c.terms, name) for name in _TERM_FIELDS),
+                                    c.dac_code, c.torque_nm),
+            state)
 
 
 def _write_log(messages: Iterator[tuple], path: str, configuration: Configuration,
-               profile_text: str, start_ns: int) -> None:
-    """The side process: every message into the log, then the file closed."""
+               profile_text: str) -> dict:
+    """The side process: every message into the log, then the account and the file closed.
+
+    Returns ``{"read", "logged", "failure"}``: frames read from the spool and written to the
+    file, and why the writer stopped ("" if it did not).
+    """
     model = build_erls(configuration.linkage, configuration.observer.mesh)
-    with RunLogger(Path(path), configuration, profile_text=profile_text,
-                   clock=RunClock(start_ns), real_time=True) as log:
-        for message in messages:
-            if message[0] == "event":
+    log: RunLogger | None = None
+    read, seen, failure = 0, None, ""
+
+    def opened(start_ns: int | None) -> RunLogger:
+        clock = RunClock(start_ns) if start_ns is not None else RunClock()
+        return RunLogger(Path(path), configuration, profile_text=profile_text, clock=clock)
+
+    for message in messages:
+        kind = message[0]
+        if kind == "end":
+            seen = message[1]
+            continue
+        read += kind == "frame"
+        if failure:
+            continue
+        try:
+            if log is None:
+                log = opened(message[1] if kind == "start" else None)
+            if kind == "frame":
+                _log_frame(log, model, message[1])
+            elif kind == "event":
                 log.event(message[1])
-                continue
-            _, t_s, reference_rad, frame, sensed, applied_nm, tick, command, state = message
-            log.rig_frame(t_s, frame, sensed, applied_nm, reference_rad)
-            log.twin_tick(t_s, tick)
-            if command is not None:
-                log.command(t_s, *command)
-            if state is not None:
-                log.scene(t_s, sensed.alpha_rad, partial(link_points, model, state))
+            elif kind == "note":
+                log.note(message[1], message[2], name=message[3])
+        except LogError as exc:
+            failure = str(exc)
+    try:
+        log = log or opened(None)
+        if not failure:
+            ended = CLOSED if seen is not None else RUN_KILLED
+            log.log.add_metadata(ACCOUNT_METADATA, partial(
+                _account_record, log, read if seen is None else seen, read, ended))
+        log.close()
+    except LogError as exc:
+        failure = failure or str(exc)
+    logged = log.log.stats().written.get(FRAME_TOPIC, 0)
+    return {"read": read, "logged": logged, "failure": failure}
+
+
+def _account_record(log: RunLogger, seen: int, read: int, ended: str) -> dict[str, str]:
+    """The ``frame_account`` record, made when the writer reaches it (every frame before it
+    written)."""
+    logged = log.log.stats().written.get(FRAME_TOPIC, 0)
+    return FrameAccount.of(seen, read, logged, ended=ended).metadata()
+
+
+def _log_frame(log: RunLogger, model, row: tuple) -> None:
+    t_s, reference_rad, host_ns, f, s, applied_nm, tick, command, state = row
+    frame = Frame(*f[:8], FrameStatus(f[8]))
+    sensed = DecodedSensors(*s)
+    log.rig_frame(t_s, frame, sensed, applied_nm, reference_rad, host_time_ns=host_ns)
+    log.twin_tick(t_s, TwinTick(*tick))
+    if command is not None:
+        terms, dac_code, torque_nm = command
+        log.command(t_s, TorqueTerms(*terms), dac_code, torque_nm)
+    if state is not None:
+        log.scene(t_s, sensed.alpha_rad, partial(link_points, model, state))
+

@@ -6,15 +6,13 @@ run's own per-frame code (:class:`~twin.lockstep.rig_run.LockstepWatch`: predict
 accommodate), so on the same log and spec it raises the live run's events; with a changed spec
 or ``[monitor]`` table it shows what that model or those thresholds would have said.
 
-One thing the log does not hold is the frame of the live run's reset (the frame before the first
-logged one).  The rerun starts the twin at rest at the first logged frame instead; a control-mode
-run starts with the drive disabled, where the twin re-initialises at every frame until the drive
-is enabled, so the difference is gone by the first tracked frame.  A run that starts with the
-drive enabled (observe mode) is reproduced up to the observer's forgetting of that first tick.
+The rerun starts the twin at rest at the first logged frame, as the live run did: a log holds
+the frame of the live run's reset (rig time 0) since this version; an older log starts one
+frame later, where a control-mode run's drive was still disabled (the twin re-initialises at
+every frame until it is enabled), so the difference is gone by the first tracked frame.
 
-Times: the monitor's ``t`` counts frames (``k T`` at the k-th fresh frame, from 0), the frames'
-``t_s`` is the rig's clock; they part where the wire lost frames, and each event is also given
-at the rig time of the frame that raised it.
+Times: one time base, the frames' rig time (their sequence number since the run's first frame,
+times T); the monitor's events are on it too.
 """
 
 from __future__ import annotations
@@ -133,35 +131,32 @@ def frame_gaps(frames: Sequence[LoggedFrame]) -> dict:
 
 # --- events --------------------------------------------------------------------------------
 
-def rig_time_of(t: float, frames: Sequence[LoggedFrame], tick_s: float) -> float:
-    """Rig time (s) of the frame that raised an event at monitor time ``t`` (NaN if not held)."""
-    if not (math.isfinite(t) and math.isfinite(tick_s)):
-        return math.nan
-    k = round(t / tick_s)
-    return frames[k].t_s if 0 <= k < len(frames) else math.nan
+MONITOR = "divergence monitor"
+"""The ``name`` of the divergence monitor's ``/twin/events`` messages; other names are notes of
+what happened to the run (the rig link, the host, the emulator)."""
 
 
-def logged_events(log: RunLog, frames: Sequence[LoggedFrame], tick_s: float) -> list[dict]:
-    """The live run's divergence events, read back from their ``foxglove.Log`` messages.
+def logged_events(log: RunLog) -> tuple[list[dict], list[dict]]:
+    """The live run's divergence events and its notes, read back from ``/twin/events``.
 
-    Each is ``{"t", "rig_t_s", "channel", "kind", "magnitude", "cause", "where", "detail"}``;
-    ``t`` (monitor time, s) from the message's epoch stamp and the run's start, ``magnitude``
-    as written (4 significant digits).  A message in another form keeps only ``t`` and its text.
+    An event is ``{"t", "channel", "kind", "magnitude", "cause", "where", "detail"}``, a note
+    ``{"t", "source", "message"}``; ``t`` is the rig time (s) of the message's stamp on the
+    run's time axis, ``magnitude`` as written (4 significant digits).
     """
     start = log.metadata.get("run", {}).get("start_ns")
-    out = []
+    events, notes = [], []
     for m in log.on(EVENT_TOPIC):
         text = m.data.get("message", "")
-        parsed = _EVENT_TEXT.match(text)
+        parsed = _EVENT_TEXT.match(text) if m.data.get("name", MONITOR) == MONITOR else None
         t = ((m.log_time_ns - int(start)) / 1e9 if start
              else float(parsed["t"]) if parsed else math.nan)
-        event = {"t": t, "rig_t_s": rig_time_of(t, frames, tick_s)}
-        event.update({"message": text} if parsed is None else {
-            "channel": parsed["channel"], "kind": parsed["kind"],
-            "magnitude": float(parsed["magnitude"]), "cause": parsed["cause"],
-            "where": parsed["where"] or "", "detail": parsed["detail"] or ""})
-        out.append(event)
-    return out
+        if parsed is None:
+            notes.append({"t": t, "source": m.data.get("name", ""), "message": text})
+            continue
+        events.append({"t": t, "channel": parsed["channel"], "kind": parsed["kind"],
+                       "magnitude": float(parsed["magnitude"]), "cause": parsed["cause"],
+                       "where": parsed["where"] or "", "detail": parsed["detail"] or ""})
+    return events, notes
 
 
 @dataclass(frozen=True)
@@ -316,7 +311,8 @@ def rerun(frames: Sequence[LoggedFrame], configuration: Configuration, *,
                                        "rerun the twin on")
     start = time.perf_counter()
     watch = LockstepWatch(configuration)
-    watch.start(frames[0].sensed, frames[0].applied_torque_nm)
+    first = watch.start(frames[0].sensed, frames[0].applied_torque_nm)
+    reset_logged = frames[0].t_s == 0.0          # the live run's first frame (since issue 19)
     keep = (decimate(np.array([f.t_s for f in frames]), animate_fps) if animate_fps
             else np.empty(0, dtype=int))
     drawn: dict[int, tuple[LinkageFrame, LinkageFrame]] = {}
@@ -330,7 +326,8 @@ def rerun(frames: Sequence[LoggedFrame], configuration: Configuration, *,
         if stop():
             status = "interrupted"
             break
-        tick, events = watch.frame(f.sensed, f.applied_torque_nm, f.drive_enabled, f.t_s)
+        tick, events = ((first, []) if i == 0 and reset_logged else
+                        watch.frame(f.sensed, f.applied_torque_nm, f.drive_enabled, f.t_s))
         residuals[i] = (*tick.residual, tick.torque_disturbance_nm)
         event_frames += [i] * len(events)
         open_events = [(t, e) for t, e in open_events if f.t_s < t + hold_s]

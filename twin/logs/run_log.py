@@ -45,7 +45,7 @@ from twin.lockstep.events import Event
 from twin.lockstep.observer import TwinTick
 from twin.logs.writer import SCENE, McapLog, Topic
 from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
-                              log_event, record_schema, scene_update)
+                              log_event, record_schema, scene_update, stamp)
 from twin.loop.discrete import TickRecord
 
 SCENE_RATE_HZ = 30.0
@@ -162,10 +162,12 @@ class RunLogger:
                     partial(_command_message, t_s, terms, dac_code, torque_nm), t_s)
 
     def rig_frame(self, t_s: float, frame, sensed, applied_torque_nm: float,
-                  reference_rad: float) -> None:
-        """A frame received from the rig (``twin run``)."""
+                  reference_rad: float, host_time_ns: int | None = None) -> None:
+        """A frame received from the rig (``twin run``) at rig time ``t_s``; ``host_time_ns``:
+        the host's wall clock when it read the frame (epoch ns)."""
         self._write("/rig/measurement", partial(_rig_message, t_s, frame, sensed,
-                                                applied_torque_nm, reference_rad), t_s)
+                                                applied_torque_nm, reference_rad,
+                                                host_time_ns), t_s)
 
     def twin_tick(self, t_s: float, tick: TwinTick) -> None:
         """The twin's prediction and residuals of the frame at ``t_s``."""
@@ -177,6 +179,14 @@ class RunLogger:
                             name="divergence monitor")
         message["message"] += f"; {event.where}; {event.detail}"
         self._write("/twin/events", message, event.t)
+
+    def note(self, t_s: float, text: str, *, name: str,
+             level: LogLevel = LogLevel.WARNING) -> None:
+        """Something that happened to the run at ``t_s`` (a silence, a slipping rig, a machine
+        too busy for real time), from ``name``: a ``foxglove.Log`` on ``/twin/events``."""
+        self._write("/twin/events", {"timestamp": stamp(self.clock.t_ns(t_s)),
+                                     "level": int(level), "message": text, "name": name,
+                                     "file": "", "line": 0}, t_s)
 
     def scene(self, t_s: float, rig_alpha_rad: float, twin_links=None) -> None:
         """The rig's rigid pose at its measured angle and (``twin_links()``: per-link points,
@@ -212,8 +222,9 @@ def _command_message(t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: f
 
 
 def _rig_message(t_s: float, frame, sensed, applied_torque_nm: float,
-                 reference_rad: float) -> dict:
-    return {"t_s": t_s, "seq": frame.sequence, "rig_clock_ns": frame.clock_ns,
+                 reference_rad: float, host_time_ns: int | None = None) -> dict:
+    extra = {} if host_time_ns is None else {"host_time_ns": host_time_ns}
+    return {**extra, "t_s": t_s, "seq": frame.sequence, "rig_clock_ns": frame.clock_ns,
             "encoder_count": frame.encoder_count, "adc_c1": frame.adc_c1,
             "adc_c3": frame.adc_c3, "dac_code": frame.dac_code,
             "command_seq": frame.command_sequence, "status": int(frame.status),
