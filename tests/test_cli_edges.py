@@ -5,6 +5,7 @@ Ctrl-C) and the message a user reads.
 """
 
 import json
+import re
 import os
 import signal
 import subprocess
@@ -221,7 +222,8 @@ def test_the_main_job_exits_1_when_a_check_fails(tmp_path):
     assert summary["checks"]["modes_vs_table2"] is False and summary["passed"] is False
 
 
-def test_a_cold_jit_cache_is_announced(tmp_path):
-    r = twin("modes", "--progress", "--json", env={"NUMBA_CACHE_ROOT": str(tmp_path)})
+def test_a_cold_jit_cache_is_announced_with_its_expected_duration(tmp_path):
+    """Even with --json (a silent wait of minutes looks like a hang)."""
+    r = twin("modes", "--json", env={"NUMBA_CACHE_ROOT": str(tmp_path)})
     assert r.returncode == 0
-    assert "compiling" in r.stderr and "first run only" in r.stderr
+    assert re.search(r"compiling the model's machine code .* about \d+ s", r.stderr), r.stderr

@@ -72,3 +72,43 @@ def step_table(rig: dict, twin: dict) -> str:
         cells = "".join(f"{v:>10.4g}" if v is not None else f"{'-':>10}" for v in (num, exp))
         lines.append(f"  {name:<24}{r:>10.4g}{w:>10.4g}{cells}")
     return "\n".join(lines)
+
+
+SLIP_SHARE = 0.01
+"""Emulator overruns or slips above this share of its ticks are reported."""
+SUPERSEDED_SHARE = 0.01
+"""Frames superseded (a newer one was waiting when the host was ready) above this share of the
+frames received are reported."""
+LATE_SHARE = 1e-3
+"""Late commands above this share of the commands are reported: issue 9's bound for a host
+that keeps up (at most 0.1 % of the answers after the rig's 1 ms window)."""
+
+
+def real_time_report(frames: dict, commands_sent: int, emulator: dict) -> dict:
+    """Whether the run kept real time, from its counts: what went beyond its bound, and why.
+
+    ``frames`` is the summary's frame counts (``received``, ``superseded``, ``late``),
+    ``emulator`` the emulator's summary (empty for a rig).  Returns ``{"too_busy": bool,
+    "findings": [{"what", "count", "of", "share", "bound", "text"}]}``: overruns and slips of the
+    emulator's ticks, frames superseded, commands late -- each beyond its bound is a finding, and
+    any finding means the machine was too busy for real time.
+    """
+    checks = [("overruns", emulator.get("overruns", 0), emulator.get("ticks", 0), SLIP_SHARE,
+               "the emulator's ticks ended after their slot"),
+              ("slips", emulator.get("slips", 0), emulator.get("ticks", 0), SLIP_SHARE,
+               "the emulator's clock slipped (its process was held up past the command "
+               f"window; {emulator.get('slipped_s', 0.0):.3f} s in all)"),
+              ("superseded", frames.get("superseded", 0), frames.get("received", 0),
+               SUPERSEDED_SHARE, "frames were superseded (the host was late: a newer one "
+               "was waiting)"),
+              ("late_commands", frames.get("late", 0), commands_sent, LATE_SHARE,
+               "commands left more than 1 ms after their frame")]
+    findings = []
+    for what, count, total, bound, why in checks:
+        share = count / total if total else 0.0
+        if share > bound:
+            findings.append({"what": what, "count": int(count), "of": int(total),
+                             "share": share, "bound": bound,
+                             "text": f"{count} of {total} ({share:.1%}, above "
+                                     f"{bound:.1%}): {why}"})
+    return {"too_busy": bool(findings), "findings": findings}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 import signal
 import sys
@@ -167,6 +168,10 @@ class Console:
         """A warning (stderr, always)."""
         print(f"twin {self.command}: warning: {message}", file=sys.stderr, flush=True)
 
+    def notice(self, message: str) -> None:
+        """A note that must be seen even with ``--json`` (stderr, always): a long wait."""
+        print(f"twin {self.command}: {message}", file=sys.stderr, flush=True)
+
     def bar(self, total: int, unit: str, desc: str):
         """A tqdm progress bar on stderr (disabled when progress is silent)."""
         from tqdm import tqdm
@@ -179,10 +184,47 @@ class Console:
         sys.stdout.flush()
 
     def compiling_notice(self) -> None:
-        """Say that the first run compiles the model's machine code (once per source change)."""
+        """Say that the first run compiles the model's machine code (once per source change),
+        and how long that takes (even with ``--json``: a silent wait of minutes looks hung)."""
         from model_builder.jit import cache_is_cold
         if cache_is_cold():
-            self.note("compiling the model's machine code (first run only; ~30 s)")
+            self.notice(f"compiling the model's machine code (the first run after a change of "
+                        f"the sources): {compile_estimate()}")
+
+
+COLD_COMPILE_S = 30.0
+"""A cold cache's compile of ``twin run``'s path on a quiet 2-core machine (s): the product
+path ~25 s and the lockstep twin ~2.5 s (measured, issue 11)."""
+
+
+def compile_estimate() -> str:
+    """The expected duration of a cold compile, with the machine's load now."""
+    load = os.getloadavg()[0]
+    cores = os.cpu_count() or 1
+    text = f"about {COLD_COMPILE_S:.0f} s on a quiet {cores}-core machine"
+    if load > 0.5 * cores:
+        busy = 1.0 + load / cores
+        text += (f"; with the load now ({load:.1f} on {cores} cores) expect about "
+                 f"{COLD_COMPILE_S * busy:.0f} s")
+    return text
+
+
+def output_dir(destination: Path, console: Console, argument: str = "--out"):
+    """:class:`~twin.loop.outputs.OutputDir` for ``destination``, after saying where the
+    partial folders of earlier runs with the same destination are (a run killed before it
+    finished, or one still running)."""
+    from twin.loop.outputs import OutputDir
+    out = OutputDir(destination, argument)
+    for path, pid, running in out.leftovers:
+        if running:
+            console.warn(f"another run (process {pid}) is writing {argument} {destination} "
+                         f"now, in {path}")
+        else:
+            console.warn(f"an earlier run with {argument} {destination} did not finish "
+                         f"(process {pid} is gone): what it wrote is in {path}"
+                         + (" (its log: twin replay " + str(path) + ")"
+                            if (path / "run.mcap").exists() else ""))
+    return out
 
 
 class StopFlag:

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from model_builder.erls import ErlsPlant, build_erls, modes
 from twin.cli.checks import load_checked
-from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
+from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, output_dir,
+                             stop_on_sigint)
 from twin.cli.run import Session, lockstep_session
 from twin.cli.run import format_summary as format_lockstep
 from twin.cli.step import step_summary
@@ -52,7 +53,7 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
-    out = OutputDir(args.out)
+    out = output_dir(args.out, console)
     try:
         with stop_on_sigint() as stop:
             summary = _stages(configuration, out, console, stop)
@@ -75,6 +76,7 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
     summary = {"status": "completed", "spec": spec.source, "erls_mesh": list(spec.erls_mesh)}
     summary["compile_time_s"] = warm_up(configuration)
     checks: dict[str, bool] = {}
+    summary["checks"], summary["passed"] = checks, False      # the checks made so far
 
     console.note("[1/4] modes of the ERLS model at alpha = 0")
     model = build_erls(spec)
@@ -131,7 +133,7 @@ def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
         summary["status"] = lockstep["status"]
         return summary
     checks["lockstep_no_divergence"] = not lockstep["divergence_events"]
-    summary["checks"] = checks
+    checks["lockstep_log_complete"] = lockstep["log"]["complete"]
     summary["passed"] = all(checks.values())
     return summary
 

@@ -10,7 +10,9 @@ from pathlib import Path
 from model_builder.errors import ArgumentError
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, exit_code,
                              stop_on_sigint)
+from twin.logs.account import ACCOUNT_METADATA, FrameAccount
 from twin.logs.reader import RunLog, read_log
+from twin.loop.outputs import check_output_file, partial_folders
 from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_configuration,
                          logged_events, logged_frames, match_events, plant_frames, rerun,
                          residual_differences, sampling_time_s)
@@ -31,7 +33,10 @@ def add_parser(sub) -> None:
         description="Reads DIR/run.mcap of any command (complete, or cut off by a killed run: "
                     "read up to where it ends, with a warning) and prints its duration, topics "
                     "(messages, rates, gaps, messages missing), frames lost on the wire, the "
-                    "logged divergence events and the metadata.\n\n--rerun feeds the recorded "
+                    "log's frame account (seen, logged, lost by reason), the logged "
+                    "divergence events and notes, and the metadata. A folder that a killed run "
+                    "never finished is found in its hidden partial folder (.DIR.partial-PID), "
+                    "and said so.\n\n--rerun feeds the recorded "
                     "rig frames to a fresh lockstep twin and divergence monitor built from the "
                     "logged spec (or --spec, --monitor: how a lab re-examines a run with a "
                     "changed model or thresholds) and compares its events with the logged ones "
@@ -61,13 +66,10 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
-    path = args.log / "run.mcap" if args.log.is_dir() else args.log
-    if not path.is_file():
-        raise ArgumentError("LOG", f"no such file: {str(path)!r}")
+    path = log_path(args.log, console)
     for option, target in (("--plot", args.plot), ("--html", args.html)):
-        if target is not None and not target.resolve().parent.is_dir():
-            raise ArgumentError(option, f"no folder {str(target.resolve().parent)!r} to write "
-                                        f"{target.name} into")
+        if target is not None:
+            check_output_file(target, option)
     log = read_log(path, topics=_TOPICS + (("/linkage/scene",) if args.html else ()))
     if log.truncated:
         console.warn(f"{log.note}; replaying what it holds")
@@ -86,23 +88,63 @@ def run(args: argparse.Namespace) -> int:
     if wants_rerun:
         result = _rerun(args, console, log, frames, configuration, summary,
                         animate=args.html is not None and lockstep)
+    failures = []
     if args.plot is not None:
-        marks = [EventMark(e["rig_t_s"], _label(e), False) for e in summary["events"]]
-        marks += [EventMark(e["rig_t_s"], _label(e), True)
-                  for e in summary.get("rerun_events", [])]
-        summary["plot"] = str(write_run_figure(log, marks, args.plot, _title(log, path)))
+        marks = [EventMark(e["t"], _label(e), False) for e in summary["events"]]
+        marks += [EventMark(e["t"], _label(e), True) for e in summary.get("rerun_events", [])]
+        try:
+            summary["plot"] = str(write_run_figure(log, marks, args.plot, _title(log, path)))
+        except OSError as exc:
+            failures.append(f"--plot {args.plot}: {exc.strerror or exc}")
     if args.html is not None:
-        summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep))
+        try:
+            summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep))
+        except OSError as exc:
+            failures.append(f"--html {args.html}: {exc.strerror or exc}")
+    summary["status"] = "completed" if result is None else result.status
+    if failures:
+        summary["status"], summary["failures"] = "failed", failures
+        console.warn("could not write " + "; ".join(failures))
     if args.json:
         console.emit_json(summary)
     else:
         print(format_summary(summary))
+    if summary["status"] == "failed":
+        return EXIT_CHECK_FAILED
     if result is None:
         return EXIT_OK
     reproduced = summary["rerun_match"]["matched"] or not (own_configuration and lockstep)
     if result.status == "completed" and not reproduced:
         return EXIT_CHECK_FAILED
     return exit_code(result.status)
+
+
+def log_path(given: Path, console: Console) -> Path:
+    """The log a ``twin replay`` argument names: a file, a folder's ``run.mcap``, or -- for a
+    folder a killed run never finished -- the ``run.mcap`` of its newest partial folder, said
+    so on stderr.
+
+    Raises
+    ------
+    ArgumentError
+        Nothing to read there.
+    """
+    path = given / "run.mcap" if given.is_dir() else given
+    if path.is_file():
+        return path
+    folder = given if given.suffix != ".mcap" else given.parent
+    for partial, pid, running in partial_folders(folder):
+        found = partial / "run.mcap"
+        if found.is_file():
+            state = (f"is still running (process {pid})" if running
+                     else f"did not finish (process {pid} is gone)")
+            spool = partial / "run.spool"
+            console.warn(f"{folder} holds no run.mcap: the run that was to write it {state}; "
+                         f"reading what it left in {found}"
+                         + (f" (frames its log's process did not write are in {spool})"
+                            if spool.is_dir() else ""))
+            return found
+    raise ArgumentError("LOG", f"no such file: {str(path)!r}")
 
 
 def _rerun(args: argparse.Namespace, console: Console, log: RunLog, frames, configuration,
@@ -121,8 +163,7 @@ def _rerun(args: argparse.Namespace, console: Console, log: RunLog, frames, conf
         "status": result.status, "frames": result.n_frames, "wall_time_s": result.wall_time_s,
         "accommodations": list(result.accommodations),
         "residual_max_abs_difference": residual_differences(result, log)}
-    summary["rerun_events"] = [{**e.as_dict(), "rig_t_s": frames[i].t_s}
-                               for e, i in zip(result.events, result.event_frames)]
+    summary["rerun_events"] = [e.as_dict() for e in result.events]
     summary["rerun_match"] = match.as_dict()
     if result.status == "interrupted":
         console.warn(f"interrupted after {result.n_frames} of {len(frames)} frames")
@@ -143,15 +184,17 @@ def log_summary(log: RunLog, frames, tick_s: float) -> dict:
                         "missing": s.n_missing} for s in log.summaries.values()}
     metadata = {name: {k: (v if len(v) <= _LONG_TEXT else f"<{len(v.splitlines())} lines>")
                        for k, v in record.items()} for name, record in log.metadata.items()}
+    events, notes = logged_events(log)
+    account = log.metadata.get(ACCOUNT_METADATA)
     return {"log": log.path, "duration_s": duration, "truncated": log.truncated,
             "note": log.note, "tick_s": tick_s, "topics": topics,
             "rig_frames": frame_gaps(frames),
-            "events": logged_events(log, frames, tick_s), "metadata": metadata}
+            "frame_account": (FrameAccount.from_metadata(account).as_dict()
+                              if account is not None else None),
+            "events": events, "notes": notes, "metadata": metadata}
 
 
 def _label(event: dict) -> str:
-    if "channel" not in event:
-        return event.get("message", "event")[:40]
     return f"{event['channel']} {event['kind']} ({event['cause']})"
 
 
@@ -208,7 +251,17 @@ def format_summary(s: dict) -> str:
         lines.append(f"rig frames {g['first']}..{g['last']}: {g['missing']} lost on the wire "
                      f"(largest jump {g['largest_jump']} at "
                      f"{_fmt(g['largest_jump_at_s'], '.3f', ' s')})")
+    a = s["frame_account"]
+    if a is not None:
+        account = FrameAccount(a["seen"], a["logged"], a["lost_by_reason"], a["ended"])
+        lines.append(f"frame account: {account.text}"
+                     + ("" if account.complete else " -- INCOMPLETE"))
+    elif s["rig_frames"]["first"] is not None:
+        lines.append(f"frame account: none in the log (its process did not close it); it "
+                     f"holds {s['topics'][FRAME_TOPIC]['count']} frames")
     lines += _events("logged events", s["events"])
+    lines.append(f"notes: {len(s['notes']) or 'none'}")
+    lines += [f"  t = {_fmt(n['t'], '7.3f')} s  {n['source']}: {n['message']}" for n in s["notes"]]
     if "rerun" in s:
         r, m = s["rerun"], s["rerun_match"]
         lines.append(f"rerun ({r['status']}; spec {r['spec']}, monitor {r['monitor']}): "
@@ -232,10 +285,6 @@ def format_summary(s: dict) -> str:
 def _events(title: str, events: list[dict]) -> list[str]:
     lines = [f"{title}: {len(events) or 'none'}"]
     for e in events:
-        if "channel" not in e:
-            lines.append(f"  t = {_fmt(e['t'], '7.3f')} s  {e['message']}")
-            continue
-        lines.append(f"  t = {e['t']:7.3f} s (rig {_fmt(e['rig_t_s'], '.3f')} s)  "
-                     f"{e['channel']:<6} {e['kind']:<11} {e['magnitude']:+.4g}  {e['cause']} "
-                     f"({e['where']})")
+        lines.append(f"  t = {e['t']:7.3f} s  {e['channel']:<6} {e['kind']:<11} "
+                     f"{e['magnitude']:+.4g}  {e['cause']} ({e['where']})")
     return lines

@@ -6,27 +6,34 @@ import argparse
 import contextlib
 import json
 import math
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.adapter import RigAdapter
+from hil.adapter import RigAdapter, RigEvent
 from hil.endpoints import load_key, parse_rig_url
-from hil.faults import parse_faults
+from hil.faults import FaultPlan, parse_faults
 from hil.link import RigLink
 from hil.rig_profile import DEFAULT_PROFILE_PATH
 from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
-from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
+from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
+                             compile_estimate, exit_code, number_type, output_dir,
                              stop_on_sigint)
-from twin.loop.configuration import Configuration
 from twin.lockstep.emulator_process import EmulatorProcess
+from twin.lockstep.rig_run import FRAME_COLUMNS, LockstepWatch, RigRun, run_lockstep
 from twin.logs.process import LockstepLog
-from twin.loop.outputs import OutputDir, write_dict_rows
-from twin.lockstep.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
+from twin.loop.configuration import Configuration
+from twin.loop.experiments import warm_up
+from twin.loop.outputs import check_output_file, write_dict_rows
 from twin.view.feed import ViewFeed
-from validation.lockstep_report import compute_ms, residual_rms, step_features_of, step_table
+from validation.lockstep_report import (compute_ms, real_time_report, residual_rms,
+                                        step_features_of, step_table)
 
 DEFAULT_DURATION_S = 10.0
+PREPARE_NOTICE_S = 5.0
+"""A compile (or cache load) of the host's code that takes longer than this is reported (s)."""
 
 
 def add_parser(sub) -> None:
@@ -42,7 +49,11 @@ def add_parser(sub) -> None:
                     "with the run.\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
                     "rig, twin, residuals), DIR/run.mcap (every frame, prediction, residual, "
                     "command and event; Foxglove opens it), DIR/events.json and "
-                    "DIR/summary.json.")
+                    "DIR/summary.json. The log is written by a process of its own; the run "
+                    "waits for it at the end and accounts for every frame (summary.json's "
+                    "\"log\": seen, logged, lost by reason): a log that lost any frame makes "
+                    "the run exit 1 unless --allow-log-loss. The run ends with status "
+                    "rig-lost (exit 1) when the rig is silent for [monitor] rig_lost_s.")
     add_common(p, model=False, out="directory for run.mcap, frames.csv, events.json and "
                                     "summary.json (default: write nothing)")
     p.add_argument("--rig", default=None, metavar="udp://HOST:PORT",
@@ -64,6 +75,9 @@ def add_parser(sub) -> None:
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
                    help="shared key (32 bytes or 64 hex) authenticating every datagram; "
                         "required off loopback")
+    p.add_argument("--allow-log-loss", action="store_true",
+                   help="exit 0 even if the log lost frames (they are still counted in "
+                        "summary.json and reported)")
     p.set_defaults(func=run)
 
 
@@ -91,13 +105,15 @@ class Session:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
-    out = OutputDir(args.out) if args.out is not None else None
+    session = Session.from_args(args)
+    check_session(session)
+    out = output_dir(args.out, console) if args.out is not None else None
     try:
         with stop_on_sigint() as stop:
-            summary = lockstep_session(configuration, Session.from_args(args), console, stop,
+            summary = lockstep_session(configuration, session, console, stop,
                                        out.path if out is not None else None)
         if out is not None:
-            summary["out"] = str(out.finish(summary))
+            _finish(out, summary, console)
     except BaseException:
         if out is not None and not out.finished:
             out.discard()
@@ -106,23 +122,68 @@ def run(args: argparse.Namespace) -> int:
         console.emit_json(summary)
     else:
         print(format_summary(summary))
-    return exit_code(summary["status"])
+    code = exit_code(summary["status"])
+    if code == EXIT_OK and not summary.get("log", {}).get("complete", True):
+        return EXIT_OK if args.allow_log_loss else EXIT_CHECK_FAILED
+    return code
+
+
+def _finish(out, summary: dict, console: Console) -> None:
+    """Rename the output folder into place; a failure keeps the partial folder and says so."""
+    try:
+        summary["out"] = str(out.finish(summary))
+    except OSError as exc:
+        _failed(summary, f"--out {out.destination}: cannot finish the folder ({exc.strerror}); "
+                         f"everything written is in {out.path}")
+        console.warn(summary["message"])
+
+
+def check_session(session: Session) -> FaultPlan:
+    """Refuse, before anything runs, options that do not go together: the emulator's options
+    with ``--rig``, a fault after the run's end, an ``--html`` file that cannot be written."""
+    if session.rig is not None:
+        parse_rig_url(session.rig)
+        if session.faults or session.profile or session.seed is not None:
+            raise ArgumentError("--rig", "--fault, --profile and --seed are for the built-in "
+                                f"emulator; the rig at {session.rig} has its own")
+    plan = parse_faults(list(session.faults))
+    for fault in (*plan.physical, plan.packet_loss, plan.delay, plan.silence):
+        if fault is not None and fault.at_s >= session.duration_s:
+            raise ArgumentError("--fault", f"{fault.text}: it would act at {fault.at_s:g} s, "
+                                f"not before the run ends (--duration {session.duration_s:g} s)")
+    if session.html is not None:
+        check_output_file(session.html, "--html")
+    return plan
+
+
+def prepare(configuration: Configuration, console: Console) -> None:
+    """Compile (or load) the host's machine code before any process or clock starts: the
+    product path and the lockstep twin; a wait of more than a few seconds is announced."""
+    started = time.monotonic()
+    warm_up(configuration)
+    LockstepWatch(configuration)
+    took_s = time.monotonic() - started
+    if took_s > PREPARE_NOTICE_S:
+        console.note(f"compiled the host's machine code in {took_s:.1f} s ({compile_estimate()} "
+                     f"when nothing is cached)")
+
 
 
 def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
                      out_dir: Path | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
-    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.  What
+    happened to the run (the rig's silences and resumptions, the drive's trips, the rig lost, a
+    machine too busy for real time) is said on stderr, one warning line each, logged on
+    ``/twin/events`` and listed in the summary's ``warnings``.  A file that cannot be written at
+    the end is named in ``failures`` (status ``failed``); everything else is kept.
     """
+    check_session(session)
     key = load_key(session.key_file) if session.key_file is not None else None
-    if session.rig is not None:
-        rig = parse_rig_url(session.rig)
-        if session.faults or session.profile or session.seed is not None:
-            raise ArgumentError("--rig", "--fault, --profile and --seed are for the built-in "
-                                f"emulator; the rig at {session.rig} has its own")
-    else:
-        parse_faults(list(session.faults))
+    prepare(configuration, console)
+    warnings: list[dict] = []
+    failures: list[str] = []
     with contextlib.ExitStack() as stack:
         emulator = None
         if session.rig is None:
@@ -131,13 +192,22 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 session.spec, mode=session.mode, faults=session.faults,
                 profile=session.profile, seed=session.seed, key_file=session.key_file))
             rig = parse_rig_url(emulator.url)
-        link = stack.enter_context(RigLink(rig, key=key))
+        else:
+            rig = parse_rig_url(session.rig)
+        link = stack.enter_context(RigLink(rig, key=key, tick_s=configuration.sampling_time_s))
         logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,
                                                   profile_text=_profile_text(session)))
                   if out_dir is not None else None)
         feed = (stack.enter_context(ViewFeed(configuration.linkage, configuration.observer.mesh,
                                              live=session.view, html=session.html))
                 if session.view or session.html else None)
+
+        def say(t_s: float, source: str, text: str) -> None:
+            """One thing that happened: a warning line, a log entry, a summary entry."""
+            console.warn(f"t = {t_s:.3f} s: {text}")
+            warnings.append({"t_s": t_s, "source": source, "message": text})
+            if logger is not None:
+                logger.note(t_s, text, source=source)
 
         def sink(rec) -> None:
             if logger is not None:
@@ -153,7 +223,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 feed.event(event.t)
 
         adapter = RigAdapter(link, configuration.signals, mode=session.mode,
-                             tick_s=configuration.sampling_time_s)
+                             tick_s=configuration.sampling_time_s,
+                             on_event=lambda e: say(e.t_s, "rig link", rig_event_text(e)))
         console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
         result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
                               sink=sink if logger or feed else None, on_event=on_event,
@@ -161,21 +232,62 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         timing, counters = adapter.timing, link.counters
         if emulator is not None:
             emulator.stop()
-        if feed is not None and session.html is not None:
-            console.note(f"wrote {feed.close()}")
         summary = lockstep_summary(configuration, result, timing, counters,
                                    emulator.summary if emulator else {}, adapter.first_sequence)
+        summary["frames"]["before_start"] = adapter.before_start
+        end_s = summary["duration_s"]
+        if result.status == "rig-lost":
+            say(end_s, "rig link", result.message)
+        summary["real_time"] = real_time_report(summary["frames"], timing.n_commands,
+                                                summary["emulator"])
+        summary["real_time"]["load_average"] = list(os.getloadavg())
+        for finding in summary["real_time"]["findings"]:
+            say(end_s, "emulator" if finding["what"] in ("overruns", "slips") else "host",
+                f"{finding['what'].replace('_', ' ')}: {finding['text']}")
+        if summary["real_time"]["too_busy"]:
+            load = summary["real_time"]["load_average"][0]
+            say(end_s, "host", f"the machine was too busy for real time (load average "
+                f"{load:.1f} on {os.cpu_count()} cores): the timing figures of this run "
+                f"say more about the machine than about the rig or the twin")
+        if feed is not None and session.html is not None:
+            try:
+                console.note(f"wrote {feed.close()}")
+            except OSError as exc:
+                failures.append(f"--html {session.html}: {exc.strerror or exc}")
         if logger is not None:
-            logger.close()
-            summary["log"] = {"dropped": logger.dropped, "failure": logger.failure}
-            if logger.failure or logger.dropped:
-                console.warn(f"the log missed {logger.dropped} messages"
-                             + (f": {logger.failure}" if logger.failure else ""))
+            closing = time.monotonic()
+            account = logger.close(progress=lambda fraction, elapsed_s: console.note(
+                f"  writing the log: {fraction:.0%} read after {elapsed_s:.0f} s"))
+            summary["log"] = {**account.as_dict(), "failure": logger.failure,
+                              "drain_s": time.monotonic() - closing}
+            if not account.complete:
+                console.warn(f"the log is incomplete: {account.text}"
+                             + (f" ({logger.failure})" if logger.failure else ""))
+    summary["warnings"] = warnings
     if out_dir is not None and len(result.rows):
-        write_dict_rows(out_dir / "frames.csv",
-                        [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])
-        (out_dir / "events.json").write_text(json.dumps(summary["divergence_events"], indent=1))
+        try:
+            write_dict_rows(out_dir / "frames.csv",
+                            [dict(zip(FRAME_COLUMNS, row)) for row in result.rows])
+            (out_dir / "events.json").write_text(json.dumps(summary["divergence_events"],
+                                                            indent=1))
+        except OSError as exc:
+            failures.append(f"{exc.filename}: {exc.strerror or exc}")
+    if failures:
+        summary["failures"] = failures
+        _failed(summary, "could not write " + "; ".join(failures))
+        console.warn(summary["message"])
     return summary
+
+
+def _failed(summary: dict, message: str) -> None:
+    """Status ``failed`` with ``message`` (after the run's own message, if any)."""
+    summary["status"] = "failed"
+    summary["message"] = "; ".join(m for m in (summary.get("message"), message) if m)
+
+
+def rig_event_text(event: RigEvent) -> str:
+    """One line of a rig event, with the host's time beside the rig's."""
+    return f"{event.kind} (host t = {event.host_t_s:.3f} s): {event.message}"
 
 
 def _profile_text(session: Session) -> str:
@@ -198,6 +310,7 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
               "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
+        "rig_lost_after_s": result.rig_lost_after_s,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
         "divergence_events": [e.as_dict() for e in result.events],
         "frames": frames,
@@ -249,7 +362,17 @@ def format_summary(s: dict) -> str:
                      f"{e['magnitude']:+.4g}  {e['cause']} ({e['where']}"
                      f"{', ' + size if size else ''})")
     for e in s["rig_events"]:
-        lines.append(f"  rig: {e['kind']} at {e['rig_t_s']:.3f} s {e['message']}")
+        lines.append(f"  rig: {e['kind']} at {e['t_s']:.3f} s (host {e['host_t_s']:.3f} s) "
+                     f"{e['message']}")
+    if "log" in s:
+        g = s["log"]
+        lines.append(f"log: frames seen {g['seen']}, logged {g['logged']}, lost {g['lost']}"
+                     + "".join(f", {n} {why}" for why, n in g["lost_by_reason"].items())
+                     + ("" if g["complete"] else " -- INCOMPLETE")
+                     + (f" ({g['failure']})" if g["failure"] else ""))
+    if s["real_time"]["too_busy"]:
+        lines.append("real time: the machine was too busy ("
+                     + "; ".join(f["what"] for f in s["real_time"]["findings"]) + ")")
     return "\n".join(lines)
 
 

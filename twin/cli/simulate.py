@@ -11,9 +11,9 @@ from model_builder.errors import ArgumentError
 from model_builder.rigid import gravity_torque_nm
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
-                             stop_on_sigint)
+                             output_dir, stop_on_sigint)
 from twin.loop.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
-from twin.loop.outputs import CsvStream, OutputDir
+from twin.loop.outputs import CsvStream
 from twin.logs.run_log import RunLogger
 from twin.loop.torque_file import read_torque_file
 
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         raise ArgumentError("--torque-file" if args.torque_file else "--torque",
                             f"holding torque {hold:.3f} N m plus {peak_extra:g} N m exceeds the "
                             f"motor's {limit:g} N m ([controller].torque_limit_nm)")
-    out = OutputDir(args.out) if args.out is not None else None
+    out = output_dir(args.out, console) if args.out is not None else None
     try:
         return _simulate(args, console, configuration, programme, duration, alpha0, out)
     except BaseException:

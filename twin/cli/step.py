@@ -12,9 +12,10 @@ from controller.config import load_controller_config
 from model_builder.engines import make_plant
 from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
-from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
+from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, output_dir,
+                             stop_on_sigint)
 from twin.loop.experiments import StepRun, run_step, warm_up
-from twin.loop.outputs import OutputDir, write_dict_rows
+from twin.loop.outputs import OutputDir, check_output_file, write_dict_rows
 from twin.logs.run_log import RunLogger
 from twin.view.feed import ViewFeed
 from twin.loop.metrics import step_run_features
@@ -55,15 +56,18 @@ def run(args: argparse.Namespace) -> int:
     if args.controller is not None:
         configuration = replace(configuration,
                                 controller=load_controller_config(args.controller))
-    out = OutputDir(args.out) if args.out is not None else None
+    if args.html is not None:
+        check_output_file(args.html, "--html")
+    out = output_dir(args.out, console) if args.out is not None else None
     vib = not args.no_vibration_control
+    failures: list[str] = []
     compile_s = warm_up(configuration)
     try:
         with stop_on_sigint() as stop:
             console.note(f"{args.model}: +45 deg step at 0.1 s, "
                          f"{'with' if vib else 'without'} vibration control "
                          f"(gains from {configuration.controller.source})")
-            main_run = _main_run(args, configuration, out, console, vib, stop)
+            main_run = _main_run(args, configuration, out, console, vib, stop, failures)
             runs = [main_run]
             if out is not None and main_run.status == "completed":
                 console.note(f"{args.model}: the {'without' if vib else 'with'} case for the "
@@ -72,6 +76,10 @@ def run(args: argparse.Namespace) -> int:
                                      vibration_control=not vib, stop=stop))
         summary = step_summary(main_run)
         summary["compile_time_s"] = compile_s
+        if failures:
+            summary.update(status="failed", failures=failures,
+                           message="; ".join([main_run.message] * bool(main_run.message)
+                                             + [f"could not write {f}" for f in failures]))
         if out is not None:
             _write_files(runs, out, console)
             summary["out"] = str(out.finish(summary))
@@ -87,11 +95,13 @@ def run(args: argparse.Namespace) -> int:
         console.emit_json(summary)
     else:
         print(step_table(main_run))
-    return exit_code(main_run.status)
+    return exit_code(summary["status"])
 
 
-def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
-    """The main case, logged into ``out/run.mcap`` and drawn when asked."""
+def _main_run(args, configuration, out, console, vib: bool, stop, failures: list[str]
+              ) -> StepRun:
+    """The main case, logged into ``out/run.mcap`` and drawn when asked (a drawing that
+    cannot be written is added to ``failures``)."""
     drawing = args.view or args.html is not None
     if drawing and args.model != "erls":
         raise ArgumentError("--view/--html", f"draw the ERLS model's shapes: use --model erls, "
@@ -116,7 +126,11 @@ def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
         run = run_step(configuration, vibration_control=vib, plant=plant, stop=stop,
                        sink=sink if logger or feed else None)
         if feed is not None and args.html is not None:
-            console.note(f"wrote {feed.close()}")
+            try:
+                console.note(f"wrote {feed.close()}")
+            except OSError as exc:
+                failures.append(f"--html {args.html}: {exc.strerror or exc}")
+                console.warn(f"could not write {failures[-1]}")
     return run
 
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
-                             HelpFormatter, add_common, load, stop_on_sigint)
-from twin.loop.outputs import OutputDir
+                             HelpFormatter, add_common, load, output_dir, stop_on_sigint)
 from validation.campaign import MODE_TOLERANCE, Interrupted, validate
 from validation.report import text_tables, write_report
 
@@ -36,7 +35,7 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load(args)
-    out = OutputDir(args.out) if args.out is not None else None
+    out = output_dir(args.out, console) if args.out is not None else None
     try:
         with stop_on_sigint() as stop:
             v = validate(configuration, quick=args.quick, progress=console.note, stop=stop)

@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import fields
 from functools import partial
+from operator import attrgetter
 from pathlib import Path
 
 from controller.scheme import TorqueTerms
@@ -48,9 +49,9 @@ BATCH_S = 0.05
 LOG_NICENESS = 10
 """Added to the log's process's nice value: the loop and the rig first, the log after."""
 FRAME_TOPIC = "/rig/measurement"
-_FRAME_FIELDS = tuple(f.name for f in fields(Frame))[:8]       # then the status, an int
-_TICK_FIELDS = tuple(f.name for f in fields(TwinTick))
-_TERM_FIELDS = tuple(f.name for f in fields(TorqueTerms))
+_FRAME_FIELDS = attrgetter(*(f.name for f in fields(Frame)[:8]))   # then the status, an int
+_TICK_FIELDS = attrgetter(*(f.name for f in fields(TwinTick)))
+_TERM_FIELDS = attrgetter(*(f.name for f in fields(TorqueTerms)))
 
 
 class LockstepLog(SideWorker):
@@ -139,13 +140,10 @@ def _frames_in(path: Path) -> int:
 def frame_row(rec: FrameRecord, state) -> tuple:
     """A frame record as plain numbers (cheap to pickle and to read back: no objects)."""
     f, s, c = rec.frame, rec.sensed, rec.command
-    return (rec.t_s, rec.reference_rad, rec.host_ns,
-            (*(getattr(f, name) for name in _FRAME_FIELDS), int(f.status)),
+    return (rec.t_s, rec.reference_rad, rec.host_ns, _FRAME_FIELDS(f), int(f.status),
             (s.sectors, s.alpha_rad, s.c1_per_m, s.c3_per_m), rec.applied_torque_nm,
-            tuple(getattr(rec.tick, name) for name in _TICK_FIELDS),
-            None if c is None else (tuple(getattr(c.terms, name) for name in _TERM_FIELDS),
-                                    c.dac_code, c.torque_nm),
-            state)
+            _TICK_FIELDS(rec.tick),
+            None if c is None else (_TERM_FIELDS(c.terms), c.dac_code, c.torque_nm), state)
 
 
 def _write_log(messages: Iterator[tuple], path: str, configuration: Configuration,
@@ -203,8 +201,8 @@ def _account_record(log: RunLogger, seen: int, read: int, ended: str) -> dict[st
 
 
 def _log_frame(log: RunLogger, model, row: tuple) -> None:
-    t_s, reference_rad, host_ns, f, s, applied_nm, tick, command, state = row
-    frame = Frame(*f[:8], FrameStatus(f[8]))
+    t_s, reference_rad, host_ns, f, status, s, applied_nm, tick, command, state = row
+    frame = Frame(*f, FrameStatus(status))
     sensed = DecodedSensors(*s)
     log.rig_frame(t_s, frame, sensed, applied_nm, reference_rad, host_time_ns=host_ns)
     log.twin_tick(t_s, TwinTick(*tick))

@@ -5,15 +5,18 @@ A command that writes files works in a fresh hidden folder beside its destinatio
 ``summary.json`` whose ``status`` says how it ended, then renames the folder into place: the
 destination is either absent, the previous run's complete folder, or this run's complete folder
 -- never a mix of two runs.  A process killed outright (SIGKILL) leaves only the hidden partial
-folder behind.
+folder behind; the next :class:`OutputDir` for the same destination finds it
+(:attr:`OutputDir.leftovers`, :func:`partial_folders`) so that the command can say where it is.
 
 :class:`OutputDir` checks the destination before any work (a bad ``--out`` is found in
-milliseconds, not after an hour of simulation).
+milliseconds, not after an hour of simulation), and :func:`check_output_file` a file a command
+will write at its end (``--html``, ``--plot``).
 """
 
 from __future__ import annotations
 
 import csv
+import glob
 import os
 import shutil
 import tempfile
@@ -23,6 +26,51 @@ from typing import Any
 
 from model_builder.errors import ArgumentError
 from twin.loop.jsonio import dumps
+
+
+def partial_folders(destination: Path) -> list[tuple[Path, int, bool]]:
+    """The hidden partial folders of ``destination`` (``.NAME.partial-PID``), newest first:
+    each with the PID that made it and whether that process is still running."""
+    destination = Path(destination)
+    found = []
+    for path in destination.parent.glob(f".{glob.escape(destination.name)}.partial-*"):
+        pid_text = path.name.rsplit("-", 1)[-1]
+        if not (path.is_dir() and pid_text.isdigit()):
+            continue
+        found.append((path, int(pid_text), _running(int(pid_text))))
+    return sorted(found, key=lambda item: item[0].stat().st_mtime, reverse=True)
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def check_output_file(path: Path, argument: str) -> Path:
+    """Refuse, before any work, a file that could not be written at the end of the command.
+
+    Its folder must exist and take a new file (tried for real, as for :func:`check_output_dir`),
+    and the path must not be a folder.
+    """
+    path = Path(path)
+    folder = path.resolve().parent
+    if path.is_dir():
+        raise ArgumentError(argument, f"expected a file, got the folder {str(path)!r}")
+    if not folder.is_dir():
+        raise ArgumentError(argument, f"no folder {str(folder)!r} to write {path.name} into")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".twin-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ArgumentError(argument, f"cannot write {path.name} in {str(folder)!r}: "
+                            f"{exc.strerror}") from None
+    return path
 
 
 def check_output_dir(path: Path, argument: str = "--out") -> Path:
@@ -60,11 +108,18 @@ class OutputDir:
 
     Use ``out.path / name`` for files while the run goes on, then :meth:`finish` once with the
     summary (it always writes ``summary.json`` with the given ``status``).
+
+    Attributes
+    ----------
+    leftovers : list of (Path, int, bool)
+        Partial folders of the same destination left by other runs (:func:`partial_folders`):
+        a run killed before it finished, or one still running.
     """
 
     def __init__(self, destination: Path, argument: str = "--out") -> None:
         self.destination = check_output_dir(Path(destination), argument).resolve()
         self.path = self.destination.parent / f".{self.destination.name}.partial-{os.getpid()}"
+        self.leftovers = [p for p in partial_folders(self.destination) if p[0] != self.path]
         try:
             self.destination.parent.mkdir(parents=True, exist_ok=True)
             if self.path.exists():
