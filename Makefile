@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-all bench lock clean
+.PHONY: run test test-loaded test-all bench lock clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ $(CHROMIUM):
 
 test: $(STAMP) $(CHROMIUM)
 	$(BIN)/python -m pytest -q
+
+# The fast suite on a busy machine: two processes spinning a core each beside it (stopped
+# however the suite ends); real-time tests say what they could not judge under that load.
+test-loaded: $(STAMP) $(CHROMIUM)
+	$(BIN)/python benchmarks/busy.py 2 -- $(BIN)/python -m pytest -q
 
 test-all: $(STAMP) $(CHROMIUM)
 	$(BIN)/python -m pytest -q -m ''

@@ -2,10 +2,11 @@
 
 ``python benchmarks/busy.py N -- COMMAND ...`` starts N processes that each spin one core's worth
 of pure CPU work at nice 0 (a calibration, a browser tab, a second run beside the rig), runs
-COMMAND, and stops the busy processes whatever way COMMAND ends: its exit, an error, Ctrl-C or
-SIGTERM of this script (which is passed on to COMMAND).  The exit status is COMMAND's.  Each busy
-process also watches its parent and exits when the parent is gone, so even a SIGKILL of this
-script leaves no spinner behind for longer than a second.
+COMMAND, and stops the busy processes whatever way COMMAND ends: its exit, an error, Ctrl-C
+(which reaches COMMAND from the terminal) or SIGTERM of this script (passed on to COMMAND).  The exit status is COMMAND's (128 + N
+for a command ended by signal N, as a shell gives it).  Each busy process also watches its
+parent and exits when the parent is gone, so even a SIGKILL of this script leaves no spinner
+behind for longer than a second.
 
 ``make test-loaded`` is ``busy.py 2 -- pytest``: the fast suite with two busy processes beside it.
 In Python, :func:`busy` is the same as a context manager, for benchmarks that measure under load.
@@ -66,20 +67,19 @@ def busy(n_processes: int) -> Iterator[list[int]]:
 def run_loaded(n_processes: int, command: list[str]) -> int:
     """Run ``command`` with ``n_processes`` busy processes beside it; its exit status."""
     with busy(n_processes) as pids:
-        print(f"busy.py: {n_processes} busy processes ({', '.join(map(str, pids))}) beside: "
-              f"{' '.join(command)}", file=sys.stderr, flush=True)
         child = subprocess.Popen(command)
 
         def forward(signum, frame) -> None:
             child.send_signal(signum)
 
-        previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+        # Ctrl-C in a terminal reaches the command itself (one process group): not forwarded
+        previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, forward),
+                    signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN)}
+        print(f"busy.py: {n_processes} busy processes ({', '.join(map(str, pids))}) beside: "
+              f"{' '.join(command)}", file=sys.stderr, flush=True)
         try:
-            while True:
-                try:
-                    return child.wait()
-                except InterruptedError:
-                    continue
+            code = child.wait()
+            return code if code >= 0 else 128 - code        # killed by a signal: as a shell
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
