@@ -101,5 +101,5 @@ def test_a_log_that_cannot_be_written_counts_every_frame_as_lost(tmp_path, frame
         log.lockstep_frame(rec)
     account = log.close()
     assert account == FrameAccount(100, 0, {"log-process": 100}) and not account.complete
-    assert "run-log" in log.failure
+    assert "run-log" in log.failure and not path.with_suffix(".spool").exists()
     assert "lost 100 (100 log-process)" in account.text

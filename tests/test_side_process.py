@@ -213,3 +213,22 @@ def test_the_spool_reader_follows_ends_and_leaves_out_a_torn_tail(tmp_path):
     assert list(spool.follow(folder2, lambda wait_s: True)) == [b"a"]    # the end record
     with pytest.raises(ValueError, match="must not be empty"):
         spool.record(b"")
+
+
+def fail_after_the_first(messages) -> None:
+    next(iter(messages))
+    raise RuntimeError("the child failed at work")
+
+
+def test_a_spool_whose_child_died_is_written_no_more_and_says_why(tmp_path):
+    side = SideProcess(fail_after_the_first, name="failing", spool=tmp_path / "feed.spool")
+    side.wait_ready(60.0)
+    deadline = time.monotonic() + 60.0
+    while not side.failure and time.monotonic() < deadline:
+        side.post(["x" * 1000])            # written to the spool until the death is seen
+        time.sleep(0.01)
+    assert "failing ended with status 1 before its spool did" in side.failure
+    written = side.sent_bytes
+    side.post(["ignored"])
+    assert side.sent_bytes == written
+    assert side.close() == 1 and side.result is None

@@ -169,18 +169,15 @@ class SideProcess:
         except SideProcessError as exc:
             self.failure = str(exc)
 
-    def post(self, obj: Any, *, droppable: bool = False) -> bool:
+    def post(self, obj: Any, *, droppable: bool = False) -> None:
         """:meth:`send`, a failure recorded in ``failure`` (and later posts ignored) instead
-        of raised; whether ``obj`` was taken (False: dropped, or the child is gone)."""
+        of raised."""
         if self.failure:
-            return False
-        dropped = self.dropped
+            return
         try:
             self.send(obj, droppable=droppable)
         except SideProcessError as exc:
             self.failure = str(exc)
-            return False
-        return self.dropped == dropped
 
     @property
     def backlog_bytes(self) -> int:
@@ -210,6 +207,9 @@ class SideProcess:
 
     def _flush(self, now_s: float) -> None:
         if self._spool is not None:
+            if self._process.exitcode is not None:      # nobody reads the spool any more
+                raise SideProcessError(f"{self.name} ended with status "
+                                       f"{self._process.exitcode} before its spool did")
             try:
                 self._spool.write(self._backlog)
             except OSError as exc:

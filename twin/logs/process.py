@@ -23,6 +23,7 @@ clock when each frame was read is in its ``/rig/measurement`` message (``host_ti
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import fields
 from functools import partial
@@ -114,6 +115,7 @@ class LockstepLog(SideWorker):
             return self.account
         self._process.post(("end", self.seen))
         self._process.close(progress)
+        shutil.rmtree(self.path.with_suffix(".spool"), ignore_errors=True)   # a failed child's
         result = self._process.result
         if result is None:                  # the process failed: what its file holds
             self.account = FrameAccount.of(self.seen, 0, _frames_in(self.path),
