@@ -146,6 +146,7 @@ def echoes(frames: list, commands: list[Command]) -> tuple[int, int]:
 
 def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothing():
     warm_up(CONFIGURATION)       # as the host does before it connects: nothing compiles in the loop
+    scheduling = schedstat(os.getpid())
     with emulator("--duration", "2") as (proc, url), RecordingLink(url) as link, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
         stranger.bind(("127.0.0.1", 0))
@@ -187,18 +188,27 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
     assert all(b.clock_ns - a.clock_ns == (b.sequence - a.sequence) * T_NS
                for a, b in zip(frames, frames[1:]))
     assert all(S.EMULATOR in f.status and S.FAULT_INJECTED not in f.status for f in frames)
-    # the rig follows the step: at rest before it, within Table 4's +-5 % band 1.4 s after
+    # the rig follows the step: at rest before it, within Table 4's +-5 % band 1.4 s after --
+    # when the host's answers were on time (a host held up answers late, and its silences brake
+    # the drive: the loop it runs is then another one)
+    busy = either(too_busy(run_queue_wait(os.getpid(), scheduling), "the host's process"),
+                  emulator_too_busy(summary))
     alpha_deg = [math.degrees(r.plant.alpha_rad) for r in records]
     assert max(abs(a) for a in alpha_deg[:50]) < 0.5
-    assert max(alpha_deg) > 45.0
-    assert all(abs(a - 45.0) < 0.05 * 45.0 for a in alpha_deg[-50:])
+    judge_timing(max(alpha_deg) > 45.0 and all(abs(a - 45.0) < 0.05 * 45.0
+                                               for a in alpha_deg[-50:]),
+                 f"the step: peak {max(alpha_deg):.2f} deg, last 50 ticks in "
+                 f"[{min(alpha_deg[-50:]):.2f}, {max(alpha_deg[-50:]):.2f}] deg (45 +- 5 %)",
+                 busy)
     # the host's commands are applied, and said so: the frame after an answer names it when
     # the answer came within the rig's window (99.7-100 % of them on this machine when it is
     # quiet, 99.5-99.7 % with three busy processes on its two cores; the share over long runs
     # is measured by benchmarks/lockstep_runs.py), and the host counts the rest
     assert link.commands[0].command_bits == C.ENABLE | C.CLEAR_TRIP
     following, applied = echoes(frames, link.commands)
-    assert following >= 0.9 * len(frames) and applied >= 0.9 * following
+    judge_timing(following >= 0.9 * len(frames) and applied >= 0.9 * following,
+                 f"{following} of {len(frames)} frames follow an answer, {applied} name it as "
+                 f"applied (>= 90 % each)", busy)
     assert 0 < timing.commands_not_applied + applied <= timing.n_commands
     # every applied code is the code of a command of the host; the stranger only counted
     sent = {c.sequence: c.dac_code for c in link.commands}

@@ -168,7 +168,6 @@ def prepare(configuration: Configuration, console: Console) -> None:
                      f"when nothing is cached)")
 
 
-
 def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
                      out_dir: Path | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
@@ -238,17 +237,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         end_s = summary["duration_s"]
         if result.status == "rig-lost":
             say(end_s, "rig link", result.message)
-        summary["real_time"] = real_time_report(summary["frames"], timing.n_commands,
-                                                summary["emulator"])
-        summary["real_time"]["load_average"] = list(os.getloadavg())
-        for finding in summary["real_time"]["findings"]:
-            say(end_s, "emulator" if finding["what"] in ("overruns", "slips") else "host",
-                f"{finding['what'].replace('_', ' ')}: {finding['text']}")
-        if summary["real_time"]["too_busy"]:
-            load = summary["real_time"]["load_average"][0]
-            say(end_s, "host", f"the machine was too busy for real time (load average "
-                f"{load:.1f} on {os.cpu_count()} cores): the timing figures of this run "
-                f"say more about the machine than about the rig or the twin")
+        summary["real_time"] = real_time(summary, timing.n_commands, lambda source, text:
+                                         say(end_s, source, text))
         if feed is not None and session.html is not None:
             try:
                 console.note(f"wrote {feed.close()}")
@@ -277,6 +267,21 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         _failed(summary, "could not write " + "; ".join(failures))
         console.warn(summary["message"])
     return summary
+
+
+def real_time(summary: dict, commands_sent: int, say) -> dict:
+    """Whether the run kept real time (:func:`~validation.lockstep_report.real_time_report`
+    and the load average); each share beyond its bound, and a machine too busy, ``say``-d."""
+    report = real_time_report(summary["frames"], commands_sent, summary["emulator"])
+    report["load_average"] = list(os.getloadavg())
+    for finding in report["findings"]:
+        say("emulator" if finding["what"] in ("overruns", "slips") else "host",
+            f"{finding['what'].replace('_', ' ')}: {finding['text']}")
+    if report["too_busy"]:
+        say("host", f"the machine was too busy for real time (load average "
+            f"{report['load_average'][0]:.1f} on {os.cpu_count()} cores): the timing "
+            f"figures of this run say more about the machine than about the rig or the twin")
+    return report
 
 
 def _failed(summary: dict, message: str) -> None:
