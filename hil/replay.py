@@ -1,6 +1,6 @@
 """Replay protection of one datagram stream: a sliding sequence window and a clock rule.
 
-docs/protocol.md, section 5 (after IPsec/DTLS anti-replay windows and MAVLink 2's signed
+docs/protocol.md, section 5.6 (after IPsec/DTLS anti-replay windows and MAVLink 2's signed
 timestamps).  A stream is one sender's messages of one type; a receiver keeps one
 :class:`ReplayGuard` per stream.  Pure state, no clocks: the clock compared is the sender's.
 A stream whose sender numbers one message per period (the rig's frames: one per tick T) also
@@ -46,7 +46,7 @@ class ReplayGuard:
 
     Notes
     -----
-    docs/protocol.md, section 5.  Sequence numbers compare modulo 2^32; a newer one must carry a
+    docs/protocol.md, section 5.6.  Sequence numbers compare modulo 2^32; a newer one must carry a
     later clock, and with ``period_ns`` a clock within half a period of d periods after the
     newest for a sequence d ahead of it.  A sender that restarted is refused until the caller
     calls :meth:`resync`.
