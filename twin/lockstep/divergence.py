@@ -36,7 +36,8 @@ The twin's filter never corrects itself with a frame the monitor calls a spike
 (:meth:`DivergenceMonitor.spike_gate`).
 
 An event is ``{"t", "channel", "kind", "magnitude", "cause", ...}``; ``t`` is when the monitor
-knew (s from the run's start).
+knew: the rig time of the frame it knew on (s, the frame's sequence number since the run's first
+frame times T), the time base of every report of a run.
 """
 
 from __future__ import annotations
@@ -142,7 +143,6 @@ class DivergenceMonitor:
         self._confirming: dict[str, tuple[float, list[float]]] = {}
         self._diagnoses: list[tuple[float, str, str, frozenset]] = []
         self._provisional = np.zeros(4)
-        self._t0: float | None = None
         self._last_t = math.nan
         self._last_jump_t = 0.0
         self._settle_until = -math.inf
@@ -175,9 +175,7 @@ class DivergenceMonitor:
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
         """One frame; returns the events raised on it."""
-        if self._t0 is None:
-            self._t0 = tick.t_s
-        t = tick.t_s - self._t0
+        t = tick.t_s
         # Ticks since the last frame seen: more than one when the host skipped frames.
         n_ticks = 1 if math.isnan(self._last_t) else max(1, round((t - self._last_t) /
                                                                    self.tick_s))

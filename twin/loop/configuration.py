@@ -62,6 +62,8 @@ class MonitorSettings:
     hold_s : float
         How long the same diagnosis (cause and place) is not reported again; the detectors
         re-arm at once after every event.
+    rig_lost_s : float
+        Silence of the rig (no valid frame) after which a lockstep run ends as ``rig-lost`` (s).
     """
 
     learn_s: float = table_field(positive=True)
@@ -80,6 +82,7 @@ class MonitorSettings:
     frequency_tolerance: float = table_field(positive=True)
     classify_s: float = table_field(positive=True)
     hold_s: float = table_field(positive=True)
+    rig_lost_s: float = table_field(positive=True)
 
 
 @dataclass(frozen=True)
