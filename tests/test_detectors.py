@@ -1,12 +1,13 @@
 """The monitor's streaming detectors against their arithmetic: when a CUSUM alarms, what
-frequency the tracker reads (twin.lockstep.detectors, as it stands)."""
+frequency the tracker reads (twin.lockstep.detectors, twin.lockstep.frequency)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from twin.lockstep.detectors import Cusum, FrequencyTracker
+from twin.lockstep.detectors import Cusum
+from twin.lockstep.frequency import FrequencyTracker
 
 
 @pytest.mark.parametrize("mean, drift, threshold, n_alarm", [

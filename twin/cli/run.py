@@ -8,6 +8,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,15 +18,17 @@ from hil.faults import FaultPlan, parse_faults
 from hil.link import RigLink
 from hil.rig_profile import DEFAULT_PROFILE_PATH
 from model_builder.errors import ArgumentError
+from model_builder.spec_text import text_sha256
 from twin.cli.checks import load_checked
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
                              compile_estimate, exit_code, number_type, output_dir,
                              stop_on_sigint)
 from twin.lockstep.emulator_process import EmulatorProcess
-from twin.lockstep.rig_run import FRAME_COLUMNS, LockstepWatch, RigRun, run_lockstep
+from twin.lockstep.rig_run import (FRAME_COLUMNS, FrameRecord, LockstepWatch, RigRun,
+                                   run_lockstep)
 from twin.logs.process import LockstepLog
 from twin.loop.configuration import Configuration
-from twin.loop.experiments import warm_up
+from twin.loop.experiments import LOCKSTEP_REFERENCE, warm_up
 from twin.loop.outputs import check_output_file, write_dict_rows
 from twin.view.feed import ViewFeed
 from validation.lockstep_report import (compute_ms, real_time_report, residual_rms,
@@ -46,7 +49,11 @@ def add_parser(sub) -> None:
                     "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
                     "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
                     "model of the rig, a separate process on 127.0.0.1) is started and stopped "
-                    "with the run.\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
+                    "with the run: it plays the rig of its --profile (the profile's base spec "
+                    "and its differences); --spec is the twin's model (and the host "
+                    "controller's) and never changes the rig. The report names both, with "
+                    "the SHA-256 of each one's spec text (twin_spec_sha256, "
+                    "emulator.rig_spec_sha256).\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
                     "rig, twin, residuals), DIR/run.mcap (every frame, prediction, residual, "
                     "command and event; Foxglove opens it), DIR/events.json and "
                     "DIR/summary.json. The log is written by a process of its own; the run "
@@ -84,9 +91,9 @@ def add_parser(sub) -> None:
 
 @dataclass(frozen=True)
 class Session:
-    """What a lockstep session runs against and for how long (the options of ``twin run``)."""
+    """What a lockstep session runs against, for how long and on which reference (the options of
+    ``twin run``; the twin's spec is the configuration's)."""
 
-    spec: Path
     rig: str | None = None
     mode: str = "control"
     duration_s: float = DEFAULT_DURATION_S
@@ -96,11 +103,12 @@ class Session:
     key_file: Path | None = None
     view: bool = False
     html: Path | None = None
+    reference: Callable[[float], float] = LOCKSTEP_REFERENCE
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Session:
-        return cls(args.spec, args.rig, args.mode, args.duration, tuple(args.fault),
-                   args.profile, args.seed, args.key_file, args.view, args.html)
+        return cls(args.rig, args.mode, args.duration, tuple(args.fault), args.profile,
+                   args.seed, args.key_file, args.view, args.html)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -170,10 +178,12 @@ def prepare(configuration: Configuration, console: Console) -> None:
 
 
 def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
-                     out_dir: Path | None = None) -> dict:
+                     out_dir: Path | None = None,
+                     on_frame: Callable[[FrameRecord], None] | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
-    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.  What
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there;
+    ``on_frame`` gets every frame's record as it is made (it must not block).  What
     happened to the run (the rig's silences and resumptions, the drive's trips, the rig lost, a
     machine too busy for real time) is said on stderr, one warning line each, logged on
     ``/twin/events`` and listed in the summary's ``warnings``.  A file that cannot be written at
@@ -189,7 +199,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         if session.rig is None:
             console.note("starting the rig emulator (Exudyn, a separate process)")
             emulator = stack.enter_context(EmulatorProcess(
-                session.spec, mode=session.mode, faults=session.faults,
+                mode=session.mode, faults=session.faults,
                 profile=session.profile, seed=session.seed, key_file=session.key_file,
                 stop=stop))
             rig = parse_rig_url(emulator.url)
@@ -211,6 +221,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 logger.note(t_s, text, source=source)
 
         def sink(rec) -> None:
+            if on_frame is not None:
+                on_frame(rec)
             if logger is not None:
                 logger.lockstep_frame(rec)
             if feed is not None:
@@ -228,13 +240,16 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                              on_event=lambda e: say(e.t_s, "rig link", rig_event_text(e)))
         console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
         result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
-                              sink=sink if logger or feed else None, on_event=on_event,
+                              reference=session.reference,
+                              sink=sink if logger or feed or on_frame else None,
+                              on_event=on_event,
                               stop=stop, progress=lambda t: console.note(f"  t = {t:.0f} s"))
         timing, counters = adapter.timing, link.counters
         if emulator is not None:
             emulator.stop()
         summary = lockstep_summary(configuration, result, timing, counters,
                                    emulator.summary if emulator else {}, adapter.first_sequence)
+        summary["rig"] = rig.url
         summary["frames"]["before_start"] = adapter.before_start
         end_s = summary["duration_s"]
         if result.status == "rig-lost":
@@ -319,6 +334,8 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
         "status": result.status, "message": result.message, "mode": result.mode,
         "rig_lost_after_s": result.rig_lost_after_s,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
+        "twin_spec": configuration.linkage.source,
+        "twin_spec_sha256": text_sha256(configuration.text),
         "divergence_events": [e.as_dict() for e in result.events],
         "frames": frames,
         "tick_compute_ms": compute_ms(result, (timing.compute_p50_us, timing.compute_p99_us)),
@@ -347,7 +364,7 @@ def _learned(result: RigRun) -> dict:
 def format_summary(s: dict) -> str:
     """The human report of a lockstep run."""
     lines = [f"lockstep run ({s['mode']} mode): {s['status']} after {s['duration_s']:.2f} s"
-             + (f" -- {s['message']}" if s["message"] else "")]
+             + (f" -- {s['message']}" if s["message"] else ""), _identity_lines(s)]
     lines.append(step_table(s["rig_step"], s["twin_step"]))
     r = s["residual_rms"]
     lines.append(f"residual RMS: alpha {r['alpha_sectors']:.3g} sectors, C1 {r['c1_per_m']:.3g}"
@@ -381,6 +398,19 @@ def format_summary(s: dict) -> str:
         lines.append("real time: the machine was too busy ("
                      + "; ".join(f["what"] for f in s["real_time"]["findings"]) + ")")
     return "\n".join(lines)
+
+
+def _identity_lines(s: dict) -> str:
+    """Which spec the twin ran and which rig it ran beside."""
+    twin = f"twin: spec {s['twin_spec']} (sha256 {s['twin_spec_sha256'][:12]})"
+    e = s["emulator"]
+    if "rig_spec_sha256" not in e:
+        return f"{twin}\nrig: {s.get('rig', '-')} (a rig of its own: it reports no spec)"
+    same = (" -- the twin's spec is the rig's" if e["rig_spec_sha256"] == s["twin_spec_sha256"]
+            else "")
+    return (f"{twin}\nrig: the built-in emulator, profile {e['profile']} "
+            f"({e['profile_file']}) on base spec {e['base_spec']} (rig spec sha256 "
+            f"{e['rig_spec_sha256'][:12]}){same}")
 
 
 def _ms(value: float) -> str:
