@@ -7,7 +7,7 @@ from model_builder.modal import ModalResult
 from model_builder.plant import Plant
 from model_builder.spec import LinkageSpec
 
-ENGINES = ("erls", "exudyn")
+ENGINES = ("erls", "erls-modal", "exudyn")
 
 
 def _check(engine: str) -> None:
@@ -22,6 +22,9 @@ def make_plant(engine: str, spec: LinkageSpec, mesh: tuple[int, int, int] | None
     if engine == "erls":
         from model_builder.erls import ErlsPlant
         return ErlsPlant(spec, mesh)
+    if engine == "erls-modal":
+        from model_builder.erls_modal import ModalErlsPlant
+        return ModalErlsPlant(spec, mesh, n_modes=spec.erls_modal_modes)
     from model_builder.exudyn_model import ExudynPlant
     return ExudynPlant(spec, mesh)
 
@@ -33,11 +36,15 @@ def compute_modes(engine: str, spec: LinkageSpec, alpha_rad: float, crank: str =
     if engine == "erls":
         from model_builder.erls import build_erls, modes
         return modes(build_erls(spec, mesh), alpha_rad, crank)
+    if engine == "erls-modal":
+        from model_builder.erls_modal import build_modal, modal_modes
+        return modal_modes(build_modal(spec, mesh, spec.erls_modal_modes), alpha_rad, crank)
     from model_builder.exudyn_model import exudyn_modes
     return exudyn_modes(spec, alpha_rad, crank, mesh)
 
 
 def default_mesh(engine: str, spec: LinkageSpec) -> tuple[int, int, int]:
-    """The mesh ``engine`` uses for ``spec`` when none is given."""
+    """The mesh ``engine`` uses for ``spec`` when none is given (the modal ERLS twin is reduced
+    from the ERLS on its mesh)."""
     _check(engine)
-    return spec.erls_mesh if engine == "erls" else spec.exudyn_mesh
+    return spec.exudyn_mesh if engine == "exudyn" else spec.erls_mesh

@@ -30,6 +30,10 @@ LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping",
                   "sensors", "operating_range", "mesh", "motor")
 MOTOR_FIELDS = ("coulomb_friction_nm", "viscous_friction_nm_s_per_rad",
                 "friction_smoothing_rad_per_s")
+DEFAULT_MODAL_MODES = 3
+"""Vibration modes of the modal ERLS twin when ``[mesh] erls_modal_modes`` is absent (the
+measured default: docs/architecture.md, "The modal ERLS twin")."""
+MAX_MODAL_MODES = 12
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,9 @@ class LinkageSpec:
         definition to be non-singular, over it.
     erls_mesh, exudyn_mesh
         Elements per link (crank, coupler, follower) for each engine.
+    erls_modal_modes : int
+        Vibration modes of the modal ERLS twin (``--model erls-modal``), reduced from the ERLS
+        on ``erls_mesh``; four static shapes come on top.
     motor_friction : MotorFriction
         Friction on the motor shaft at A (the optional ``[motor]`` table; none by default, as
         in the paper's model).  The ERLS plant adds it to the torque it is given.
@@ -100,6 +107,7 @@ class LinkageSpec:
     erls_mesh: tuple[int, int, int]
     exudyn_mesh: tuple[int, int, int]
     motor_friction: MotorFriction = NO_FRICTION
+    erls_modal_modes: int = DEFAULT_MODAL_MODES
     source: str = "<memory>"
 
     @property
@@ -161,7 +169,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
     sensors = top.sub("sensors", ["crank_gauge_fraction", "coupler_gauge_fraction",
                                   "follower_gauge_fraction"])
     operating = top.sub("operating_range", ["alpha_min_deg", "alpha_max_deg"])
-    mesh = top.sub("mesh", ["erls_elements", "exudyn_elements"])
+    mesh = top.sub("mesh", ["erls_elements", "exudyn_elements", "erls_modal_modes"])
     branch = ground.value("branch", int)
     if branch not in (1, -1):
         raise ground.error("branch", f"expected +1 or -1, got {branch}")
@@ -189,6 +197,8 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
         erls_mesh=_mesh(mesh, "erls_elements"),
         exudyn_mesh=_mesh(mesh, "exudyn_elements"),
         motor_friction=_motor_friction(top),
+        erls_modal_modes=mesh.integer("erls_modal_modes", minimum=1, maximum=MAX_MODAL_MODES,
+                                      default=DEFAULT_MODAL_MODES),
         source=source,
     )
     if not spec.motor_friction.is_zero and spec.inertia_a_kgm2 == 0.0:

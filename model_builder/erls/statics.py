@@ -158,7 +158,7 @@ def modes(model: ErlsModel, alpha_rad: float, crank: str = "free") -> ModalResul
     freqs, shapes, rate = solve_modes(Mhat, Klin)
     if crank == "locked":
         shapes = P @ shapes
-    shares = _link_strain_shares(model, st.q_rad, shapes)
+    shares = link_strain_shares(model, st.q_rad, shapes)
     return ModalResult("erls", float(alpha_rad), crank, freqs, shares, rate)
 
 
@@ -173,7 +173,7 @@ def stiffness_ratio(model: ErlsModel, alpha_rad: float) -> float:
     return float(lam.max() / max(lam.min(), np.finfo(float).tiny))
 
 
-def _link_strain_shares(model: ErlsModel, q_rad: float, shapes: np.ndarray) -> np.ndarray:
+def link_strain_shares(model: ErlsModel, q_rad: float, shapes: np.ndarray) -> np.ndarray:
     """Strain-energy share of each link for each mode shape (columns of ``shapes``, x-coords)."""
     a = model.arrays
     th = link_angles(model.spec.geometry, q_rad)

@@ -88,7 +88,7 @@ def _simulate(args, console, configuration, programme, duration, alpha0, out) ->
     spec = configuration.linkage
     tick = configuration.sampling_time_s
     plant = make_plant(args.model, spec, args.mesh)
-    compile_s = warm_up(configuration)
+    compile_s = warm_up(configuration, args.model)
     n_ticks = max(1, round(duration / tick))
     console.note(f"{args.model}: {n_ticks} ticks of {tick * 1e3:g} ms from alpha0 = "
                  f"{args.alpha0:g} deg")

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                                 controller=load_controller_config(args.controller))
     out = OutputDir(args.out) if args.out is not None else None
     vib = not args.no_vibration_control
-    compile_s = warm_up(configuration)
+    compile_s = warm_up(configuration, args.model)
     try:
         with stop_on_sigint() as stop:
             console.note(f"{args.model}: +45 deg step at 0.1 s, "

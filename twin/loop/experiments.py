@@ -28,6 +28,7 @@ from hil.sensors import Sensors
 from model_builder.engines import make_plant
 from model_builder.errors import TwinError
 from model_builder.plant import Plant
+from model_builder.spec import load_spec
 from twin.loop import compiled as compiled_loop
 from twin.loop.configuration import Configuration
 from twin.loop.discrete import ControlLoop, TickRecord, ticks_for
@@ -262,7 +263,7 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
     without a ``sink`` runs in the compiled loop (:mod:`twin.loop.compiled`, the same ticks) unless
     ``compiled`` is false; ``wall_time_s`` is then the compiled loop's.
     """
-    warm_up(configuration)
+    warm_up(configuration, plant.name if plant is not None else engine)
     gains = configuration.controller
     if not vibration_control:
         gains = gains.without_vibration_control()
@@ -300,23 +301,29 @@ def run_step(configuration: Configuration, *, engine: str = "erls",
 _WARM: set[str] = set()
 
 
-def warm_up(configuration: Configuration) -> float:
-    """Compile the product path (ERLS plant, signal chain, controller) once per process.
+def warm_up(configuration: Configuration, engine: str = "erls") -> float:
+    """Compile the product path of ``engine`` (its plant, the signal chain, the controller, the
+    compiled loop) once per process.
 
-    Runs one tick of the control loop on a one-element-per-link ERLS model of the spec (the
-    compiled kernels do not depend on the mesh size); returns the seconds it took (0 when the
+    Runs a few ticks of the control loop on a coarse model (the compiled kernels depend on
+    neither the mesh nor the linkage): the spec's with one element per link for the ERLS, the
+    prototype's on that mesh with one mode for the modal ERLS twin (any linkage compiles the
+    same code; the prototype's reduction is known to build); Exudyn compiles nothing of its
+    own, so it warms the ERLS path the loop shares.  Returns the seconds it took (0 when the
     path was already compiled in this process).
     """
-    if "erls" in _WARM:
+    engine = "erls-modal" if engine == "erls-modal" else "erls"
+    if engine in _WARM:
         return 0.0
     t0 = time.perf_counter()
-    from model_builder.erls import ErlsPlant
-    plant = ErlsPlant(replace(configuration.linkage, erls_mesh=(1, 1, 1)))
+    linkage = load_spec() if engine == "erls-modal" else configuration.linkage
+    coarse = replace(linkage, erls_mesh=(1, 1, 1), erls_modal_modes=1)
+    plant = make_plant(engine, coarse)
     loop = ControlLoop(plant, PaperController(configuration.controller, configuration.linkage),
                        configuration.signals, PAPER_STEP.reference())
     loop.reset(0.0)
     loop.tick()
     loop.reset(0.0)
     compiled_loop.run(loop, 2)
-    _WARM.add("erls")
+    _WARM.add(engine)
     return time.perf_counter() - t0

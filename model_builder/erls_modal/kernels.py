@@ -1,0 +1,351 @@
+"""Compiled kernels of the modal ERLS twin: the reduced eq. (23), its time step, its sensors.
+
+The state is ``x = [eta, q]`` -- the ``m_s`` slow elastic coordinates and the ERLS angle --
+and its rate ``v``; the fast coordinates follow their loads statically and enter the sensors
+only (eq. (M9) of ``docs/architecture.md``).  The coefficient rows of
+:mod:`~model_builder.erls_modal.reduction` are interpolated linearly between the two grid poses
+around q: the load vectors and the mass's q column at every stage, the matrices (stiffness,
+Coriolis, transport) once per step at its start, where they change by a fraction of 1e-4 over
+a step.  The reduced mass is the identity on the elastic block (the basis is M_uu-orthonormal)
+bordered by its q row and column, so the accelerations come from a bordered solve in O(m_s)
+after the right-hand side's O(m_s^2) (eq. (M8)).  Without axial modes and with the stiff static
+shapes left to the fast block, the slow system is integrated by the classical explicit
+Runge-Kutta method of order 4.
+"""
+
+from __future__ import annotations
+
+import math
+
+from model_builder.friction import friction_torque_k
+from model_builder.jit import njit
+
+# Rows of the work array: stage state x and v, stage accelerations, the sums of the stage
+# rates and accelerations, the right-hand side, the mass's q column and q row of eq. (M8), a
+# scratch vector, the fast coordinates, the matrices frozen over a step (flattened).
+W_X, W_V, W_A, W_SV, W_SA, W_RHS, W_COL, W_MQ, W_Y, W_XI, W_FROZEN = range(11)
+N_WORK = 11
+# Slots of the result of a tick: success, steps done, alpha (rad), C1, C2, C3 (1/m), the ERLS
+# angle of the last good state (rad) and why a step failed (FAIL_*).
+M_OK, M_DONE, M_ALPHA, M_C1, M_C2, M_C3, M_Q, M_WHY = range(8)
+N_MODAL_OUT = 8
+FAIL_NONE, FAIL_OFF_GRID, FAIL_NOT_FINITE = 0, 1, 2
+# Slots of the settings array: grid start q0 (rad), grid step (rad), poses, m (all elastic
+# coordinates), m_s (the slow ones), transport terms (1/0), Rayleigh beta (1/s) and gamma (s),
+# largest Runge-Kutta step (s), friction Tc (N m), b (N m s/rad), w_s (rad/s), friction
+# samples per interval.
+(S_Q0, S_DQ, S_POSES, S_M, S_MS, S_TRANSPORT, S_BETA, S_GAMMA, S_MAX_STEP, S_COULOMB,
+ S_VISCOUS, S_SMOOTHING, S_DIVISIONS) = range(13)
+N_SETTINGS = 13
+
+
+@njit
+def block_offsets(m, ms):
+    """Start of each block of :data:`~model_builder.erls_modal.reduction.BLOCKS` in a pose's
+    row for ``m`` elastic coordinates of which ``ms`` are slow, and the row's size."""
+    r = m + 1
+    g, b, c, mq = 0, r, 2 * r, 3 * r
+    slopes = 4 * r
+    k = 8 * r
+    cor = k + ms * ms
+    a1 = cor + ms * r
+    tv = a1 + ms * r
+    tvv = tv + ms * r
+    comp = tvv + ms * r
+    sens = comp + (m - ms) * (m - ms)
+    return g, b, c, mq, slopes, k, cor, a1, tv, tvv, comp, sens, sens + 4 * m
+
+
+@njit
+def work_size(m):
+    """Length of a row of the work array for ``m`` elastic coordinates."""
+    return 5 * (m + 1) * m + 1
+
+
+@njit
+def pose_index(settings, q):
+    """``(j, w)``: the row at ERLS angle q is (1 - w) row j + w row j + 1; j = -1 when q is
+    off the grid (or not finite)."""
+    s = (q - settings[S_Q0]) / settings[S_DQ]
+    n = int(settings[S_POSES])
+    if not (s >= 0.0 and s <= n - 1):
+        return -1, 0.0
+    j = min(int(s), n - 2)
+    return j, s - j
+
+
+@njit
+def load_vector(rows, settings, j, w, block, i):
+    """Entry i of load vector ``block`` (0 gravity, 1 torque, 2 centripetal, 3 the mass's q
+    column) at (j, w): the cubic Hermite polynomial through the two poses' values and
+    slopes."""
+    r = int(settings[S_M]) + 1
+    v0, v1 = rows[j, block * r + i], rows[j + 1, block * r + i]
+    h = settings[S_DQ]
+    d0, d1 = h * rows[j, (4 + block) * r + i], h * rows[j + 1, (4 + block) * r + i]
+    w2 = w * w
+    w3 = w2 * w
+    return ((2.0 * w3 - 3.0 * w2 + 1.0) * v0 + (w3 - 2.0 * w2 + w) * d0
+            + (3.0 * w2 - 2.0 * w3) * v1 + (w3 - w2) * d1)
+
+
+@njit
+def frozen_width(settings):
+    """Columns of a row of the frozen matrix: stiffness, Coriolis (and the two transport
+    blocks) over the slow coordinates."""
+    return (4 if settings[S_TRANSPORT] != 0.0 else 2) * int(settings[S_MS])
+
+
+@njit
+def freeze(rows, settings, j, w, Z):
+    """The matrices of the dynamic rows (slow rows, then the q row) over the slow coordinates,
+    interpolated at (j, w), into ``Z``: row by row ``[K, C, T_v, T_vv]`` (stiffness -- zero
+    on the q row --, Coriolis, the transport blocks when on), then the mass block ``A_1``
+    (eqs. (M6)-(M7))."""
+    m, ms = int(settings[S_M]), int(settings[S_MS])
+    _, _, _, _, _, k, cor, a1, tv, tvv, _, _, _ = block_offsets(m, ms)
+    width = frozen_width(settings)
+    n_blocks = width // ms
+    for d in range(ms + 1):
+        o = d * width
+        for jj in range(ms):
+            Z[o + jj] = 0.0 if d == ms else (
+                rows[j, k + d * ms + jj] + w * (rows[j + 1, k + d * ms + jj]
+                                                - rows[j, k + d * ms + jj]))
+        for blk in range(1, n_blocks):
+            start = cor if blk == 1 else tv if blk == 2 else tvv
+            for jj in range(ms):
+                src = start + d * ms + jj
+                Z[o + blk * ms + jj] = rows[j, src] + w * (rows[j + 1, src] - rows[j, src])
+    if n_blocks == 4:
+        base = (ms + 1) * width
+        for i in range((ms + 1) * ms):
+            Z[base + i] = rows[j, a1 + i] + w * (rows[j + 1, a1 + i] - rows[j, a1 + i])
+
+
+@njit
+def accelerations(rows, settings, Z, x, v, tau, acc, rhs, col, mqs, yv):
+    """``acc = [eta'', q'']`` of the slow system at (x, v) under ``tau`` (N m), the matrices
+    ``Z`` of :func:`freeze`: eqs. (M6)-(M8); the right-hand side, the mass's q column and its
+    q row into ``rhs``, ``col`` and ``mqs``, ``yv`` scratch.  Returns False when q is off the
+    grid."""
+    m, ms = int(settings[S_M]), int(settings[S_MS])
+    j, w = pose_index(settings, x[ms])
+    if j < 0:
+        return False
+    beta, gamma = settings[S_BETA], settings[S_GAMMA]
+    qd = v[ms]
+    width = frozen_width(settings)
+    transport = width == 4 * ms
+    # The vector the frozen rows multiply: [eta + gamma eta' (stiffness and its Rayleigh
+    # damping), q' eta' (Coriolis), q' eta, q'^2 eta (transport)].
+    for jj in range(ms):
+        yv[jj] = x[jj] + gamma * v[jj]
+        yv[ms + jj] = qd * v[jj]
+        if transport:
+            yv[2 * ms + jj] = qd * x[jj]
+            yv[3 * ms + jj] = qd * qd * x[jj]
+    for d in range(ms + 1):
+        dot = 0.0
+        o = d * width
+        for jj in range(width):
+            dot += Z[o + jj] * yv[jj]
+        rhs[d] = (load_vector(rows, settings, j, w, 0, d)
+                  + tau * load_vector(rows, settings, j, w, 1, d)
+                  - qd * qd * load_vector(rows, settings, j, w, 2, d) - dot)
+        col[d] = load_vector(rows, settings, j, w, 3, d)
+    # The mass's q row is mq (the projected M S), its q column mq + A_1 eta.
+    for i in range(ms):
+        mqs[i] = col[i]
+    if transport:
+        base = (ms + 1) * width
+        for d in range(ms + 1):
+            for jj in range(ms):
+                col[d] += Z[base + d * ms + jj] * x[jj]
+    # Rayleigh damping in the M-orthonormal basis: beta eta' on the slow rows, beta (M S)^T u'
+    # = beta mq . eta' on the q row.
+    for i in range(ms):
+        rhs[i] -= beta * v[i]
+        rhs[ms] -= beta * mqs[i] * v[i]
+    num, den = rhs[ms], col[ms]
+    for i in range(ms):
+        num -= mqs[i] * rhs[i]
+        den -= mqs[i] * col[i]
+    qdd = num / den
+    for i in range(ms):
+        acc[i] = rhs[i] - col[i] * qdd
+    acc[ms] = qdd
+    return True
+
+
+@njit
+def rk4_step(rows, settings, work, x, v, tau, h):
+    """One classical Runge-Kutta step of size h (s) in place on (x, v); returns FAIL_NONE, or
+    FAIL_OFF_GRID / FAIL_NOT_FINITE with the state unchanged."""
+    r = x.size
+    xs, vs, a, sv, sa = work[W_X], work[W_V], work[W_A], work[W_SV], work[W_SA]
+    rhs, col, mqs, yv, Z = work[W_RHS], work[W_COL], work[W_MQ], work[W_Y], work[W_FROZEN]
+    j, w = pose_index(settings, x[r - 1])
+    if j < 0:
+        return FAIL_OFF_GRID
+    freeze(rows, settings, j, w, Z)
+    if not accelerations(rows, settings, Z, x, v, tau, a, rhs, col, mqs, yv):
+        return FAIL_OFF_GRID
+    for i in range(r):
+        sv[i] = v[i]
+        sa[i] = a[i]
+        xs[i] = x[i] + 0.5 * h * v[i]
+        vs[i] = v[i] + 0.5 * h * a[i]
+    for stage in range(3):
+        if not accelerations(rows, settings, Z, xs, vs, tau, a, rhs, col, mqs, yv):
+            return FAIL_NOT_FINITE if not math.isfinite(xs[r - 1]) else FAIL_OFF_GRID
+        weight = 1.0 if stage == 2 else 2.0     # stages 2, 3, 4 of the classical scheme
+        step = 0.5 * h if stage == 0 else h
+        for i in range(r):
+            sv[i] += weight * vs[i]
+            sa[i] += weight * a[i]
+            xs[i] = x[i] + step * vs[i]
+            vs[i] = v[i] + step * a[i]
+    ok = True
+    for i in range(r):
+        x_new = x[i] + h / 6.0 * sv[i]
+        v_new = v[i] + h / 6.0 * sa[i]
+        ok = ok and math.isfinite(x_new) and math.isfinite(v_new)
+        xs[i], vs[i] = x_new, v_new
+    if not ok:
+        return FAIL_NOT_FINITE
+    for i in range(r):
+        x[i], v[i] = xs[i], vs[i]
+    return FAIL_NONE
+
+
+@njit
+def fast_coordinates(rows, settings, x, v, qdd, tau, xi):
+    """The fast coordinates following their loads statically (eq. (M9)) into ``xi[:m - m_s]``:
+    K_ff xi = f_f(x, v, tau) - (mass's q column) q''.  False when q is off the grid."""
+    m, ms = int(settings[S_M]), int(settings[S_MS])
+    nf = m - ms
+    j, w = pose_index(settings, x[ms])
+    if j < 0:
+        return False
+    _, _, _, _, _, _, cor, a1, tv, tvv, comp, _, _ = block_offsets(m, ms)
+    t0, t1 = rows[j], rows[j + 1]
+    qd = v[ms]
+    transport = settings[S_TRANSPORT] != 0.0
+    for f in range(nf):
+        i = ms + 1 + f
+        force = (load_vector(rows, settings, j, w, 0, i)
+                 + tau * load_vector(rows, settings, j, w, 1, i)
+                 - qd * qd * load_vector(rows, settings, j, w, 2, i)
+                 - load_vector(rows, settings, j, w, 3, i) * qdd)
+        for t, weight in ((t0, 1.0 - w), (t1, w)):
+            s = 0.0
+            for jj in range(ms):
+                o = i * ms + jj
+                s -= qd * t[cor + o] * v[jj]
+                if transport:
+                    s -= (qd * (t[tv + o] + qd * t[tvv + o]) + t[a1 + o] * qdd) * x[jj]
+            force += weight * s
+        xi[nf + f] = force
+    for f in range(nf):
+        s = 0.0
+        for ff in range(nf):
+            o = comp + f * nf + ff
+            s += (t0[o] + w * (t1[o] - t0[o])) * xi[nf + ff]
+        xi[f] = s
+    return True
+
+
+@njit
+def sensor_values(rows, settings, x, xi, out):
+    """alpha (rad) and C1, C2, C3 (1/m) of the slow state x and the fast coordinates xi into
+    out[0:4]; False when q is off the grid."""
+    m, ms = int(settings[S_M]), int(settings[S_MS])
+    j, w = pose_index(settings, x[ms])
+    if j < 0:
+        return False
+    sens = block_offsets(m, ms)[11]
+    t0, t1 = rows[j], rows[j + 1]
+    for k in range(4):
+        out[k] = 0.0
+    for k in range(4):
+        for i in range(m):
+            o = sens + k * m + i
+            out[k] += (t0[o] + w * (t1[o] - t0[o])) * (x[i] if i < ms else xi[i - ms])
+    out[0] += x[ms]
+    return True
+
+
+@njit
+def measure(rows, settings, work, x, v, tau, out):
+    """The sensors at (x, v) under ``tau`` (N m) into out[0:4]: the fast coordinates from the
+    slow system's accelerations there (its matrices as last frozen in ``work``: call
+    :func:`freeze` first, or let a step do it).  False when q is off the grid."""
+    ms = int(settings[S_MS])
+    Z, a, xi = work[W_FROZEN], work[W_A], work[W_XI]
+    if not accelerations(rows, settings, Z, x, v, tau, a, work[W_RHS], work[W_COL],
+                         work[W_MQ], work[W_Y]):
+        return False
+    fast_coordinates(rows, settings, x, v, a[ms], tau, xi)
+    return sensor_values(rows, settings, x, xi, out)
+
+
+@njit
+def hub_rate(rows, settings, x, v):
+    """The hub's rate (rad/s), d/dt (q + phi_A(q) eta) over the slow coordinates: the rate
+    friction acts at."""
+    m, ms = int(settings[S_M]), int(settings[S_MS])
+    j, w = pose_index(settings, x[ms])
+    if j < 0:
+        return v[ms]
+    sens = block_offsets(m, ms)[11]
+    t0, t1 = rows[j], rows[j + 1]
+    rate = v[ms]
+    for i in range(ms):
+        o = sens + i
+        row = t0[o] + w * (t1[o] - t0[o])
+        slope = (t1[o] - t0[o]) / settings[S_DQ]
+        rate += row * v[i] + slope * v[ms] * x[i]
+    return rate
+
+
+@njit
+def modal_tick(rows, settings, st, work, out, torque, dt):
+    """One zero-order-hold interval ``dt`` (s) under ``torque`` (N m) plus the shaft's
+    friction, in place on the state rows ``st = [x, v]``; the sensors at its end into ``out``
+    (M_* slots).
+
+    The fewest equal Runge-Kutta steps not above ``settings[S_MAX_STEP]`` per friction sample
+    (``settings[S_DIVISIONS]`` samples, each held over its part of the interval at the hub's
+    rate at its start).  Returns the mean friction torque over the interval (N m).  On a
+    failed step ``out[M_OK]`` is 0, ``out[M_DONE]`` the steps completed, ``out[M_Q]`` the
+    ERLS angle of the last good state, which it is left at, and ``out[M_WHY]`` why.
+    """
+    x, v = st[0], st[1]
+    frictionless = settings[S_COULOMB] == 0.0 and settings[S_VISCOUS] == 0.0
+    n_div = 1 if frictionless else int(settings[S_DIVISIONS])
+    per_div = max(1, int(math.ceil(dt / (n_div * settings[S_MAX_STEP]) - 1e-9)))
+    h = dt / (n_div * per_div)
+    total = 0.0
+    done = 0
+    out[M_OK], out[M_WHY] = 1.0, FAIL_NONE
+    tau = 0.0
+    for _ in range(n_div):
+        tau = 0.0
+        if not frictionless:
+            tau = friction_torque_k(hub_rate(rows, settings, x, v), settings[S_COULOMB],
+                                    settings[S_VISCOUS], settings[S_SMOOTHING])
+        total += tau
+        for _ in range(per_div):
+            why = rk4_step(rows, settings, work, x, v, torque + tau, h)
+            if why != FAIL_NONE:
+                out[M_OK], out[M_WHY] = 0.0, why
+                out[M_DONE] = done
+                out[M_Q] = x[x.size - 1]
+                return total / n_div
+            done += 1
+    out[M_DONE] = done
+    out[M_Q] = x[x.size - 1]
+    if not measure(rows, settings, work, x, v, torque + tau, out[M_ALPHA:]):
+        out[M_OK], out[M_WHY] = 0.0, FAIL_OFF_GRID
+    return total / n_div
