@@ -118,12 +118,14 @@ class ModalModel:
 
 def build_modal(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
                 n_modes: int = DEFAULT_MODAL_MODES, *, max_step_s: float = DEFAULT_STEP_S,
-                transport: bool = True, grid_step_deg: float = GRID_STEP_DEG,
+                transport: bool = False, grid_step_deg: float = GRID_STEP_DEG,
                 margin_deg: float = GRID_MARGIN_DEG) -> ModalModel:
     """Reduce the ERLS of ``spec`` on ``mesh`` (default: the spec's ERLS mesh) to ``n_modes``
     modes plus the static shapes of :data:`~model_builder.erls_modal.basis.STATIC_LOADS`, the
     shapes above what a Runge-Kutta step of ``max_step_s`` resolves following statically
-    (eq. (M9)).
+    (eq. (M9)).  ``transport`` adds the terms of the basis' motion with the pose (eq. (M10)):
+    they change no measured figure by more than 0.04 % and cost a third more per step, so
+    they are off unless asked for (``docs/architecture.md``, "The modal ERLS twin").
 
     Raises
     ------

@@ -90,7 +90,7 @@ elastic rows and beta times the mass's q row on the q row.
 
 
 def pose_row(model: ErlsModel, q_rad: float, phi: np.ndarray, phi_q: np.ndarray,
-             phi_qq: np.ndarray, n_slow: int, transport: bool = True) -> np.ndarray:
+             phi_qq: np.ndarray, n_slow: int, transport: bool) -> np.ndarray:
     """The coefficient row of one pose (the blocks of :data:`BLOCKS`), eqs. (M5)-(M9).
 
     ``phi`` holds the slow columns first.  ``transport=False`` leaves out the terms of the
@@ -154,7 +154,7 @@ def sensor_rows(model: ErlsModel, q_rad: float, phi: np.ndarray) -> np.ndarray:
 
 
 def reduce_model(model: ErlsModel, grid: np.ndarray, phi: np.ndarray, phi_q: np.ndarray,
-                 phi_qq: np.ndarray, n_slow: int, transport: bool = True) -> np.ndarray:
+                 phi_qq: np.ndarray, n_slow: int, transport: bool) -> np.ndarray:
     """The coefficient rows of every pose of ``grid``, shape (poses, row size); the slopes of
     the load vectors are those of a cubic spline through the poses."""
     rows = np.array([pose_row(model, float(q), phi[k], phi_q[k], phi_qq[k], n_slow, transport)
