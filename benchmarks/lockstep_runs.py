@@ -15,7 +15,10 @@ on 127.0.0.1, real time), so a full pass takes about as long as its runs add up 
    issue 9 (sensor 0.2 s, drive gain 0.5 s, stiffness and mass 1 s).
 3. **Network faults** (5 % packet loss, 3 ms delay) over the same seeds: divergence events.
 
-Run: ``.venv/bin/python benchmarks/lockstep_runs.py [--seeds N] [--duration S] [--json]``
+``--model erls-modal`` measures the modal ERLS twin the same way (``twin run --model``).
+
+Run: ``.venv/bin/python benchmarks/lockstep_runs.py [--seeds N] [--duration S] [--model M]
+[--json]``
 """
 
 from __future__ import annotations
@@ -39,10 +42,11 @@ FAULTS = {
 NETWORK_FAULTS = ("packet-loss=5%", "delay=3ms")
 
 
-def lockstep_run(duration_s: float, seed: int, faults: tuple[str, ...] = ()) -> dict:
-    """One ``twin run --json`` on the built-in emulator: its summary."""
+def lockstep_run(duration_s: float, seed: int, faults: tuple[str, ...] = (),
+                 model: str = "erls") -> dict:
+    """One ``twin run --json`` on the built-in emulator, the twin on ``model``: its summary."""
     argv = [sys.executable, "-m", "twin.cli", "run", "--duration", f"{duration_s:g}",
-            "--seed", str(seed), "--json"]
+            "--seed", str(seed), "--model", model, "--json"]
     for fault in faults:
         argv += ["--fault", fault]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 300)
@@ -51,11 +55,11 @@ def lockstep_run(duration_s: float, seed: int, faults: tuple[str, ...] = ()) -> 
     return json.loads(done.stdout)
 
 
-def nominal(seeds: int, duration_s: float) -> dict:
+def nominal(seeds: int, duration_s: float, model: str) -> dict:
     runs = []
     for seed in range(seeds):
         print(f"nominal run {seed + 1}/{seeds} ({duration_s:g} s)", file=sys.stderr, flush=True)
-        s = lockstep_run(duration_s, seed)
+        s = lockstep_run(duration_s, seed, model=model)
         runs.append({"seed": seed, "divergence_events": len(s["divergence_events"]),
                      "events": [f"{e['t']:.3f} s {e['channel']} {e['kind']} {e['cause']}"
                                 for e in s["divergence_events"]],
@@ -79,13 +83,13 @@ def nominal(seeds: int, duration_s: float) -> dict:
             "emulator_p99_ms_median": float(np.median([r["emulator_p99_ms"] for r in runs]))}
 
 
-def detection(seeds: int, onset_s: float) -> dict:
+def detection(seeds: int, onset_s: float, model: str) -> dict:
     out = {}
     for fault, (channel, cause, deadline_s) in FAULTS.items():
         delays, right = [], 0
         for seed in range(seeds):
             print(f"{fault}@{onset_s:g}, seed {seed}", file=sys.stderr, flush=True)
-            s = lockstep_run(onset_s + deadline_s + 0.5, seed, (f"{fault}@{onset_s:g}",))
+            s = lockstep_run(onset_s + deadline_s + 0.5, seed, (f"{fault}@{onset_s:g}",), model)
             onset_host_s = onset_s - s["frames"]["first_sequence"] * T_S
             first = next((e for e in s["divergence_events"] if e["t"] >= onset_host_s - T_S),
                          None)
@@ -103,13 +107,13 @@ def detection(seeds: int, onset_s: float) -> dict:
     return out
 
 
-def network(seeds: int, duration_s: float) -> dict:
+def network(seeds: int, duration_s: float, model: str) -> dict:
     out = {}
     for fault in NETWORK_FAULTS:
         events = []
         for seed in range(seeds):
             print(f"{fault}, seed {seed}", file=sys.stderr, flush=True)
-            s = lockstep_run(duration_s, seed, (fault,))
+            s = lockstep_run(duration_s, seed, (fault,), model)
             events.append(len(s["divergence_events"]))
         out[fault] = {"runs": seeds, "divergence_events": events}
     return out
@@ -121,11 +125,13 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="nominal run length, s")
     parser.add_argument("--fault-seeds", type=int, default=5)
     parser.add_argument("--onset", type=float, default=3.0, help="fault time, s")
+    parser.add_argument("--model", choices=("erls", "erls-modal"), default="erls",
+                        help="the twin's engine")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = {"nominal": nominal(args.seeds, args.duration),
-              "faults": detection(args.fault_seeds, args.onset),
-              "network": network(args.fault_seeds, 10.0)}
+    result = {"model": args.model, "nominal": nominal(args.seeds, args.duration, args.model),
+              "faults": detection(args.fault_seeds, args.onset, args.model),
+              "network": network(args.fault_seeds, 10.0, args.model)}
     if args.json:
         print(json.dumps(result))
         return

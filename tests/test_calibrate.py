@@ -363,6 +363,30 @@ def test_recovery_on_an_erls_rig(tmp_path):
     assert all(after[k] < before[k] for k in after)
 
 
+def test_the_modal_twin_recovers_the_stiffnesses_of_an_erls_rig(tmp_path):
+    """``--model erls-modal`` fits the modal ERLS twin to the same ERLS rig (3 % stiffer crank,
+    2 % softer follower).  Its own model error against the full ERLS (~0.3 % of C1's range)
+    is above the gauges' noise, so it leans on the estimates (the crank's EJ by ~1 %); the
+    report says so: the twin's discretisation in the uncertainty is the shift to the full
+    ERLS on a finer mesh, and the rig's values lie within 3 reported s.d., within 1.5 %."""
+    truth = {"links.crank.flexural_stiffness_nm2": 21.6 * 1.03,
+             "links.follower.flexural_stiffness_nm2": 21.6 * 0.98}
+    rig_spec = replace(SPEC, crank=replace(SPEC.crank, flexural_stiffness_nm2=21.6 * 1.03),
+                       follower=replace(SPEC.follower, flexural_stiffness_nm2=21.6 * 0.98))
+    log = erls_rig_log(tmp_path / "run.mcap", rig_spec)
+    prepared = prepare([log], None, tuple(truth), model="erls-modal")
+    assert prepared.problem.model == "erls-modal"
+    result = fit(prepared.problem, serial_evaluator())
+    _, summary = finish(prepared, result)
+    assert summary["twin"]["model"] == "erls-modal"
+    for p in summary["parameters"]:
+        assert p["fitted"], p
+        error = p["estimate"] - truth[p["path"]]
+        assert abs(error) <= 3.0 * p["std"], p
+        assert abs(error) <= 0.015 * truth[p["path"]], p
+        assert p["mesh_shift"] > 0.5 * abs(error), p        # the shift is what accounts for it
+
+
 # --- Table 4's experimental row ----------------------------------------------------------------
 
 def test_friction_on_the_plant_lowers_the_steps_overshoot():

@@ -59,14 +59,17 @@ def only_stalls(summary: dict) -> bool:
             and (silences == 0 or summary["emulator"]["slips"] > 0))
 
 
-def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path):
-    """Bounded model error raises nothing.  On loopback without a network fault every frame
-    arrives (the emulator's clock slips rather than skip a frame when it overruns), so the
-    host counts each of the run's ticks and none dropped, and its log holds every frame in
-    order, those the host passed over to answer a newer one included.  The timing figures
-    (late commands, compute percentiles) are measured by benchmarks/lockstep_runs.py, not
-    asserted here."""
-    s = lockstep("--seed", "11", "--out", str(tmp_path / "run"), duration_s=6.0)
+@pytest.mark.parametrize("model", ["erls", "erls-modal"])
+def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path, model):
+    """Bounded model error raises nothing, with the full ERLS twin and with the modal one.  On
+    loopback without a network fault every frame arrives (the emulator's clock slips rather
+    than skip a frame when it overruns), so the host counts each of the run's ticks and none
+    dropped, and its log holds every frame in order, those the host passed over to answer a
+    newer one included.  The timing figures (late commands, compute percentiles) are measured
+    by benchmarks/lockstep_runs.py, not asserted here."""
+    s = lockstep("--seed", "11", "--model", model, "--out", str(tmp_path / "run"),
+                 duration_s=6.0)
+    assert s["twin_model"] == model
     with open(tmp_path / "run" / "run.mcap", "rb") as f:
         sequences = [json.loads(message.data)["seq"] for _, _, message in
                      make_reader(f).iter_messages(topics=["/rig/measurement"])]
@@ -101,11 +104,14 @@ FAULTS = [
 ]
 
 
+@pytest.mark.parametrize("model", ["erls", "erls-modal"])
 @pytest.mark.parametrize("fault, channel, cause, deadline_s", [
     pytest.param(*f, marks=() if f[2] == "sensor" else pytest.mark.slow) for f in FAULTS],
     ids=[f[0].split("=")[0] for f in FAULTS])
-def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cause, deadline_s):
-    s = lockstep("--seed", "5", "--fault", f"{fault}@{ONSET_S}",
+def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cause, deadline_s,
+                                                             model):
+    """Every fault of issue 9, on the full ERLS twin and on the modal one (``--model``)."""
+    s = lockstep("--seed", "5", "--model", model, "--fault", f"{fault}@{ONSET_S}",
                  duration_s=ONSET_S + deadline_s + 0.3)
     events = s["divergence_events"]
     assert events, "nothing flagged"

@@ -165,7 +165,7 @@ relative_std = 0.2
     ('[parameters."signals.adc_bits"]\nrange = [10, 14]\nn = 3',
      r"signals\.adc_bits': expected an integer, got float"),
     ('[experiment]\nengine = "abaqus"\n[parameters."x"]\nvalues = [1]',
-     r"experiment\.engine': expected one of 'erls', 'exudyn'"),
+     r"experiment\.engine': expected one of 'erls', 'erls-modal', 'exudyn'"),
 ])
 def test_a_bad_study_file_is_refused_naming_the_field(tmp_path, body, match):
     with pytest.raises(SpecError, match=match):
@@ -354,6 +354,21 @@ def test_twin_sweep_writes_results_and_figures_and_resumes(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(out), "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert again["n_run_now"] == 0 and again["n_skipped"] == 6 and again["n_rows"] == 6
+
+
+def test_twin_sweep_model_replaces_the_studys_engine_and_is_part_of_its_plan(tmp_path,
+                                                                            capsys):
+    """``--model erls-modal``: every run on the modal ERLS twin, whose follower mode scales as
+    the full ERLS's (sqrt(EJ), elasticity 1/2); the folder then belongs to that engine's plan,
+    and the same study on the ERLS is refused there."""
+    path, out = modes_study(tmp_path), tmp_path / "out"
+    assert main(["sweep", str(path), "--model", "erls-modal", "--out", str(out),
+                 "--workers", "1", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["status"] == "completed" and summary["statuses"]["ok"] == 6
+    assert summary["elasticities"][EJ]["mode_1_hz"] == pytest.approx(0.5, abs=0.005)
+    assert main(["sweep", str(path), "--out", str(out), "--json"]) == 2
+    assert "plan" in capsys.readouterr().err
 
 
 def test_twin_sweep_refuses_a_bad_study_before_any_work(tmp_path, capsys):

@@ -47,13 +47,14 @@ def block_offsets(m, ms):
     g, b, c, mq = 0, r, 2 * r, 3 * r
     slopes = 4 * r
     k = 8 * r
-    cor = k + ms * ms
+    k_slopes = k + ms * ms
+    cor = k_slopes + ms * ms
     a1 = cor + ms * r
     tv = a1 + ms * r
     tvv = tv + ms * r
     comp = tvv + ms * r
     sens = comp + (m - ms) * (m - ms)
-    return g, b, c, mq, slopes, k, cor, a1, tv, tvv, comp, sens, sens + 4 * m
+    return g, b, c, mq, slopes, k, k_slopes, cor, a1, tv, tvv, comp, sens, sens + 4 * m
 
 
 @njit
@@ -75,18 +76,24 @@ def pose_index(settings, q):
 
 
 @njit
-def load_vector(rows, settings, j, w, block, i):
-    """Entry i of load vector ``block`` (0 gravity, 1 torque, 2 centripetal, 3 the mass's q
-    column) at (j, w): the cubic Hermite polynomial through the two poses' values and
-    slopes."""
-    r = int(settings[S_M]) + 1
-    v0, v1 = rows[j, block * r + i], rows[j + 1, block * r + i]
+def hermite(rows, settings, j, w, value, slope):
+    """The entry at offset ``value`` of the rows, its slope in q at offset ``slope``, at (j, w):
+    the cubic Hermite polynomial through the two poses' values and slopes."""
     h = settings[S_DQ]
-    d0, d1 = h * rows[j, (4 + block) * r + i], h * rows[j + 1, (4 + block) * r + i]
+    v0, v1 = rows[j, value], rows[j + 1, value]
+    d0, d1 = h * rows[j, slope], h * rows[j + 1, slope]
     w2 = w * w
     w3 = w2 * w
     return ((2.0 * w3 - 3.0 * w2 + 1.0) * v0 + (w3 - 2.0 * w2 + w) * d0
             + (3.0 * w2 - 2.0 * w3) * v1 + (w3 - w2) * d1)
+
+
+@njit
+def load_vector(rows, settings, j, w, block, i):
+    """Entry i of load vector ``block`` (0 gravity, 1 torque, 2 centripetal, 3 the mass's q
+    column) at (j, w), by :func:`hermite`."""
+    r = int(settings[S_M]) + 1
+    return hermite(rows, settings, j, w, block * r + i, (4 + block) * r + i)
 
 
 @njit
@@ -103,15 +110,17 @@ def freeze(rows, settings, j, w, Z):
     on the q row --, Coriolis, the transport blocks when on), then the mass block ``A_1``
     (eqs. (M6)-(M7))."""
     m, ms = int(settings[S_M]), int(settings[S_MS])
-    _, _, _, _, _, k, cor, a1, tv, tvv, _, _, _ = block_offsets(m, ms)
+    _, _, _, _, _, k, ks, cor, a1, tv, tvv, _, _, _ = block_offsets(m, ms)
     width = frozen_width(settings)
     n_blocks = width // ms
     for d in range(ms + 1):
         o = d * width
         for jj in range(ms):
-            Z[o + jj] = 0.0 if d == ms else (
-                rows[j, k + d * ms + jj] + w * (rows[j + 1, k + d * ms + jj]
-                                                - rows[j, k + d * ms + jj]))
+            # the stiffness by its Hermite polynomial: its entries change fastest with the
+            # pose (a static shape's frequency by 2x over the grid), and an error in them
+            # couples the slow shapes
+            Z[o + jj] = 0.0 if d == ms else hermite(rows, settings, j, w, k + d * ms + jj,
+                                                    ks + d * ms + jj)
         for blk in range(1, n_blocks):
             start = cor if blk == 1 else tv if blk == 2 else tvv
             for jj in range(ms):
@@ -228,7 +237,7 @@ def fast_coordinates(rows, settings, x, v, qdd, tau, xi):
     j, w = pose_index(settings, x[ms])
     if j < 0:
         return False
-    _, _, _, _, _, _, cor, a1, tv, tvv, comp, _, _ = block_offsets(m, ms)
+    _, _, _, _, _, _, _, cor, a1, tv, tvv, comp, _, _ = block_offsets(m, ms)
     t0, t1 = rows[j], rows[j + 1]
     qd = v[ms]
     transport = settings[S_TRANSPORT] != 0.0
@@ -264,7 +273,7 @@ def sensor_values(rows, settings, x, xi, out):
     j, w = pose_index(settings, x[ms])
     if j < 0:
         return False
-    sens = block_offsets(m, ms)[11]
+    sens = block_offsets(m, ms)[12]
     t0, t1 = rows[j], rows[j + 1]
     for k in range(4):
         out[k] = 0.0
@@ -298,7 +307,7 @@ def hub_rate(rows, settings, x, v):
     j, w = pose_index(settings, x[ms])
     if j < 0:
         return v[ms]
-    sens = block_offsets(m, ms)[11]
+    sens = block_offsets(m, ms)[12]
     t0, t1 = rows[j], rows[j + 1]
     rate = v[ms]
     for i in range(ms):

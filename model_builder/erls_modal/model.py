@@ -100,15 +100,18 @@ class ModalModel:
         s[S_MAX_STEP] = self.max_step_s
         return s
 
+    def basis_at(self, q_rad: float) -> np.ndarray:
+        """Phi at ERLS angle ``q_rad`` (n_in x m), interpolated linearly as the tables are."""
+        step = self.grid[1] - self.grid[0]
+        j = min(max(int(math.floor((q_rad - self.grid[0]) / step)), 0), self.grid.size - 2)
+        w = (q_rad - self.grid[j]) / step
+        return (1.0 - w) * self.phi[j] + w * self.phi[j + 1]
+
     def full_state(self, x: np.ndarray, xi: np.ndarray | None = None) -> np.ndarray:
         """``[u_in, q]`` of the full ERLS for the slow state ``x = [eta, q]`` and the fast
-        coordinates ``xi`` (u_in = Phi [eta, xi], Phi interpolated linearly in q as the tables
-        are; ``xi`` None: zero)."""
+        coordinates ``xi`` (u_in = Phi [eta, xi]; ``xi`` None: zero)."""
         q = float(x[-1])
-        step = self.grid[1] - self.grid[0]
-        j = min(max(int(math.floor((q - self.grid[0]) / step)), 0), self.grid.size - 2)
-        w = (q - self.grid[j]) / step
-        phi = (1.0 - w) * self.phi[j] + w * self.phi[j + 1]
+        phi = self.basis_at(q)
         coords = np.zeros(self.m)
         coords[:self.n_slow] = x[:-1]
         if xi is not None:

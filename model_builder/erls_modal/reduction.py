@@ -67,8 +67,9 @@ def equation_parts(model: ErlsModel, q_rad: float) -> EquationParts:
         stiffness)
 
 
-BLOCKS = ("gravity", "torque", "centripetal", "mass_q", "slopes", "stiffness", "coriolis",
-          "mass_eta", "transport_v", "transport_vv", "compliance", "sensors")
+BLOCKS = ("gravity", "torque", "centripetal", "mass_q", "slopes", "stiffness",
+          "stiffness_slopes", "coriolis", "mass_eta", "transport_v", "transport_vv", "compliance",
+          "sensors")
 """The coefficient blocks of a pose's row of floats, in order, for ``m`` elastic coordinates of
 which the first ``m_s`` are slow; the ``r = m + 1`` equation rows are ordered slow rows, q row,
 fast rows (the step reads the first ``m_s + 1``), eqs. (M5)-(M9):
@@ -77,7 +78,10 @@ fast rows (the step reads the first ``m_s + 1``), eqs. (M5)-(M9):
   the projected mass, and ``slopes``, their derivatives in q (4 r): these carry the rigid
   dynamics (the gravity stiffness is the slope of the gravity torque), so the kernels
   interpolate them by cubic Hermite polynomials, the rest linearly;
-* ``stiffness``: m_s x m_s, the slow block of K_r (the fast block is not coupled to it);
+* ``stiffness``: m_s x m_s, the slow block of K_r (the fast block is not coupled to it), and
+  ``stiffness_slopes``, its derivative in q: interpolated by Hermite polynomials too (a static
+  shape's frequency changes by 2x over the grid; an error in its entries couples the slow
+  shapes);
 * ``coriolis, mass_eta, transport_v, transport_vv``: r x m_s (row by row), the coefficients
   of q' eta', q'' eta (in the mass's q column), q' eta and q'^2 eta over the slow
   coordinates;
@@ -156,12 +160,13 @@ def sensor_rows(model: ErlsModel, q_rad: float, phi: np.ndarray) -> np.ndarray:
 def reduce_model(model: ErlsModel, grid: np.ndarray, phi: np.ndarray, phi_q: np.ndarray,
                  phi_qq: np.ndarray, n_slow: int, transport: bool) -> np.ndarray:
     """The coefficient rows of every pose of ``grid``, shape (poses, row size); the slopes of
-    the load vectors are those of a cubic spline through the poses."""
+    the load vectors and of the stiffness are those of a cubic spline through the poses."""
     rows = np.array([pose_row(model, float(q), phi[k], phi_q[k], phi_qq[k], n_slow, transport)
                      for k, q in enumerate(grid)])
     offsets = block_offsets(phi.shape[2], n_slow)
-    vectors, slopes = offsets[BLOCKS.index("gravity")], offsets[BLOCKS.index("slopes")]
-    size = slopes - vectors
-    rows[:, slopes:slopes + size] = CubicSpline(grid, rows[:, vectors:vectors + size],
-                                                axis=0)(grid, 1)
+    for values, slopes in (("gravity", "slopes"), ("stiffness", "stiffness_slopes")):
+        start, end = offsets[BLOCKS.index(values)], offsets[BLOCKS.index(slopes)]
+        size = end - start
+        rows[:, end:end + size] = CubicSpline(grid, rows[:, start:start + size],
+                                              axis=0)(grid, 1)
     return rows

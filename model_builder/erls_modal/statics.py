@@ -14,8 +14,8 @@ import numpy as np
 
 from model_builder.erls_modal.kernels import (N_WORK, S_M, S_MS, W_A, W_COL, W_FROZEN, W_MQ,
                                               W_RHS, W_XI, W_Y, accelerations, block_offsets,
-                                              freeze, load_vector, measure, pose_index,
-                                              work_size)
+                                              freeze, hermite, load_vector, measure,
+                                              pose_index, work_size)
 from model_builder.errors import SolverError
 
 
@@ -47,12 +47,12 @@ def static_at_q(rows: np.ndarray, settings: np.ndarray, q_rad: float) -> ModalSt
     j, w = pose_index(settings, q_rad)
     if j < 0:
         raise SolverError(f"q = {math.degrees(q_rad):.3f} deg is off the modal basis' grid")
-    k = block_offsets(m, ms)[5]
-    row = (1.0 - w) * rows[j] + w * rows[j + 1]
+    k, ks = block_offsets(m, ms)[5:7]
     gravity, torque_input = (np.array([load_vector(rows, settings, j, w, block, i)
                                        for i in range(ms + 1)]) for block in (0, 1))
     torque = -gravity[ms] / torque_input[ms]
-    stiffness = row[k:k + ms * ms].reshape(ms, ms)
+    stiffness = np.array([hermite(rows, settings, j, w, k + i, ks + i)
+                          for i in range(ms * ms)]).reshape(ms, ms)
     eta = np.linalg.solve(stiffness, gravity[:ms] + torque * torque_input[:ms])
     x = np.append(eta, q_rad)
     alpha = sensors_at(rows, settings, x, np.zeros_like(x), torque)[0][0]

@@ -44,6 +44,7 @@ import numpy as np
 
 from hil.signals import lowpass_coefficients, lowpass_step
 from model_builder.erls import ErlsPlant
+from model_builder.erls_modal import ModalErlsPlant
 from model_builder.errors import TwinError
 from model_builder.spec import LinkageSpec, spec_from_dict
 from twin.calibration.logs import CalibrationData, Segment
@@ -69,11 +70,13 @@ class FitProblem:
     mesh : tuple of int
         The twin's elements per link.
     max_step_s : float
-        The twin's integration step (s).
+        The ERLS twin's integration step (s).
     start_basis : tuple of ndarray
         Per segment, the weighted residual's sensitivity to its start, shape (n_b, 2): per
         sector of angle and per sector/s of rigid rate (:func:`start_sensitivities`); empty:
         the starts are taken as measured, at rest.
+    model : str
+        The twin's engine (:data:`~twin.loop.configuration.OBSERVER_MODELS`).
     """
 
     document: dict
@@ -83,6 +86,7 @@ class FitProblem:
     mesh: tuple[int, int, int]
     max_step_s: float
     start_basis: tuple[np.ndarray, ...] = ()
+    model: str = "erls"
 
     def values(self, x: np.ndarray) -> dict[str, float]:
         return values_of(self.parameters, x)
@@ -98,27 +102,37 @@ def spec_with(document: Mapping[str, Any], values: Mapping[str, float], source: 
     return spec_from_dict(with_numbers(document, values), source)
 
 
+def twin_plant(spec: LinkageSpec, mesh: tuple[int, int, int], max_step_s: float,
+               model: str = "erls") -> ErlsPlant | ModalErlsPlant:
+    """The twin of ``spec`` the fit runs: the ERLS at ``max_step_s``, or the modal ERLS twin
+    (its own step) reduced from it."""
+    if model == "erls-modal":
+        return ModalErlsPlant(spec, mesh, n_modes=spec.erls_modal_modes, link_points=False)
+    return ErlsPlant(spec, mesh, max_step_s=max_step_s, link_points=False)
+
+
 def twin_signals(spec: LinkageSpec, data: CalibrationData, mesh: tuple[int, int, int],
-                 max_step_s: float, starts: np.ndarray | None = None) -> list[np.ndarray]:
+                 max_step_s: float, starts: np.ndarray | None = None, model: str = "erls"
+                 ) -> list[np.ndarray]:
     """Per segment, the twin's frames: alpha through the drive's low-pass (sectors), C1, C3
     (1/m) at the end of each tick, shape (n, 3).
 
     ``starts``, shape (n_segments, 2): each start's change from the measured one, angle
     (sectors) and rigid rate (sectors/s); default none (static equilibrium at the measured
-    angle).
+    angle).  ``model``: the twin's engine (:func:`twin_plant`).
     """
     T = data.sampling_time_s
     cfg = data.signals
     lowpass = lowpass_coefficients(cfg.lowpass_rad_per_s, T, cfg.lowpass_discretisation)
     to_sectors = cfg.encoder_sectors_per_rev / (2.0 * math.pi)
-    plant = ErlsPlant(spec, mesh, max_step_s=max_step_s, link_points=False)
+    plant = twin_plant(spec, mesh, max_step_s, model)
     if starts is None:
         starts = np.zeros((len(data.segments), 2))
     return [_segment_signals(plant, segment, lowpass, T, to_sectors, start / to_sectors)
             for segment, start in zip(data.segments, starts)]
 
 
-def _segment_signals(plant: ErlsPlant, segment: Segment, lowpass, T: float,
+def _segment_signals(plant: ErlsPlant | ModalErlsPlant, segment: Segment, lowpass, T: float,
                      to_sectors: float, start: np.ndarray) -> np.ndarray:
     """One segment's frames from static equilibrium at the measured angle plus ``start[0]``
     (rad), with the rigid rate ``start[1]`` (rad/s) added."""
@@ -128,7 +142,7 @@ def _segment_signals(plant: ErlsPlant, segment: Segment, lowpass, T: float,
         m = plant.reset(alpha0)
         if start[1] != 0.0:
             x, v = plant.state
-            v[-1] += float(start[1])          # x = [u_in, q]: a rigid rate of the crank
+            v[-1] += float(start[1])          # x = [u_in, q] or [eta, q]: a rigid rate
             plant.set_state(x, v)
     except TwinError:
         rows[:] = (alpha0 * to_sectors, 0.0, 0.0)
@@ -202,7 +216,7 @@ START_STEPS = (0.25, 5.0)
 
 
 def start_sensitivities(spec: LinkageSpec, data: CalibrationData, mesh: tuple[int, int, int],
-                        max_step_s: float) -> tuple[np.ndarray, ...]:
+                        max_step_s: float, model: str = "erls") -> tuple[np.ndarray, ...]:
     """Per segment, d(twin)/d(start) in frame-noise units per sector and per sector/s, shape
     (n_b, 2), by central differences of :data:`START_STEPS` (four twin runs)."""
     n = len(data.segments)
@@ -210,8 +224,8 @@ def start_sensitivities(spec: LinkageSpec, data: CalibrationData, mesh: tuple[in
     for j, step in enumerate(START_STEPS):
         offset = np.zeros((n, 2))
         offset[:, j] = step
-        plus = twin_signals(spec, data, mesh, max_step_s, offset)
-        minus = twin_signals(spec, data, mesh, max_step_s, -offset)
+        plus = twin_signals(spec, data, mesh, max_step_s, offset, model)
+        minus = twin_signals(spec, data, mesh, max_step_s, -offset, model)
         columns.append([_weighted(data, segment, (p - m) / (2.0 * step))
                         for segment, p, m in zip(data.segments, plus, minus)])
     return tuple(np.column_stack(pair) for pair in zip(*columns))
@@ -232,7 +246,7 @@ def with_start_basis(problem: FitProblem) -> FitProblem:
     """``problem`` with the start sensitivities at its base spec (x = 0)."""
     spec = problem.spec_at(np.zeros(len(problem.parameters)))
     return replace(problem, start_basis=start_sensitivities(spec, problem.data, problem.mesh,
-                                                            problem.max_step_s))
+                                                            problem.max_step_s, problem.model))
 
 
 def row_labels(data: CalibrationData) -> tuple[np.ndarray, np.ndarray]:
@@ -250,7 +264,8 @@ def residual_vector(problem: FitProblem, x: np.ndarray) -> np.ndarray:
     """The weighted residuals of the twin at coordinates ``x``, starts projected out."""
     spec = problem.spec_at(np.asarray(x, dtype=float))
     return residuals(problem.data, twin_signals(spec, problem.data, problem.mesh,
-                                                problem.max_step_s), problem.start_basis)
+                                                problem.max_step_s, model=problem.model),
+                     problem.start_basis)
 
 
 def fitted_signals(problem: FitProblem, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
@@ -258,11 +273,12 @@ def fitted_signals(problem: FitProblem, x: np.ndarray) -> tuple[list[np.ndarray]
     the rig), and those starts' changes (sectors, sectors/s), shape (n_segments, 2)."""
     spec = problem.spec_at(np.asarray(x, dtype=float))
     data = problem.data
-    plain = twin_signals(spec, data, problem.mesh, problem.max_step_s)
+    plain = twin_signals(spec, data, problem.mesh, problem.max_step_s, model=problem.model)
     if not problem.start_basis:
         return plain, np.zeros((len(data.segments), 2))
     _, starts = eliminate(data, problem.start_basis, plain)
-    return twin_signals(spec, data, problem.mesh, problem.max_step_s, starts), starts
+    return (twin_signals(spec, data, problem.mesh, problem.max_step_s, starts, problem.model),
+            starts)
 
 
 def evaluate_batch(problem: FitProblem, xs: Sequence[np.ndarray]) -> list[np.ndarray]:

@@ -268,7 +268,9 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
         return FitResult(x, x != 0.0, r0, r1, idle, idle, "interrupted",
                          "stopped on request; the best point so far is kept",
                          objective.n_evaluations, time.perf_counter() - t0)
-    refined = replace(problem, mesh=tuple(2 * n for n in problem.mesh))
+    # The twin refined: the full ERLS on a mesh twice as fine (for the modal twin its
+    # reduction is part of its discretisation, and the shift says what it costs).
+    refined = replace(problem, mesh=tuple(2 * n for n in problem.mesh), model="erls")
     shift = mesh_shift(J1, r1, residual_vector(refined, x), after.determined)
     after = replace(after, mesh_shift_x=shift)
     return FitResult(x, fitted, r0, r1, before, after, "completed", message,

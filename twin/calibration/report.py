@@ -72,7 +72,8 @@ def report(problem: FitProblem, result: FitResult) -> dict:
                      "after": segment_rms(data, result.residuals_end)},
         "frame_noise": dict(zip(CHANNELS, data.noise.tolist())),
         "logs": list(data.logs),
-        "twin": {"mesh": list(problem.mesh), "max_step_s": problem.max_step_s},
+        "twin": {"model": problem.model, "mesh": list(problem.mesh),
+                 "max_step_s": problem.max_step_s},
         "n_evaluations": result.n_evaluations, "wall_time_s": result.wall_time_s,
     }
 

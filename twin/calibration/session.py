@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,23 +44,28 @@ class Prepared:
 
 def prepare(log_paths: Sequence[Path], spec_path: Path | None = None,
             parameters: tuple[str, ...] = DEFAULT_PARAMETERS,
-            horizon_s: float = DEFAULT_HORIZON_S) -> Prepared:
+            horizon_s: float = DEFAULT_HORIZON_S, model: str | None = None) -> Prepared:
     """Read the base spec (default: the prototype) and the logs.
 
-    The twin is the lockstep twin's plant of the base spec (``[monitor.observer]`` mesh and
-    step); each segment's start sensitivities are computed on it
+    The twin is the lockstep twin's plant of the base spec (``[monitor.observer]`` model, mesh
+    and step; ``model`` replaces its engine); each segment's start sensitivities are computed
+    on it
     (:func:`~twin.calibration.evaluate.with_start_basis`).  Raises what
     :func:`~twin.calibration.logs.load_log`, :func:`~twin.calibration.logs.calibration_data` and
     :func:`~twin.calibration.parameters.fit_parameters` raise.
     """
     configuration = load_configuration(spec_path)
+    if model is not None:
+        configuration = replace(configuration,
+                                observer=replace(configuration.observer, model=model))
     document = with_motor_paths(tomllib.loads(configuration.text), parameters)
     logs = tuple(load_log(p, spec_path) for p in log_paths)
     data = calibration_data(logs, horizon_s)
     problem = with_start_basis(FitProblem(document, configuration.linkage.source,
                                           fit_parameters(document, parameters), data,
                                           configuration.observer.mesh,
-                                          configuration.observer.max_step_s))
+                                          configuration.observer.max_step_s,
+                                          model=configuration.observer.model))
     return Prepared(problem, configuration, logs)
 
 
@@ -102,6 +107,7 @@ def lockstep_residuals(logs: Sequence[LoadedLog], configuration: Configuration) 
 def compare_lockstep(prepared: Prepared, calibrated_text: str) -> dict:
     """:func:`lockstep_residuals` on the base spec and on the calibrated one."""
     calibrated = configuration_from_text(calibrated_text, "<calibrated spec>")
+    calibrated = replace(calibrated, observer=prepared.configuration.observer)
     return {"before": lockstep_residuals(prepared.logs, prepared.configuration),
             "after": lockstep_residuals(prepared.logs, calibrated)}
 

@@ -42,14 +42,16 @@ STEP = 0.1
 MISSED = 10.0              # the relative error of a feature a run does not reach
 
 
-def step_features(spec_text: str, paths: tuple[str, ...], values: Mapping[str, float]) -> dict:
-    """The paper's step on the ERLS plant of the spec with ``values``, under the controller of
-    the spec as given (one task): ``status`` and the Table 4 features (s from the step, %)."""
+def step_features(spec_text: str, paths: tuple[str, ...], values: Mapping[str, float],
+                  engine: str = "erls") -> dict:
+    """The paper's step on the ``engine`` plant (ERLS or modal ERLS) of the spec with
+    ``values``, under the controller of the spec as given (one task): ``status`` and the
+    Table 4 features (s from the step, %)."""
     configuration = configuration_from_text(spec_text, "the base spec")
     try:
         spec = spec_with(with_motor_paths(tomllib.loads(spec_text), paths), values,
                          "the base spec with the fitted values")
-        run = run_step(configuration, plant=make_plant("erls", spec))
+        run = run_step(configuration, plant=make_plant(engine, spec))
     except TwinError as exc:
         return {"status": "failed", "message": str(exc)}
     if run.status != "completed":
@@ -58,11 +60,11 @@ def step_features(spec_text: str, paths: tuple[str, ...], values: Mapping[str, f
 
 
 def _rows(client, spec_text: str, paths: tuple[str, ...], points: list[dict[str, float]],
-          stop: Stop) -> list[dict]:
+          stop: Stop, engine: str) -> list[dict]:
     if client is None:
-        return [step_features(spec_text, paths, values) for values in points]
+        return [step_features(spec_text, paths, values, engine) for values in points]
     return results_in_order(client, step_features,
-                            [(spec_text, paths, values) for values in points], stop)
+                            [(spec_text, paths, values, engine) for values in points], stop)
 
 
 def _residual(row: Mapping, targets: Mapping[str, float]) -> np.ndarray:
@@ -75,9 +77,9 @@ def _residual(row: Mapping, targets: Mapping[str, float]) -> np.ndarray:
 
 def table4_fit(spec_path: Path | None, paths: tuple[str, ...], targets: Mapping[str, float],
                client=None, *, stop: Stop = never,
-               progress: Callable[[str], None] | None = None, max_evaluations: int = 40
-               ) -> dict:
-    """Fit ``paths`` of the plant (spec default: the prototype) to the step features
+               progress: Callable[[str], None] | None = None, max_evaluations: int = 40,
+               engine: str = "erls") -> dict:
+    """Fit ``paths`` of the ``engine`` plant (spec default: the prototype) to the step features
     ``targets`` (``overshoot_pct``, ``settling_time_s``, ``rise_time_s``, ``response_time_s``).
 
     Returns a dict: ``status``, ``values`` (path -> fitted), ``start``, ``features_start`` and
@@ -93,7 +95,8 @@ def table4_fit(spec_path: Path | None, paths: tuple[str, ...], targets: Mapping[
             raise Stopped
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
-            got = _rows(client, text, paths, [values_of(parameters, x) for x in todo], stop)
+            got = _rows(client, text, paths, [values_of(parameters, x) for x in todo], stop,
+                        engine)
             cache.update({x.tobytes(): r for x, r in zip(todo, got)})
         return [cache[x.tobytes()] for x in xs]
 

@@ -20,7 +20,7 @@ from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Conso
                              HelpFormatter, add_common, count_type, number_type,
                              stop_on_sigint)
 from twin.cli.sweep import add_cluster_options, warn_cluster_options
-from twin.loop.configuration import load_configuration
+from twin.loop.configuration import OBSERVER_MODELS, load_configuration
 from twin.loop.experiments import warm_up
 from twin.loop.outputs import OutputDir, check_output_dir
 from twin.studies.runner import study_client
@@ -67,6 +67,9 @@ def add_parser(sub) -> None:
                    help="skip the lockstep twin's residuals on the logs before and after")
     p.add_argument("--table4", action="store_true",
                    help="fit the step experiment to Table 4's experimental row instead")
+    p.add_argument("--model", choices=OBSERVER_MODELS, default=None,
+                   help="the twin fitted: erls, or erls-modal (the modal ERLS twin) (default: "
+                        "the spec's [monitor.observer] model, else erls)")
     p.set_defaults(func=run)
 
 
@@ -80,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
         raise ArgumentError("LOG.mcap", "expected at least one log (or --table4)")
     out_path = args.out if args.out is not None else Path(f"{args.logs[0].stem}.calibration")
     check_output_dir(out_path)
-    prepared = prepare(args.logs, args.spec, parse_names(args.params), args.horizon)
+    prepared = prepare(args.logs, args.spec, parse_names(args.params), args.horizon,
+                       args.model)
     data = prepared.problem.data
     console.note(f"{len(data.segments)} segments from {len(args.logs)} log(s), "
                  f"{len(prepared.problem.parameters)} parameters")
@@ -137,12 +141,15 @@ def _lockstep_lines(lockstep: dict) -> str:
 
 def _table4(args, console) -> int:
     names = parse_names(args.params or "coulomb,viscous")
-    warm_up(load_configuration(args.spec))     # the workers load the machine code it compiles
+    configuration = load_configuration(args.spec)
+    engine = args.model or configuration.observer.model
+    warm_up(configuration, engine)             # the workers load the machine code it compiles
     with stop_on_sigint() as stop, contextlib.ExitStack() as stack:
         client = None if args.serial else stack.enter_context(
             study_client(args.scheduler, args.workers))
         outcome = table4_fit(args.spec, names, TABLE4_TARGETS, client, stop=stop,
-                             progress=console.note, max_evaluations=args.max_evaluations)
+                             progress=console.note, max_evaluations=args.max_evaluations,
+                             engine=engine)
     if args.out is not None:
         out = OutputDir(args.out)
         (out.path / "table4.toml").write_text(outcome["spec_text"], encoding="utf-8")

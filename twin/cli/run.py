@@ -6,7 +6,7 @@ import argparse
 import contextlib
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hil.adapter import RigAdapter
@@ -18,7 +18,7 @@ from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
-from twin.loop.configuration import Configuration
+from twin.loop.configuration import OBSERVER_MODELS, Configuration
 from twin.lockstep.emulator_process import EmulatorProcess
 from twin.logs.process import LockstepLog
 from twin.loop.outputs import OutputDir, write_dict_rows
@@ -34,8 +34,9 @@ def add_parser(sub) -> None:
         "run", formatter_class=HelpFormatter,
         help="the twin in lockstep with a rig or the built-in emulator; divergence flagged",
         description="The paper's controller drives the rig at 500 Hz over UDP (control mode) "
-                    "or the rig runs its own (observe mode); the ERLS twin runs beside it as an "
-                    "observer on the torque the rig applied, and the divergence monitor flags "
+                    "or the rig runs its own (observe mode); the ERLS twin (--model) runs beside "
+                    "it as an observer on the torque the rig applied, and the divergence "
+                    "monitor flags "
                     "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
                     "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
                     "model of the rig, a separate process on 127.0.0.1) is started and stopped "
@@ -61,6 +62,9 @@ def add_parser(sub) -> None:
                    help="show the linkage live in meshcat (a browser page on 127.0.0.1)")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run")
+    p.add_argument("--model", choices=OBSERVER_MODELS, default=None,
+                   help="the twin's engine: erls, or erls-modal (the modal ERLS twin) "
+                        "(default: the spec's [monitor.observer] model, else erls)")
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
                    help="shared key (32 bytes or 64 hex) authenticating every datagram; "
                         "required off loopback")
@@ -91,6 +95,9 @@ class Session:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
+    if args.model is not None:
+        configuration = replace(configuration,
+                                observer=replace(configuration.observer, model=args.model))
     out = OutputDir(args.out) if args.out is not None else None
     try:
         with stop_on_sigint() as stop:
@@ -198,6 +205,7 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
               "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
+        "twin_model": configuration.observer.model,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
         "divergence_events": [e.as_dict() for e in result.events],
         "frames": frames,

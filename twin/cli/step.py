@@ -42,10 +42,11 @@ def add_parser(sub) -> None:
     p.add_argument("--controller", type=Path, default=None, metavar="FILE.toml",
                    help="a TOML whose [controller] table replaces the spec's")
     p.add_argument("--view", action="store_true",
-                   help="show the bending linkage live in meshcat (ERLS model; a browser page "
-                        "on 127.0.0.1); the run then goes at real time")
+                   help="show the bending linkage live in meshcat (ERLS or modal ERLS model; a "
+                        "browser page on 127.0.0.1); the run then goes at real time")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
-                   help="write a self-contained meshcat animation of the run (ERLS model)")
+                   help="write a self-contained meshcat animation of the run (ERLS or modal "
+                        "ERLS model)")
     p.set_defaults(func=run)
 
 
@@ -93,9 +94,9 @@ def run(args: argparse.Namespace) -> int:
 def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
     """The main case, logged into ``out/run.mcap`` and drawn when asked."""
     drawing = args.view or args.html is not None
-    if drawing and args.model != "erls":
-        raise ArgumentError("--view/--html", f"draw the ERLS model's shapes: use --model erls, "
-                            f"got {args.model}")
+    if drawing and args.model == "exudyn":
+        raise ArgumentError("--view/--html", "draw the ERLS model's shapes: use --model erls or "
+                            "erls-modal, got exudyn")
     plant = make_plant(args.model, configuration.linkage, args.mesh)
     with contextlib.ExitStack() as stack:
         logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration))

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
+from model_builder.engines import ENGINES
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, stop_on_sigint)
 from twin.studies.plan import load_study
@@ -57,6 +59,9 @@ def add_parser(sub) -> None:
     p.add_argument("study", type=Path, metavar="STUDY.toml", help="the study file")
     add_common(p, model=False, out="the study's folder, kept between runs for resume "
                                    "(default: ./NAME.sweep, NAME from the study file)")
+    p.add_argument("--model", choices=ENGINES, default=None,
+                   help="the engine every run uses, replacing the study's [experiment] engine "
+                        "(part of the plan: a folder holds one engine's runs)")
     p.set_defaults(spec=None)
     add_cluster_options(p)
     p.set_defaults(func=run)
@@ -65,6 +70,8 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     study = load_study(args.study, args.spec)
+    if args.model is not None:
+        study = replace(study, experiment=replace(study.experiment, engine=args.model))
     warn_cluster_options(args, console)
     out = args.out if args.out is not None else Path(f"{study.name}.sweep")
     with StudyFolder(out, study) as folder, stop_on_sigint() as stop:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -22,6 +23,10 @@ from twin.studies.tune_run import (convergence_figure, dask_evaluator, evaluatio
 from twin.studies.tuning import tune
 
 
+SEARCH_ENGINES = ("erls", "erls-modal")
+"""The engines the search can run on (Exudyn re-checks its start and its result)."""
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "tune", formatter_class=HelpFormatter,
@@ -37,6 +42,9 @@ def add_parser(sub) -> None:
     p.add_argument("tune", type=Path, metavar="TUNE.toml", help="the tuning file")
     add_common(p, model=False, out="output folder (default: ./NAME.tune, NAME from the file); "
                                    "written whole when the command ends")
+    p.add_argument("--model", choices=SEARCH_ENGINES, default=None,
+                   help="the engine the search runs on, replacing the tuning file's "
+                        "[experiment] engine (the re-check stays on Exudyn)")
     p.set_defaults(spec=None)
     add_cluster_options(p)
     p.set_defaults(func=run)
@@ -45,6 +53,8 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     problem = load_tune(args.tune, args.spec)
+    if args.model is not None:
+        problem = replace(problem, experiment=replace(problem.experiment, engine=args.model))
     warn_cluster_options(args, console)
     out = OutputDir(args.out if args.out is not None else Path(f"{problem.name}.tune"))
     t0 = time.perf_counter()

@@ -1,10 +1,11 @@
-"""The lockstep twin's Kalman gains: the ERLS linearised about a grid of poses, each solved once.
+"""The lockstep twin's Kalman gains: its model linearised about a grid of poses, each solved once.
 
-At poses every few degrees the linearisation of eq. (23) (:func:`model_builder.erls.linearized`)
-is discretised exactly over T with the torque held (zero-order hold), augmented with the
-random-walk torque disturbance ``d`` and the drive's low-pass on the crank angle, and the
-discrete Riccati equation gives the steady-state gain and innovation covariance.  The schedule is
-cached on disk, keyed by a hash of everything it depends on.
+At poses every few degrees the linearisation of eq. (23) (:func:`model_builder.erls.linearized`,
+or the modal twin's, :func:`model_builder.erls_modal.statics.linearized`) is discretised
+exactly over T with the torque held (zero-order hold), augmented with the random-walk torque
+disturbance ``d`` and the drive's low-pass on the crank angle, and the discrete Riccati equation
+gives the steady-state gain and innovation covariance.  The schedule is cached on disk, keyed by
+a hash of everything it depends on.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,8 @@ from hil.signals import SignalConfig, lowpass_coefficients
 from model_builder.erls import build_erls, linearized, modes, static_equilibrium
 from model_builder.erls.kernels import assemble
 from model_builder.erls.kernels import measure as measure_kernel
+from model_builder.erls_modal import ModalModel, build_modal, modal_modes
+from model_builder.erls_modal import statics as modal_statics
 from model_builder.jit import cache_root, njit, source_hash
 from model_builder.spec import LinkageSpec
 from twin.loop.configuration import ObserverSettings
@@ -84,7 +88,8 @@ def schedule_key(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: floa
 
 def gain_schedule(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
                   settings: ObserverSettings, *, cache: bool = True) -> GainSchedule:
-    """The gain schedule of the twin, from the cache when the same inputs were seen before."""
+    """The gain schedule of the twin (``settings.model``), from the cache when the same inputs
+    were seen before."""
     path = cache_root().parent / "observer" / f"{schedule_key(spec, signals, sampling_time_s, settings)}.npz"
     if cache and path.exists():
         data = np.load(path)
@@ -94,13 +99,18 @@ def gain_schedule(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: flo
     margin = math.radians(settings.grid_margin_deg)
     step = math.radians(settings.grid_step_deg)
     poses = np.arange(lo - margin, hi + margin + 0.5 * step, step)
-    model = build_erls(spec, settings.mesh)
+    if settings.model == "erls-modal":
+        twin = build_modal(spec, settings.mesh, spec.erls_modal_modes)
+        linear, link_modes = partial(modal_linear, twin), partial(modal_modes, twin)
+    else:
+        model = build_erls(spec, settings.mesh)
+        linear, link_modes = partial(erls_linear, model), partial(modes, model)
     gains, covs, freqs = [], [], []
     for alpha in poses:
-        k, s = _steady_state_gain(model, float(alpha), signals, sampling_time_s, settings)
+        k, s = steady_state_gain(linear(float(alpha)), signals, sampling_time_s, settings)
         gains.append(k)
         covs.append(s)
-        links = modes(model, float(alpha)).link_frequencies()
+        links = link_modes(float(alpha)).link_frequencies()
         freqs.append([links["crank"], links["coupler"], links["follower"]])
     schedule = GainSchedule(poses, np.array(gains), np.array(covs), np.array(freqs))
     if cache:
@@ -112,19 +122,71 @@ def gain_schedule(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: flo
     return schedule
 
 
-def _steady_state_gain(model, alpha_rad: float, signals: SignalConfig, T: float,
-                       settings: ObserverSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman gain and innovation covariance of the twin linearised at ``alpha_rad``."""
+@dataclass(frozen=True)
+class LinearTwin:
+    """A twin linearised about a static equilibrium, torque held: ``mass x'' + damping x' +
+    stiffness x = torque tau + forces w`` and ``[alpha, C1, C3] = sensors x``.
+
+    ``forces`` maps white force noise on every elastic DOF and q of the full ERLS into the
+    twin's coordinates (the identity for the ERLS; diag(Phi^T, 1) for the modal twin), so both
+    twins are told the same model error.
+    """
+
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    torque: np.ndarray
+    sensors: np.ndarray
+    forces: np.ndarray
+
+
+def erls_linear(model, alpha_rad: float) -> LinearTwin:
+    """The ERLS linearised at ``alpha_rad`` (eq. (23), :func:`model_builder.erls.linearized`)."""
     st = static_equilibrium(model, alpha_rad)
     Mhat, C, K = linearized(model, st)
     n = Mhat.shape[0]
     x0 = np.append(st.u[model.independent], st.q_rad)
-    H = _measurement_jacobian(model, x0)
-    Minv = np.linalg.inv(Mhat)
     S = assemble(model.arrays, st.q_rad)[4]
     b = np.zeros(n)                                   # eq. (23): where the motor torque enters
     b[int(np.flatnonzero(model.independent == model.arrays.dof_a)[0])] = 1.0
     b[-1] = S[model.arrays.dof_a]
+    return LinearTwin(Mhat, C, K, b, _measurement_jacobian(model, x0), np.eye(n))
+
+
+def modal_linear(twin: ModalModel, alpha_rad: float) -> LinearTwin:
+    """The modal twin linearised at ``alpha_rad`` (its own equations, as its step evaluates
+    them, :func:`model_builder.erls_modal.statics.linearized`)."""
+    rows, settings = twin.rows, twin.settings()
+    st = modal_statics.static_equilibrium(rows, settings, alpha_rad)
+    mass, damping, stiffness = modal_statics.linearized(rows, settings, st)
+    n = st.x.size
+    zero = np.zeros(n)
+
+    def reading(x, torque):
+        out = modal_statics.sensors_at(rows, settings, x, zero, torque)[0]
+        return np.array([out[0], out[1], out[3]])
+
+    h = 1e-7
+    H = np.zeros((3, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        H[:, j] = (reading(st.x + e, st.torque_nm) - reading(st.x - e, st.torque_nm)) / (2 * h)
+    # where the torque enters: the derivative of the right-hand side of eq. (M8) in tau
+    b = (modal_statics.mass_and_forces(rows, settings, st.x, zero, st.torque_nm + h)[1]
+         - modal_statics.mass_and_forces(rows, settings, st.x, zero, st.torque_nm - h)[1]) / (2 * h)
+    forces = np.zeros((n, twin.erls.n_dof))
+    forces[:-1, :-1] = twin.basis_at(st.q_rad)[:, :twin.n_slow].T
+    forces[-1, -1] = 1.0
+    return LinearTwin(mass, damping, stiffness, b, H, forces)
+
+
+def steady_state_gain(lin: LinearTwin, signals: SignalConfig, T: float,
+                      settings: ObserverSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman gain and innovation covariance of the linearised twin ``lin``."""
+    Mhat, C, K, b, H = lin.mass, lin.damping, lin.stiffness, lin.torque, lin.sensors
+    n = Mhat.shape[0]
+    Minv = np.linalg.inv(Mhat)
     Ac = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
     Bc = np.concatenate([np.zeros(n), Minv @ b])
     big = np.zeros((2 * n + 1, 2 * n + 1))
@@ -152,8 +214,8 @@ def _steady_state_gain(model, alpha_rad: float, signals: SignalConfig, T: float,
     Q = np.zeros((N, N))
     Q[2 * n, 2 * n] = settings.torque_walk_nm_per_sqrt_s**2 * T
     Q[:2 * n, :2 * n] += np.outer(B, B) * settings.torque_noise_nm**2
-    Bf = np.zeros((2 * n, n))
-    Bf[n:, :] = Minv * T
+    Bf = np.zeros((2 * n, lin.forces.shape[1]))
+    Bf[n:, :] = Minv @ lin.forces * T
     Q[:2 * n, :2 * n] += Bf @ Bf.T * settings.force_noise_n**2
     P = scipy.linalg.solve_discrete_are(Aa.T, Ha.T, Q, R)
     Sv = Ha @ P @ Ha.T + R

@@ -20,8 +20,11 @@ the pose; the torque-disturbance state makes a torque error (friction beyond the
 signal of its own instead of a bias on every channel.
 
 A frame's predict and correct is one compiled call, :func:`observe_k` (the plant's compiled tick
-of :func:`model_builder.erls.plant.driven`, the gain interpolated and applied in place): the
-Python around it builds the :class:`TwinTick`.
+of :func:`model_builder.erls.plant.driven`, the gain interpolated and applied in place by
+:func:`correct_k`): the Python around it builds the :class:`TwinTick`.  With
+``[monitor.observer] model = "erls-modal"`` (``twin run --model erls-modal``) the twin is the
+modal ERLS twin (:mod:`model_builder.erls_modal`), predicted by :func:`observe_modal_k` and
+corrected the same way on its state ``[eta, q]``, with gains of its own linearisation.
 
 When the rig's drive is disabled its brake holds the crank: the twin then re-initialises at the
 rig's measured angle each frame (nothing to predict).  A twin that fails (singular pose,
@@ -41,6 +44,9 @@ from model_builder.erls import ErlsPlant
 from model_builder.erls.packed import unpack
 from model_builder.erls.plant import FR_HUB, driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
+from model_builder.erls_modal import ModalErlsPlant
+from model_builder.erls_modal.kernels import (M_ALPHA, M_DONE, M_OK, W_XI, W_Y, modal_tick,
+                                              sensor_values)
 from model_builder.jit import njit
 from model_builder.spec import LinkageSpec
 from twin.lockstep.gains import CHANNELS, GainSchedule, gain_schedule, schedule_pose
@@ -137,8 +143,13 @@ class LockstepTwin:
         self.settings = settings
         self.schedule = schedule if schedule is not None else gain_schedule(
             spec, signals, sampling_time_s, settings)
-        self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
-                               link_points=False)
+        self.plant: ErlsPlant | ModalErlsPlant
+        if settings.model == "erls-modal":
+            self.plant = ModalErlsPlant(spec, settings.mesh, n_modes=spec.erls_modal_modes,
+                                        link_points=False)
+        else:
+            self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
+                                   link_points=False)
         self.n_reinit = 0
         self.messages: list[str] = []
         self._offset = np.zeros(3)          # known sensor offsets: alpha (rad), C1, C3 (1/m)
@@ -250,10 +261,16 @@ class LockstepTwin:
             return self._reinitialise(measured, applied_torque_nm,
                                       f"torque {torque!r} N m is not finite")
         out = self._out
-        done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
-                         self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
-                         *self._schedule, self._quant, out)
-        plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
+        if isinstance(plant, ModalErlsPlant):
+            done = observe_modal_k(*plant.kernel_arrays(), plant.settings(self.T), torque,
+                                   self.T, n_ticks, self._lowpass, self._obs,
+                                   self._frame(measured), *self._schedule, self._quant, out)
+            plant.account(done, self.T, int(out[K_STEPS]), torque)
+        else:
+            done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
+                             self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
+                             *self._schedule, self._quant, out)
+            plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
         if out[K_OK] != 1.0:
             return self._reinitialise(measured, applied_torque_nm,
                                       plant.fail(int(out[K_FAILED_DONE]), self.T))
@@ -323,7 +340,50 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
                                         pout[A_ALPHA])
             obs[OB_ALPHA_PREV] = pout[A_ALPHA]
     alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[A_ALPHA])
-    predicted = (alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3])
+    correct_k(st, obs, alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3], measured, grid, gains,
+              covs, freqs, quant, out, pout[A_ALPHA:A_ALPHA + 4])
+    # the twin's alpha after the correction: q + phi_A (the hub's slot of x, FR_HUB)
+    obs[OB_ALPHA_PREV] = st[0, st.shape[1] - 1] + st[0, int(friction[FR_HUB])]
+    out[K_OK] = 1.0
+    return n_ticks
+
+
+@njit
+def observe_modal_k(rows, st, work, pout, settings, torque, T, n_ticks, lowpass, obs,
+                    measured, grid, gains, covs, freqs, quant, out):
+    """:func:`observe_k` on the modal ERLS twin (its compiled tick,
+    :func:`model_builder.erls_modal.kernels.modal_tick`; its state ``[eta, q]`` and rate)."""
+    a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
+    out[K_OK], out[K_STEPS], out[K_ITER] = 0.0, 0.0, 0.0
+    for k in range(n_ticks):
+        modal_tick(rows, settings, st, work, pout, torque, T)
+        if pout[M_OK] != 1.0:
+            out[K_FAILED_DONE] = pout[M_DONE]
+            return k
+        out[K_STEPS] += pout[M_DONE]
+        if k < n_ticks - 1:
+            obs[OB_ALPHA_F] = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV],
+                                        pout[M_ALPHA])
+            obs[OB_ALPHA_PREV] = pout[M_ALPHA]
+    alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[M_ALPHA])
+    correct_k(st, obs, alpha_f, pout[M_ALPHA + 1], pout[M_ALPHA + 3], measured, grid, gains,
+              covs, freqs, quant, out, pout[M_ALPHA:M_ALPHA + 4])
+    # the twin's alpha after the correction, the fast coordinates as the tick left them
+    signals = work[W_Y]
+    sensor_values(rows, settings, st[0], work[W_XI], signals)
+    obs[OB_ALPHA_PREV] = signals[0]
+    out[K_OK] = 1.0
+    return n_ticks
+
+
+@njit
+def correct_k(st, obs, alpha_f, c1, c3, measured, grid, gains, covs, freqs, quant, out,
+              twin_signals):
+    """The correction of a predict-correct cycle: the innovation of the prediction (filtered
+    alpha, C1, C3) against ``measured``, the state rows ``st = [x, v, ...]``, d and the
+    filtered alpha moved by the gain at the measured pose, the twin's signals before the
+    correction (alpha, C1, C2, C3) and the description of the prediction into ``out``."""
+    predicted = (alpha_f, c1, c3)
     nu = (measured[0] - predicted[0], measured[1] - predicted[1], measured[2] - predicted[2])
     j, wt = schedule_pose(grid, measured[0])
     n = st.shape[1]
@@ -339,15 +399,11 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
             obs[OB_D] += dz
         else:
             obs[OB_ALPHA_F] = alpha_f + dz
-    # the twin's alpha after the correction: q + phi_A (the hub's slot of x, FR_HUB)
-    obs[OB_ALPHA_PREV] = st[0, n - 1] + st[0, int(friction[FR_HUB])]
     for c in range(3):
         out[K_NU + c] = nu[c]
     for c in range(4):
-        out[K_TWIN + c] = pout[A_ALPHA + c]
+        out[K_TWIN + c] = twin_signals[c]
     describe_k(measured, predicted[0], predicted[1], predicted[2], grid, covs, freqs, quant, out)
-    out[K_OK] = 1.0
-    return n_ticks
 
 
 @njit

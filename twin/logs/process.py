@@ -22,6 +22,7 @@ from twin.logs.schemas import RunClock
 from twin.lockstep.rig_run import FrameRecord
 from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
 from twin.lockstep.side_process import SideProcess
+from twin.view.feed import drawing_state
 
 BATCH_S = 0.05
 """Frames collected before a write to the log's process (what a SIGKILL of the run may lose:
@@ -64,7 +65,7 @@ class LockstepLog:
         state = None
         if rec.t_s >= self._next_scene_s:
             self._next_scene_s = rec.t_s + 1.0 / SCENE_RATE_HZ
-            state = rec.twin.plant.state[0]
+            state = drawing_state(rec.twin.plant)[1]
         c = rec.command
         self._process.post(("frame", rec.t_s, rec.reference_rad, rec.frame, rec.sensed,
                     rec.applied_torque_nm, rec.tick,

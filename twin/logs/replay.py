@@ -39,8 +39,9 @@ from twin.loop.configuration import MonitorSettings, monitor_settings_from_table
 from twin.lockstep.events import Event
 from twin.loop.experiments import Stop, never
 from twin.logs.reader import RunLog
-from twin.loop.configuration import observer_settings_from_table
+from twin.loop.configuration import OBSERVER_MODELS, observer_settings_from_table
 from twin.lockstep.rig_run import LockstepWatch
+from twin.view.feed import drawing_state
 from twin.view.scene import LinkageFrame, decimate, rigid_frame
 
 FRAME_TOPIC = "/rig/measurement"
@@ -210,8 +211,10 @@ def logged_configuration(log: RunLog, spec: Path | None = None, monitor: Path | 
     """The configuration to rerun a log with: the logged spec's text, or ``spec``.
 
     ``monitor``, a TOML file with a ``[monitor]`` table (and ``[monitor.observer]``), replaces
-    the monitor and observer settings.  A logged spec without ``[controller]`` or ``[signals]``
-    tables takes today's prototype's, as the live run did then.
+    the monitor and observer settings; without it the twin's engine is the one the log names
+    (metadata ``observer``: ``twin run --model`` may have chosen it).  A logged spec without
+    ``[controller]`` or ``[signals]`` tables takes today's prototype's, as the live run did
+    then.
 
     Raises
     ------
@@ -237,7 +240,11 @@ def logged_configuration(log: RunLog, spec: Path | None = None, monitor: Path | 
                 raise SpecError(exc.field, exc.problem,
                                 f"{log.path}: the logged spec (from {source})") from None
     if monitor is None:
-        return configuration
+        model = log.metadata.get("observer", {}).get("model", configuration.observer.model)
+        if model not in OBSERVER_MODELS:
+            raise SpecError("observer.model", f"expected one of {', '.join(OBSERVER_MODELS)}, "
+                            f"got {model!r}", f"{log.path}: the logged metadata")
+        return replace(configuration, observer=replace(configuration.observer, model=model))
     data, source = read_toml(monitor)
     if "monitor" not in data:
         raise SpecError("monitor", "is missing (expected a table)", source)
@@ -339,8 +346,7 @@ def rerun(frames: Sequence[LoggedFrame], configuration: Configuration, *,
             level = max((event_residual(e, residuals[:i + 1], watch.monitor.learned,
                                         configuration.monitor) for _, e in open_events),
                         default=None)
-            x, _ = watch.twin.plant.state
-            drawn[i] = (LinkageFrame(f.t_s, link_shapes(watch.twin.plant.model, x), level),
+            drawn[i] = (LinkageFrame(f.t_s, link_shapes(*drawing_state(watch.twin.plant)), level),
                         rigid_frame(configuration.linkage.geometry, f.sensed.alpha_rad, f.t_s))
         n = i + 1
         if progress is not None and n % 500 == 0:

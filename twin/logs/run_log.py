@@ -121,6 +121,7 @@ class RunLogger:
                                        "text": configuration.text})
         self.log.add_metadata("controller", {k: str(v) for k, v in
                                              asdict(configuration.controller).items()})
+        self.log.add_metadata("observer", {"model": configuration.observer.model})
         if profile_text:
             self.log.add_metadata("rig_profile", {"text": profile_text})
 

@@ -4,9 +4,10 @@ Each tick does what :meth:`twin.loop.discrete.ControlLoop.tick` does, by the sam
 functions the Python loop reaches through its objects: the signal chain
 (:func:`hil.signals.sense_k`, :func:`hil.signals.actuate_k`), the controller
 (:func:`controller.laws.controller_step`), together :func:`control_tick`, and the plant under
-the motor torque plus the spec's shaft friction -- the ERLS (:func:`model_builder.erls.plant.
-driven`) or the modal ERLS (:func:`model_builder.erls_modal.kernels.modal_tick`) -- over the arrays
-those objects own.  A run is set up and reset by a :class:`~twin.loop.discrete.ControlLoop` (so both paths
+the motor torque plus the spec's shaft friction -- the ERLS
+(:func:`model_builder.erls.plant.driven`) or the modal ERLS
+(:func:`model_builder.erls_modal.kernels.modal_tick`) -- over the arrays those objects own.  A
+run is set up and reset by a :class:`~twin.loop.discrete.ControlLoop` (so both paths
 start from the same state), advanced here in chunks of ticks (between which ``stop()`` is
 polled), and handed back to the loop; ``tests/test_fast_paths.py`` checks that both paths
 give the same ticks.
@@ -108,8 +109,9 @@ def run_ticks(pf, pi, st, work, jl, pout, max_step, friction, cparams, cstate, t
 @njit
 def run_modal_ticks(prows, settings, st, work, pout, cparams, cstate, terms, sparams, sstate,
                     sensed, references, spr, T, k0, n_ticks, rows, signals, counts):
-    """:func:`run_ticks` on a modal ERLS plant (:func:`model_builder.erls_modal.kernels.modal_tick`);
-    ``counts`` accumulates [plant steps, the last torque (N m), steps of a failed tick]."""
+    """:func:`run_ticks` on a modal ERLS plant
+    (:func:`model_builder.erls_modal.kernels.modal_tick`); ``counts`` accumulates [plant steps,
+    the last torque (N m), steps of a failed tick]."""
     for j in range(n_ticks):
         k = k0 + j
         torque = control_tick(k, T, references, spr, cparams, cstate, terms, sparams, sstate,

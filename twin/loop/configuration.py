@@ -86,19 +86,28 @@ def monitor_settings_from_table(r: TableReader) -> MonitorSettings:
                            average_ticks=tuple(ticks), **values)
 
 
+OBSERVER_MODELS = ("erls", "erls-modal")
+"""The engines a lockstep twin can run on."""
+
+
 @dataclass(frozen=True)
 class ObserverSettings:
     """How the lockstep twin is built and tuned (the spec's ``[monitor.observer]`` table).
 
     Attributes
     ----------
+    model : str
+        The twin's engine: ``"erls"`` (the full ERLS) or ``"erls-modal"`` (the modal ERLS
+        twin reduced from it, the spec's ``[mesh] erls_modal_modes`` modes; ``twin run
+        --model`` chooses it too).
     mesh : tuple of int
         ERLS elements per link of the twin.  The default equals the emulator's 2,3,3 mesh: both
         engines interpolate the links by cubic Hermite functions on the same elements, so their
         gauge curvatures share the discretisation error (static C3 within 1 ADC count of each
         other, 4 % off the converged value); a real rig calls for a finer mesh.
     max_step_s : float
-        Largest integration step of the twin (s).
+        Largest integration step of the ERLS twin (s); the modal twin keeps its own (1 ms,
+        the step its basis is split for).
     grid_step_deg, grid_margin_deg : float
         Poses of the gain schedule: every ``grid_step_deg`` over the spec's operating range
         widened by ``grid_margin_deg`` on both sides.
@@ -113,6 +122,7 @@ class ObserverSettings:
         are added from the signal chain.
     """
 
+    model: str = "erls"
     mesh: tuple[int, int, int] = (2, 3, 3)
     max_step_s: float = 5e-4
     grid_step_deg: float = 5.0
@@ -133,6 +143,7 @@ def observer_settings_from_table(r: TableReader) -> ObserverSettings:
         raise r.error("gauge_noise_per_m", f"expected two noise levels >= 0 (C1, C3), "
                       f"got {noise!r}")
     return ObserverSettings(
+        model=r.choice("model", OBSERVER_MODELS, default=d.model),
         mesh=mesh,
         max_step_s=r.number("max_step_s", positive=True, default=d.max_step_s),
         grid_step_deg=r.number("grid_step_deg", positive=True, default=d.grid_step_deg),

@@ -14,7 +14,10 @@ from __future__ import annotations
 from functools import partial
 from pathlib import Path
 
-from model_builder.erls import ErlsPlant
+import numpy as np
+
+from model_builder.erls import ErlsModel, ErlsPlant
+from model_builder.erls_modal import ModalErlsPlant
 from model_builder.spec import LinkageSpec
 from twin.view.process import ViewProcess, frames
 from twin.view.meshcat_view import export_html
@@ -22,6 +25,14 @@ from twin.view.scene import layout_for
 
 FRAME_RATE_HZ = 30.0
 RESIDUAL_SHOWN_S = 1.0          # how long an event colours the twin's links (s)
+
+
+def drawing_state(plant: ErlsPlant | ModalErlsPlant) -> tuple[ErlsModel, np.ndarray]:
+    """The ERLS mesh a plant is drawn on and its state ``x = [u_in, q]`` there (a copy; the
+    modal twin's through its basis, on the mesh it was reduced from)."""
+    if isinstance(plant, ModalErlsPlant):
+        return plant.model.erls, plant.full_state
+    return plant.model, plant.state[0]
 
 
 class ViewFeed:
@@ -52,18 +63,19 @@ class ViewFeed:
         """A divergence event was raised at ``t_s``: colour the twin for a while."""
         self._event_until = t_s + RESIDUAL_SHOWN_S
 
-    def update(self, t_s: float, twin: ErlsPlant, rig_alpha_rad: float) -> None:
+    def update(self, t_s: float, twin: ErlsPlant | ModalErlsPlant, rig_alpha_rad: float
+               ) -> None:
         """One tick: when due, hand on a copy of the twin's state (the frames are built
         elsewhere: by the view's process, or when the feed closes)."""
         if t_s < self._next_s:
             return
         self._next_s = t_s + 1.0 / FRAME_RATE_HZ
         residual = 2.0 if t_s <= self._event_until else None
-        x, _ = twin.state
+        model, x = drawing_state(twin)
         if self.view is not None:
             self.view.offer(t_s, x, residual, rig_alpha_rad)
         if self.html is not None:
-            self._makers.append(partial(frames, twin.model, x, self.spec.geometry, t_s,
+            self._makers.append(partial(frames, model, x, self.spec.geometry, t_s,
                                         residual, rig_alpha_rad))
 
     def close(self) -> Path | None:
