@@ -3,10 +3,11 @@
 The state is ``x = [eta, q]`` -- the ``m_s`` slow elastic coordinates and the ERLS angle --
 and its rate ``v``; the fast coordinates follow their loads statically and enter the sensors
 only (eq. (M9) of ``docs/architecture.md``).  The coefficient rows of
-:mod:`~model_builder.erls_modal.reduction` are interpolated linearly between the two grid poses
-around q: the load vectors and the mass's q column at every stage, the matrices (stiffness,
-Coriolis, transport) once per step at its start, where they change by a fraction of 1e-4 over
-a step.  The reduced mass is the identity on the elastic block (the basis is M_uu-orthonormal)
+:mod:`~model_builder.erls_modal.reduction` are interpolated between the two grid poses around
+q once per step, at its start (:func:`freeze`): the matrices (stiffness, Coriolis, transport),
+which change by a fraction of 1e-4 over a step, held; the load vectors and the mass's q column,
+which carry the rigid dynamics, as their value and slope there, so that every stage reads
+them at its own pose.  The reduced mass is the identity on the elastic block (the basis is M_uu-orthonormal)
 bordered by its q row and column, so the accelerations come from a bordered solve in O(m_s)
 after the right-hand side's O(m_s^2) (eq. (M8)).  Without axial modes and with the stiff static
 shapes left to the fast block, the slow system is integrated by the classical explicit
@@ -60,7 +61,7 @@ def block_offsets(m, ms):
 @njit
 def work_size(m):
     """Length of a row of the work array for ``m`` elastic coordinates."""
-    return 5 * (m + 1) * m + 1
+    return 5 * (m + 1) * m + 8 * (m + 1) + 2
 
 
 @njit
@@ -76,16 +77,30 @@ def pose_index(settings, q):
 
 
 @njit
-def hermite(rows, settings, j, w, value, slope):
-    """The entry at offset ``value`` of the rows, its slope in q at offset ``slope``, at (j, w):
-    the cubic Hermite polynomial through the two poses' values and slopes."""
-    h = settings[S_DQ]
-    v0, v1 = rows[j, value], rows[j + 1, value]
-    d0, d1 = h * rows[j, slope], h * rows[j + 1, slope]
+def hermite_weights(w, h):
+    """Weights of the cubic Hermite polynomial on a grid interval of ``h`` (rad) at fraction w:
+    ``(a0, b0, a1, b1)``, the value being a0 v0 + b0 s0 + a1 v1 + b1 s1 for the two poses'
+    values v and slopes s (per rad)."""
     w2 = w * w
     w3 = w2 * w
-    return ((2.0 * w3 - 3.0 * w2 + 1.0) * v0 + (w3 - 2.0 * w2 + w) * d0
-            + (3.0 * w2 - 2.0 * w3) * v1 + (w3 - w2) * d1)
+    return (2.0 * w3 - 3.0 * w2 + 1.0, h * (w3 - 2.0 * w2 + w), 3.0 * w2 - 2.0 * w3,
+            h * (w3 - w2))
+
+
+@njit
+def hermite_slope_weights(w, h):
+    """Weights of the q-derivative of :func:`hermite_weights`' polynomial (per rad)."""
+    w2 = w * w
+    return ((6.0 * w2 - 6.0 * w) / h, 3.0 * w2 - 4.0 * w + 1.0, (6.0 * w - 6.0 * w2) / h,
+            3.0 * w2 - 2.0 * w)
+
+
+@njit
+def hermite(rows, j, hw, value, slope):
+    """The entry at offset ``value`` of the rows (its slope at offset ``slope``) between poses j
+    and j + 1, by the weights ``hw`` of :func:`hermite_weights`."""
+    return (hw[0] * rows[j, value] + hw[1] * rows[j, slope] + hw[2] * rows[j + 1, value]
+            + hw[3] * rows[j + 1, slope])
 
 
 @njit
@@ -93,7 +108,8 @@ def load_vector(rows, settings, j, w, block, i):
     """Entry i of load vector ``block`` (0 gravity, 1 torque, 2 centripetal, 3 the mass's q
     column) at (j, w), by :func:`hermite`."""
     r = int(settings[S_M]) + 1
-    return hermite(rows, settings, j, w, block * r + i, (4 + block) * r + i)
+    return hermite(rows, j, hermite_weights(w, settings[S_DQ]), block * r + i,
+                   (4 + block) * r + i)
 
 
 @njit
@@ -104,22 +120,41 @@ def frozen_width(settings):
 
 
 @njit
+def frozen_loads(settings):
+    """Where the frozen matrices start in ``Z`` (after the pose and the load vectors)."""
+    return 1 + 8 * (int(settings[S_MS]) + 1)
+
+
+@njit
 def freeze(rows, settings, j, w, Z):
-    """The matrices of the dynamic rows (slow rows, then the q row) over the slow coordinates,
-    interpolated at (j, w), into ``Z``: row by row ``[K, C, T_v, T_vv]`` (stiffness -- zero
-    on the q row --, Coriolis, the transport blocks when on), then the mass block ``A_1``
-    (eqs. (M6)-(M7))."""
+    """What a step holds over its length, at its start (j, w), into ``Z``: the ERLS angle q0
+    there; per dynamic row (slow rows, then the q row) the four load vectors' values and
+    slopes at q0 (a step reads them as value + slope (q - q0): over 1 ms the pose moves by
+    ~6e-3 rad, and that line is within (q - q0)^2 / 2 of the Hermite polynomial, eq. (M7));
+    then the matrices over the slow coordinates row by row, ``[K, C, T_v, T_vv]`` (stiffness --
+    zero on the q row --, Coriolis, the transport blocks when on), then the mass block
+    ``A_1``."""
     m, ms = int(settings[S_M]), int(settings[S_MS])
     _, _, _, _, _, k, ks, cor, a1, tv, tvv, _, _, _ = block_offsets(m, ms)
     width = frozen_width(settings)
     n_blocks = width // ms
+    h = settings[S_DQ]
+    hw, hs = hermite_weights(w, h), hermite_slope_weights(w, h)
+    r = m + 1
+    Z[0] = settings[S_Q0] + (j + w) * h
     for d in range(ms + 1):
-        o = d * width
+        for blk in range(4):
+            o = 1 + 8 * d + 2 * blk
+            Z[o] = hermite(rows, j, hw, blk * r + d, (4 + blk) * r + d)
+            Z[o + 1] = hermite(rows, j, hs, blk * r + d, (4 + blk) * r + d)
+    base = frozen_loads(settings)
+    for d in range(ms + 1):
+        o = base + d * width
         for jj in range(ms):
             # the stiffness by its Hermite polynomial: its entries change fastest with the
             # pose (a static shape's frequency by 2x over the grid), and an error in them
             # couples the slow shapes
-            Z[o + jj] = 0.0 if d == ms else hermite(rows, settings, j, w, k + d * ms + jj,
+            Z[o + jj] = 0.0 if d == ms else hermite(rows, j, hw, k + d * ms + jj,
                                                     ks + d * ms + jj)
         for blk in range(1, n_blocks):
             start = cor if blk == 1 else tv if blk == 2 else tvv
@@ -127,7 +162,7 @@ def freeze(rows, settings, j, w, Z):
                 src = start + d * ms + jj
                 Z[o + blk * ms + jj] = rows[j, src] + w * (rows[j + 1, src] - rows[j, src])
     if n_blocks == 4:
-        base = (ms + 1) * width
+        base += (ms + 1) * width
         for i in range((ms + 1) * ms):
             Z[base + i] = rows[j, a1 + i] + w * (rows[j + 1, a1 + i] - rows[j, a1 + i])
 
@@ -138,9 +173,8 @@ def accelerations(rows, settings, Z, x, v, tau, acc, rhs, col, mqs, yv):
     ``Z`` of :func:`freeze`: eqs. (M6)-(M8); the right-hand side, the mass's q column and its
     q row into ``rhs``, ``col`` and ``mqs``, ``yv`` scratch.  Returns False when q is off the
     grid."""
-    m, ms = int(settings[S_M]), int(settings[S_MS])
-    j, w = pose_index(settings, x[ms])
-    if j < 0:
+    ms = int(settings[S_MS])
+    if pose_index(settings, x[ms])[0] < 0:
         return False
     beta, gamma = settings[S_BETA], settings[S_GAMMA]
     qd = v[ms]
@@ -154,20 +188,22 @@ def accelerations(rows, settings, Z, x, v, tau, acc, rhs, col, mqs, yv):
         if transport:
             yv[2 * ms + jj] = qd * x[jj]
             yv[3 * ms + jj] = qd * qd * x[jj]
+    dq = x[ms] - Z[0]
+    base = frozen_loads(settings)
     for d in range(ms + 1):
         dot = 0.0
-        o = d * width
+        o = base + d * width
         for jj in range(width):
             dot += Z[o + jj] * yv[jj]
-        rhs[d] = (load_vector(rows, settings, j, w, 0, d)
-                  + tau * load_vector(rows, settings, j, w, 1, d)
-                  - qd * qd * load_vector(rows, settings, j, w, 2, d) - dot)
-        col[d] = load_vector(rows, settings, j, w, 3, d)
+        f = 1 + 8 * d
+        rhs[d] = (Z[f] + Z[f + 1] * dq + tau * (Z[f + 2] + Z[f + 3] * dq)
+                  - qd * qd * (Z[f + 4] + Z[f + 5] * dq) - dot)
+        col[d] = Z[f + 6] + Z[f + 7] * dq
     # The mass's q row is mq (the projected M S), its q column mq + A_1 eta.
     for i in range(ms):
         mqs[i] = col[i]
     if transport:
-        base = (ms + 1) * width
+        base += (ms + 1) * width
         for d in range(ms + 1):
             for jj in range(ms):
                 col[d] += Z[base + d * ms + jj] * x[jj]
@@ -194,10 +230,6 @@ def rk4_step(rows, settings, work, x, v, tau, h):
     r = x.size
     xs, vs, a, sv, sa = work[W_X], work[W_V], work[W_A], work[W_SV], work[W_SA]
     rhs, col, mqs, yv, Z = work[W_RHS], work[W_COL], work[W_MQ], work[W_Y], work[W_FROZEN]
-    j, w = pose_index(settings, x[r - 1])
-    if j < 0:
-        return FAIL_OFF_GRID
-    freeze(rows, settings, j, w, Z)
     if not accelerations(rows, settings, Z, x, v, tau, a, rhs, col, mqs, yv):
         return FAIL_OFF_GRID
     for i in range(r):
@@ -238,29 +270,30 @@ def fast_coordinates(rows, settings, x, v, qdd, tau, xi):
     if j < 0:
         return False
     _, _, _, _, _, _, _, cor, a1, tv, tvv, comp, _, _ = block_offsets(m, ms)
-    t0, t1 = rows[j], rows[j + 1]
     qd = v[ms]
     transport = settings[S_TRANSPORT] != 0.0
+    hw = hermite_weights(w, settings[S_DQ])
+    r = m + 1
     for f in range(nf):
         i = ms + 1 + f
-        force = (load_vector(rows, settings, j, w, 0, i)
-                 + tau * load_vector(rows, settings, j, w, 1, i)
-                 - qd * qd * load_vector(rows, settings, j, w, 2, i)
-                 - load_vector(rows, settings, j, w, 3, i) * qdd)
-        for t, weight in ((t0, 1.0 - w), (t1, w)):
-            s = 0.0
-            for jj in range(ms):
-                o = i * ms + jj
-                s -= qd * t[cor + o] * v[jj]
-                if transport:
-                    s -= (qd * (t[tv + o] + qd * t[tvv + o]) + t[a1 + o] * qdd) * x[jj]
-            force += weight * s
+        force = (hermite(rows, j, hw, i, 4 * r + i) + tau * hermite(rows, j, hw, r + i, 5 * r + i)
+                 - qd * qd * hermite(rows, j, hw, 2 * r + i, 6 * r + i)
+                 - hermite(rows, j, hw, 3 * r + i, 7 * r + i) * qdd)
+        for jj in range(ms):
+            o = i * ms + jj
+            c = rows[j, cor + o] + w * (rows[j + 1, cor + o] - rows[j, cor + o])
+            force -= qd * c * v[jj]
+            if transport:
+                t_v = rows[j, tv + o] + w * (rows[j + 1, tv + o] - rows[j, tv + o])
+                t_vv = rows[j, tvv + o] + w * (rows[j + 1, tvv + o] - rows[j, tvv + o])
+                a_1 = rows[j, a1 + o] + w * (rows[j + 1, a1 + o] - rows[j, a1 + o])
+                force -= (qd * (t_v + qd * t_vv) + a_1 * qdd) * x[jj]
         xi[nf + f] = force
     for f in range(nf):
         s = 0.0
         for ff in range(nf):
             o = comp + f * nf + ff
-            s += (t0[o] + w * (t1[o] - t0[o])) * xi[nf + ff]
+            s += (rows[j, o] + w * (rows[j + 1, o] - rows[j, o])) * xi[nf + ff]
         xi[f] = s
     return True
 
@@ -345,6 +378,11 @@ def modal_tick(rows, settings, st, work, out, torque, dt):
             tau = friction_torque_k(hub_rate(rows, settings, x, v), settings[S_COULOMB],
                                     settings[S_VISCOUS], settings[S_SMOOTHING])
         total += tau
+        j, w = pose_index(settings, x[x.size - 1])
+        if j < 0:
+            out[M_OK], out[M_WHY], out[M_DONE], out[M_Q] = 0.0, FAIL_OFF_GRID, done, x[-1]
+            return total / n_div
+        freeze(rows, settings, j, w, work[W_FROZEN])
         for _ in range(per_div):
             why = rk4_step(rows, settings, work, x, v, torque + tau, h)
             if why != FAIL_NONE:

@@ -18,7 +18,7 @@ from model_builder.erls_modal.kernels import (FAIL_OFF_GRID, M_ALPHA, M_C3, M_DO
                                               S_SMOOTHING, S_VISCOUS, W_FROZEN, W_XI, freeze,
                                               measure, modal_tick, pose_index)
 from model_builder.erls_modal.model import DEFAULT_STEP_S, ModalModel, build_modal
-from model_builder.erls_modal.statics import static_equilibrium, work_array
+from model_builder.erls_modal.statics import off_grid, static_equilibrium, work_array
 from model_builder.errors import ArgumentError, PlantStateError, SolverError
 from model_builder.friction import sampling_divisions
 from model_builder.plant import Measurement, SteppedPlant
@@ -203,8 +203,7 @@ class ModalErlsPlant(SteppedPlant):
         j, w = pose_index(self._settings, float(x[-1]))
         out = np.zeros(4)
         if j < 0:
-            raise SolverError(f"erls-modal plant: q = {math.degrees(x[-1]):.3f} deg is off "
-                              f"its basis' grid")
+            raise off_grid(self._settings, float(x[-1]))
         freeze(self.model.rows, self._settings, j, w, self._work[W_FROZEN])
         measure(self.model.rows, self._settings, self._work, x, v, self._torque, out)
         return Measurement(self.t_s if t_s is None else t_s, float(out[0]), float(out[1]),

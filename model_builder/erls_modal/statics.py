@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model_builder.erls_modal.kernels import (N_WORK, S_M, S_MS, W_A, W_COL, W_FROZEN, W_MQ,
-                                              W_RHS, W_XI, W_Y, accelerations, block_offsets,
-                                              freeze, hermite, load_vector, measure,
-                                              pose_index, work_size)
+from model_builder.erls_modal.kernels import (N_WORK, S_DQ, S_M, S_MS, S_POSES, S_Q0, W_A,
+                                              W_COL, W_FROZEN, W_MQ, W_RHS, W_XI, W_Y,
+                                              accelerations, block_offsets, freeze, hermite,
+                                              hermite_weights,
+                                              load_vector, measure, pose_index, work_size)
 from model_builder.errors import SolverError
 
 
@@ -46,17 +47,28 @@ def static_at_q(rows: np.ndarray, settings: np.ndarray, q_rad: float) -> ModalSt
     m, ms = int(settings[S_M]), int(settings[S_MS])
     j, w = pose_index(settings, q_rad)
     if j < 0:
-        raise SolverError(f"q = {math.degrees(q_rad):.3f} deg is off the modal basis' grid")
+        raise off_grid(settings, q_rad)
     k, ks = block_offsets(m, ms)[5:7]
     gravity, torque_input = (np.array([load_vector(rows, settings, j, w, block, i)
                                        for i in range(ms + 1)]) for block in (0, 1))
     torque = -gravity[ms] / torque_input[ms]
-    stiffness = np.array([hermite(rows, settings, j, w, k + i, ks + i)
+    hw = hermite_weights(w, settings[S_DQ])
+    stiffness = np.array([hermite(rows, j, hw, k + i, ks + i)
                           for i in range(ms * ms)]).reshape(ms, ms)
     eta = np.linalg.solve(stiffness, gravity[:ms] + torque * torque_input[:ms])
     x = np.append(eta, q_rad)
     alpha = sensors_at(rows, settings, x, np.zeros_like(x), torque)[0][0]
     return ModalStatic(x, float(torque), float(alpha))
+
+
+def off_grid(settings: np.ndarray, q_rad: float) -> SolverError:
+    """The error of a pose the basis does not cover."""
+    lo = settings[S_Q0]
+    hi = lo + (settings[S_POSES] - 1) * settings[S_DQ]
+    return SolverError(f"the ERLS angle q = {math.degrees(q_rad):.2f} deg is outside the range "
+                       f"the modal basis was built for, [{math.degrees(lo):.1f}, "
+                       f"{math.degrees(hi):.1f}] deg (the spec's [operating_range] widened by "
+                       f"its margin): widen [operating_range] or use --model erls")
 
 
 def sensors_at(rows: np.ndarray, settings: np.ndarray, x: np.ndarray, v: np.ndarray,
@@ -66,7 +78,7 @@ def sensors_at(rows: np.ndarray, settings: np.ndarray, x: np.ndarray, v: np.ndar
     x = np.asarray(x, float)
     j, w = pose_index(settings, float(x[-1]))
     if j < 0:
-        raise SolverError(f"q = {math.degrees(x[-1]):.3f} deg is off the modal basis' grid")
+        raise off_grid(settings, float(x[-1]))
     work = work_array(settings)
     freeze(rows, settings, j, w, work[W_FROZEN])
     out = np.zeros(4)
@@ -110,7 +122,7 @@ def mass_and_forces(rows: np.ndarray, settings: np.ndarray, x: np.ndarray, v: np
     x, v = np.asarray(x, float), np.asarray(v, float)
     j, w = pose_index(settings, float(x[-1]))
     if j < 0:
-        raise SolverError(f"q = {math.degrees(x[-1]):.3f} deg is off the modal basis' grid")
+        raise off_grid(settings, float(x[-1]))
     work = work_array(settings)
     freeze(rows, settings, j, w, work[W_FROZEN])
     accelerations(rows, settings, work[W_FROZEN], x, v, float(torque_nm), work[W_A],
