@@ -17,6 +17,8 @@ In one run, one thread:
    a histogram of the tick compute time.
 5. **Memory** (peak Python allocations of a compiled run, the process's peak RSS) and the JIT
    compile time, reported apart from every timed figure.
+6. **The modal ERLS twin** (:mod:`twin.cli.bench_modal`): its speed on the same step beside
+   the full ERLS, its errors against it, its lockstep tick.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from controller.scheme import PaperController
 from hil.realtime import frozen_heap
 from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
+from twin.cli.bench_modal import modal_bench, modal_lines
 from twin.cli.checks import load_checked
 from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
 from twin.lockstep.divergence import DivergenceMonitor
@@ -212,6 +215,8 @@ def run(args: argparse.Namespace) -> int:
                          "p99": float(np.percentile(ticks, 99)), "max": float(ticks.max()),
                          "histogram_us": {f"{lo}-{hi}": int(c) for lo, hi, c in
                                           zip(HISTOGRAM_US, [*HISTOGRAM_US[1:], "inf"], counts)}}
+    result.update(modal_bench(configuration, h, repeats, lambda c: lockstep_ticks_us(
+        c, 400 if args.quick else 751, 1 if args.quick else 4)))
     tracemalloc.start()
     step_run("erls", configuration, (2, 3, 3), h)
     result["memory"] = {"compiled_run_peak_python_mib": tracemalloc.get_traced_memory()[1] / 2**20,
@@ -246,6 +251,7 @@ def bench_table(result: dict) -> str:
     t = result["tick_us"]
     lines.append(f"lockstep tick (controller + twin + monitor): p50 {t['p50']:.0f} us, "
                  f"p99 {t['p99']:.0f} us, max {t['max']:.0f} us")
+    lines += modal_lines(result)
     mem = result["memory"]
     lines.append(f"memory: compiled run {mem['compiled_run_peak_python_mib']:.1f} MiB Python "
                  f"peak, process peak RSS {mem['process_peak_rss_mib']:.0f} MiB; JIT compile "
