@@ -157,11 +157,15 @@ def test_the_compiled_loop_gives_the_python_loops_ticks():
 
 
 def test_the_mode_count_is_a_checked_spec_field():
-    text = DEFAULT_SPEC_PATH.read_text().replace(
-        "erls_elements = [2, 3, 3]", "erls_elements = [2, 3, 3]\nerls_modal_modes = {}")
+    builtin = DEFAULT_SPEC_PATH.read_text()
+    assert "\nerls_modal_modes = 3\n" in builtin
+    text = builtin.replace("\nerls_modal_modes = 3\n", "\nerls_modal_modes = {}\n")
     with pytest.raises(SpecError, match="mesh.erls_modal_modes.*integer >= 1"):
         spec_from_dict(tomllib.loads(text.format(0)))
     assert spec_from_dict(tomllib.loads(text.format(4))).erls_modal_modes == 4
+    # a spec that leaves it out takes the built-in spec's, the measured default
+    left_out = tomllib.loads(builtin.replace("\nerls_modal_modes = 3\n", "\n"))
+    assert spec_from_dict(left_out).erls_modal_modes == 3
     # Modes 5 and 6 of the prototype's 2,3,3 ERLS are 4 % apart: a basis cut between them
     # would jump where they cross; the twin says which count to take.
     with pytest.raises(SpecError, match="keep 6 modes"):

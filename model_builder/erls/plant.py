@@ -11,6 +11,7 @@ sees the friction the same way.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
                                         A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick)
-from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
+from model_builder.errors import ArgumentError, AssemblyError, SolverError
 from model_builder.friction import friction_torque_k, sampling_divisions
 from model_builder.jit import njit
 from model_builder.kinematics import dx_c_dq
@@ -170,20 +171,12 @@ class ErlsPlant(SteppedPlant):
         PlantStateError, ArgumentError, SolverError
             As :meth:`advance`.
         """
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: "
-                                  f"{self.message or 'reset it first'}")
-        if not math.isfinite(torque_nm):
-            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
+        self._check_step(torque_nm, dt_s)
         n_done, h, ok = self._integrate(torque_nm, dt_s)
-        self.n_steps += n_done
+        self._record(n_done, dt_s if ok else n_done * h,
+                     failure="" if ok else self._failure(n_done, h))
         if not ok:
-            self.t_s += n_done * h
-            self.status, self.message = "failed", self._failure(n_done, h)
             raise SolverError(self.message)
-        self.t_s += dt_s
         return self.signals
 
     @property
@@ -220,20 +213,19 @@ class ErlsPlant(SteppedPlant):
         return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
 
     def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:
-        """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by."""
-        for _ in range(n_ticks):
-            self.t_s += dt_s
-        self.n_steps += n_steps
+        """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by
+        (``n_steps`` integration steps, ``n_iterations`` Newton iterations in all)."""
+        self._check_running()
+        self._record(n_steps, dt_s, n_intervals=n_ticks)
         self.n_iterations += n_iterations
 
     def fail(self, n_done: int, dt_s: float) -> str:
         """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
         returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
+        self._check_running()
         h = dt_s / max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
         message = self._failure(n_done, h)
-        self.n_steps += n_done
-        self.t_s += n_done * h
-        self.status, self.message = "failed", message
+        self._record(n_done, n_done * h, failure=message)
         return message
 
     def _failure(self, n_done: int, h: float) -> str:
@@ -264,8 +256,7 @@ class ErlsPlant(SteppedPlant):
         The integrator's accelerations are kept: the next step's Newton iteration satisfies
         eq. (23) at its end whatever they are, and a correction of an observer is small.
         """
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        self._check_running()
         x = np.asarray(x, dtype=float)
         v = np.asarray(v, dtype=float)
         shape = self._st[0].shape
@@ -276,8 +267,7 @@ class ErlsPlant(SteppedPlant):
 
     def add_to_state(self, dx: np.ndarray, dv: np.ndarray) -> None:
         """``set_state(x + dx, v + dv)`` in place, without copies (an observer's correction)."""
-        if self.status != "running":
-            raise PlantStateError(f"erls plant is {self.status}: {self.message or 'reset it first'}")
+        self._check_running()
         self._st[0] += dx
         self._st[1] += dv
 
@@ -295,3 +285,61 @@ class ErlsPlant(SteppedPlant):
     def energies(self) -> tuple[float, float, float]:
         """Kinetic, gravity, strain energy (J) of the current state (see statics.energies)."""
         return energies(self.model, self._st[0], self._st[1])
+
+    def snapshot(self) -> PlantSnapshot:
+        """Everything a later :meth:`restore` needs to continue exactly from here.
+
+        The integrator's rows (state, rate, accelerations), the Newton contraction estimate and
+        its age, the counters and the status: a restored plant takes the same steps, to the
+        last bit, as this one would have (what an FMU's ``getFMUstate`` promises).
+        """
+        return PlantSnapshot(self._st.copy(), self._out.copy(), self.t_s, self.n_steps,
+                             self.n_iterations, self.friction_torque_nm, self._holding,
+                             self.status, self.message)
+
+    def restore(self, snapshot: PlantSnapshot) -> None:
+        """Put the plant back to a :meth:`snapshot` of a plant of the same mesh.
+
+        The model's parameters stay this plant's own (a snapshot carried to a plant of other
+        damping or friction continues the same motion under the new parameters).
+
+        Raises
+        ------
+        ArgumentError
+            If the snapshot is of another mesh.
+        """
+        if snapshot.integrator.shape != self._st.shape or snapshot.out.shape != self._out.shape:
+            raise ArgumentError("snapshot", f"expected a snapshot of a plant with state shape "
+                                f"{self._st.shape}, got {snapshot.integrator.shape}")
+        self._st[:] = snapshot.integrator
+        self._out[:] = snapshot.out
+        self.t_s, self.n_steps = float(snapshot.t_s), int(snapshot.n_steps)
+        self.n_iterations = int(snapshot.n_iterations)
+        self.friction_torque_nm = float(snapshot.friction_torque_nm)
+        self._holding = float(snapshot.holding_torque_nm)
+        self.status, self.message = snapshot.status, snapshot.message
+
+
+@dataclass(frozen=True, eq=False)
+class PlantSnapshot:
+    """A copy of an :class:`ErlsPlant`'s whole dynamic state (see :meth:`ErlsPlant.snapshot`).
+
+    Attributes
+    ----------
+    integrator : ndarray, shape (4, n)
+        State x = [u_in, q] (m, rad), its rate, the algorithmic and the true accelerations.
+    out : ndarray
+        The last tick's result slots, with the Newton contraction estimate and its age.
+    t_s, n_steps, n_iterations, friction_torque_nm, holding_torque_nm, status, message
+        The plant's attributes of the same names.
+    """
+
+    integrator: np.ndarray
+    out: np.ndarray
+    t_s: float
+    n_steps: int
+    n_iterations: int
+    friction_torque_nm: float
+    holding_torque_nm: float
+    status: str
+    message: str

@@ -24,7 +24,7 @@ from model_builder.erls_modal.reduction import reduce_model
 from model_builder.erls_modal.statics import linearized, sensors_at, static_equilibrium
 from model_builder.errors import ArgumentError
 from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
-from model_builder.spec import DEFAULT_MODAL_MODES, LinkageSpec
+from model_builder.spec import LinkageSpec
 
 DEFAULT_STEP_S = 1e-3
 GRID_STEP_DEG = 2.0
@@ -120,11 +120,11 @@ class ModalModel:
 
 
 def build_modal(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
-                n_modes: int = DEFAULT_MODAL_MODES, *, max_step_s: float = DEFAULT_STEP_S,
+                n_modes: int | None = None, *, max_step_s: float = DEFAULT_STEP_S,
                 transport: bool = False, grid_step_deg: float = GRID_STEP_DEG,
                 margin_deg: float = GRID_MARGIN_DEG) -> ModalModel:
     """Reduce the ERLS of ``spec`` on ``mesh`` (default: the spec's ERLS mesh) to ``n_modes``
-    modes plus the static shapes of :data:`~model_builder.erls_modal.basis.STATIC_LOADS`, the
+    modes (default: the spec's ``erls_modal_modes``) plus the static shapes of :data:`~model_builder.erls_modal.basis.STATIC_LOADS`, the
     shapes above what a Runge-Kutta step of ``max_step_s`` resolves following statically
     (eq. (M9)).  ``transport`` adds the terms of the basis' motion with the pose (eq. (M10)):
     they change no measured figure by more than 0.04 % and cost a third more per step, so
@@ -143,6 +143,8 @@ def build_modal(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
                             f"{grid_step_deg!r}")
     if not (math.isfinite(max_step_s) and 0.0 < max_step_s <= 0.1):
         raise ArgumentError("max_step_s", f"expected a step in (0, 0.1] s, got {max_step_s!r}")
+    if n_modes is None:
+        n_modes = spec.erls_modal_modes
     erls = build_erls(spec, mesh)
     grid = pose_grid(erls, math.radians(margin_deg), math.radians(grid_step_deg))
     slow_limit_hz = RK4_LIMIT / (2.0 * math.pi * max_step_s)

@@ -22,7 +22,7 @@ from model_builder.erls_modal.statics import off_grid, static_equilibrium, work_
 from model_builder.errors import ArgumentError, PlantStateError, SolverError
 from model_builder.friction import sampling_divisions
 from model_builder.plant import Measurement, SteppedPlant
-from model_builder.spec import DEFAULT_MODAL_MODES, LinkageSpec
+from model_builder.spec import LinkageSpec
 
 
 class ModalErlsPlant(SteppedPlant):
@@ -34,8 +34,9 @@ class ModalErlsPlant(SteppedPlant):
     spec : LinkageSpec
     mesh : tuple of int, optional
         Elements per link of the full ERLS it is reduced from; default ``spec.erls_mesh``.
-    n_modes : int
-        Vibration modes of the basis (four static shapes come on top).
+    n_modes : int, optional
+        Vibration modes of the basis (four static shapes come on top); default
+        ``spec.erls_modal_modes``.
     max_step_s : float
         Largest Runge-Kutta step (s); each ``advance`` takes the fewest equal steps not above
         it.  It also decides which static shapes the step integrates and which follow
@@ -57,7 +58,7 @@ class ModalErlsPlant(SteppedPlant):
     name = "erls-modal"
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
-                 n_modes: int = DEFAULT_MODAL_MODES, max_step_s: float = DEFAULT_STEP_S,
+                 n_modes: int | None = None, max_step_s: float = DEFAULT_STEP_S,
                  model: ModalModel | None = None, link_points: bool = True) -> None:
         super().__init__()
         self.model = model if model is not None else build_modal(

@@ -33,13 +33,12 @@ from hil.signals import DecodedSensors
 from model_builder.erls.shapes import link_shapes
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.kinematics import FourBarGeometry
-from model_builder.tables import TableReader, read_toml
-from twin.loop.configuration import Configuration, load_configuration
-from twin.loop.configuration import MonitorSettings, monitor_settings_from_table
+from model_builder.tables import read_toml
+from twin.loop.configuration import (OBSERVER_MODELS, Configuration, MonitorSettings,
+                                     load_configuration, lockstep_settings)
 from twin.lockstep.events import Event
 from twin.loop.experiments import Stop, never
 from twin.logs.reader import RunLog
-from twin.loop.configuration import OBSERVER_MODELS, observer_settings_from_table
 from twin.lockstep.rig_run import LockstepWatch
 from twin.view.feed import drawing_state
 from twin.view.scene import LinkageFrame, decimate, rigid_frame
@@ -211,8 +210,8 @@ def logged_configuration(log: RunLog, spec: Path | None = None, monitor: Path | 
     """The configuration to rerun a log with: the logged spec's text, or ``spec``.
 
     ``monitor``, a TOML file with a ``[monitor]`` table (and ``[monitor.observer]``), replaces
-    the monitor and observer settings; without it the twin's engine is the one the log names
-    (metadata ``observer``: ``twin run --model`` may have chosen it).  A logged spec without
+    the monitor and observer settings; the twin's engine is the one the log names (metadata
+    ``observer``: ``twin run --model`` may have chosen it) unless that file names one.  A logged spec without
     ``[controller]`` or ``[signals]`` tables takes today's prototype's, as the live run did
     then.
 
@@ -239,20 +238,19 @@ def logged_configuration(log: RunLog, spec: Path | None = None, monitor: Path | 
             except SpecError as exc:
                 raise SpecError(exc.field, exc.problem,
                                 f"{log.path}: the logged spec (from {source})") from None
+    model = log.metadata.get("observer", {}).get("model", configuration.observer.model)
+    if model not in OBSERVER_MODELS:
+        raise SpecError("observer.model", f"expected one of {', '.join(OBSERVER_MODELS)}, "
+                        f"got {model!r}", f"{log.path}: the logged metadata")
     if monitor is None:
-        model = log.metadata.get("observer", {}).get("model", configuration.observer.model)
-        if model not in OBSERVER_MODELS:
-            raise SpecError("observer.model", f"expected one of {', '.join(OBSERVER_MODELS)}, "
-                            f"got {model!r}", f"{log.path}: the logged metadata")
         return replace(configuration, observer=replace(configuration.observer, model=model))
     data, source = read_toml(monitor)
     if "monitor" not in data:
         raise SpecError("monitor", "is missing (expected a table)", source)
-    table = TableReader(data["monitor"], "monitor", source)
-    observer = (table.sub("observer") if table.has("observer")
-                else TableReader({}, "monitor.observer", source))
-    return replace(configuration, monitor=monitor_settings_from_table(table),
-                   observer=observer_settings_from_table(observer))
+    settings, observer = lockstep_settings(data, source)
+    if "model" not in data["monitor"].get("observer", {}):
+        observer = replace(observer, model=model)       # the twin the log ran, unless named
+    return replace(configuration, monitor=settings, observer=observer)
 
 
 def _named(configuration: Configuration, read_from: str, source: str) -> Configuration:
