@@ -19,7 +19,7 @@ from model_builder.erls_modal.kernels import (FAIL_OFF_GRID, M_ALPHA, M_C3, M_DO
                                               measure, modal_tick, pose_index)
 from model_builder.erls_modal.model import DEFAULT_STEP_S, ModalModel, build_modal
 from model_builder.erls_modal.statics import off_grid, static_equilibrium, work_array
-from model_builder.errors import ArgumentError, PlantStateError, SolverError
+from model_builder.errors import ArgumentError, SolverError
 from model_builder.friction import sampling_divisions
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
@@ -124,20 +124,12 @@ class ModalErlsPlant(SteppedPlant):
         PlantStateError, ArgumentError, SolverError
             As :meth:`advance`.
         """
-        if self.status != "running":
-            raise PlantStateError(f"erls-modal plant is {self.status}: "
-                                  f"{self.message or 'reset it first'}")
-        if not math.isfinite(torque_nm):
-            raise ArgumentError("torque_nm", f"expected a finite torque (N m), got {torque_nm!r}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ArgumentError("dt_s", f"expected a positive interval (s), got {dt_s!r}")
+        self._check_step(torque_nm, dt_s)
         ok, n_done, h = self._integrate(torque_nm, dt_s)
-        self.n_steps += n_done
+        self._record(n_done, dt_s if ok else n_done * h,
+                     failure="" if ok else self._failure(n_done, h))
         if not ok:
-            self.t_s += n_done * h
-            self.status, self.message = "failed", self._failure(n_done, h)
             raise SolverError(self.message)
-        self.t_s += dt_s
         return self.signals
 
     @property
@@ -170,19 +162,17 @@ class ModalErlsPlant(SteppedPlant):
     def account(self, n_ticks: int, dt_s: float, n_steps: int, torque_nm: float) -> None:
         """Count ``n_ticks`` intervals of ``dt_s`` that a compiled loop advanced this plant by
         (the last under ``torque_nm``)."""
-        for _ in range(n_ticks):
-            self.t_s += dt_s
-        self.n_steps += n_steps
+        self._check_running()
+        self._record(n_steps, dt_s, n_intervals=n_ticks)
         self._torque = torque_nm
 
     def fail(self, n_done: int, dt_s: float) -> str:
         """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
         returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
+        self._check_running()
         h = self.step_size(dt_s)
         message = self._failure(n_done, h)
-        self.n_steps += n_done
-        self.t_s += n_done * h
-        self.status, self.message = "failed", message
+        self._record(n_done, n_done * h, failure=message)
         return message
 
     def _failure(self, n_done: int, h: float) -> str:
@@ -234,9 +224,7 @@ class ModalErlsPlant(SteppedPlant):
 
     def set_state(self, x: np.ndarray, v: np.ndarray) -> None:
         """Move the running plant to the state ``(x, v)`` (an observer's correction)."""
-        if self.status != "running":
-            raise PlantStateError(f"erls-modal plant is {self.status}: "
-                                  f"{self.message or 'reset it first'}")
+        self._check_running()
         x = np.asarray(x, dtype=float)
         v = np.asarray(v, dtype=float)
         shape = self._st[0].shape
