@@ -56,7 +56,7 @@ DAC_BITS = 12
 
 REJECT_REASONS = ("size", "magic", "version", "type", "flags", "crc", "source", "session",
                   "unauthenticated", "auth", "range", "duplicate", "stale", "out_of_order",
-                  "busy")
+                  "clock-jump", "busy")
 """Every reason a datagram is refused for; the meaning of each is in docs/protocol.md, section 4."""
 
 

@@ -53,6 +53,8 @@ class MonitorSettings:
         Evidence gathered after an alarm before the cause is named.
     hold_s : float
         How long the channels of an event raise no new alarm.
+    rig_lost_s : float
+        Silence of the rig (no valid frame) after which a lockstep run ends as ``rig-lost`` (s).
     """
 
     learn_s: float = table_field(positive=True)
@@ -69,6 +71,7 @@ class MonitorSettings:
     frequency_tolerance: float = table_field(positive=True)
     classify_s: float = table_field(positive=True)
     hold_s: float = table_field(positive=True)
+    rig_lost_s: float = table_field(positive=True)
 
 
 OBSERVER_MODELS = ("erls", "erls-modal")
