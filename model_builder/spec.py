@@ -29,6 +29,9 @@ DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
 FOREIGN_TABLES = ("controller", "signals", "monitor")
 LINKAGE_TABLES = ("name", "description", "ground", "links", "joints", "damping", "gravity",
                   "sensors", "operating_range", "mesh", "motor")
+MAX_MODAL_MODES = 12
+"""Most vibration modes the modal ERLS twin takes (``[mesh] erls_modal_modes``; its default,
+measured, is the built-in spec's: docs/architecture.md, "The modal ERLS twin")."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,9 @@ class LinkageSpec:
         definition to be non-singular, over it.
     erls_mesh, exudyn_mesh
         Elements per link (crank, coupler, follower) for each engine.
+    erls_modal_modes : int
+        Vibration modes of the modal ERLS twin (``--model erls-modal``), reduced from the ERLS
+        on ``erls_mesh``; four static shapes come on top.
     motor_friction : MotorFriction
         Friction on the motor shaft at A (the ``[motor]`` table; the built-in spec's, none as
         in the paper's model, where a spec leaves it out).  The ERLS plant adds it to the
@@ -100,6 +106,7 @@ class LinkageSpec:
     erls_mesh: tuple[int, int, int]
     exudyn_mesh: tuple[int, int, int]
     motor_friction: MotorFriction
+    erls_modal_modes: int
     source: str = "<memory>"
 
     @property
@@ -187,7 +194,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
     sensors = top.sub("sensors", ["crank_gauge_fraction", "coupler_gauge_fraction",
                                   "follower_gauge_fraction"])
     operating = top.sub("operating_range", ["alpha_min_deg", "alpha_max_deg"])
-    mesh = top.sub("mesh", ["erls_elements", "exudyn_elements"])
+    mesh = top.sub("mesh", ["erls_elements", "exudyn_elements", "erls_modal_modes"])
     branch = ground.value("branch", int)
     if branch not in (1, -1):
         raise ground.error("branch", f"expected +1 or -1, got {branch}")
@@ -215,6 +222,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "<memory>") -> LinkageSpe
         erls_mesh=_mesh(mesh, "erls_elements"),
         exudyn_mesh=_mesh(mesh, "exudyn_elements"),
         motor_friction=_motor_friction(top),
+        erls_modal_modes=_modal_modes(mesh),
         source=source,
     )
     if not spec.motor_friction.is_zero and spec.inertia_a_kgm2 == 0.0:
@@ -229,6 +237,12 @@ def _motor_friction(top: TableReader) -> MotorFriction:
     """The ``[motor]`` table: every field optional, the built-in spec's (no friction) if left
     out."""
     return read_table(MotorFriction, optional_table(top, "motor"))
+
+
+def _modal_modes(mesh: TableReader) -> int:
+    """``[mesh] erls_modal_modes``, the built-in spec's where a spec leaves it out."""
+    reader = TableReader(mesh.table, mesh.prefix, mesh.source, defaults=builtin_table("mesh"))
+    return reader.read("integer", "erls_modal_modes", minimum=1, maximum=MAX_MODAL_MODES)
 
 
 def _mesh(table: TableReader, key: str) -> tuple[int, int, int]:

@@ -22,7 +22,6 @@ import time
 
 import psutil
 import pytest
-from mcap.reader import make_reader
 
 from cli_process import REPO, twin_command
 from hil.rig_profile import load_rig_profile, rig_spec_text
@@ -83,15 +82,18 @@ def only_stalls(summary: dict) -> bool:
             and (silences == 0 or summary["emulator"]["slips"] > 0))
 
 
-def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path, capsys):
-    """Bounded model error raises nothing.  On loopback without a network fault every frame
-    arrives (the emulator's clock slips rather than skip a frame when it overruns), so the
-    host counts each of the run's ticks and none dropped, and its log holds every frame in
-    order, those the host passed over to answer a newer one included, with an account the
-    summary, the file and ``twin replay`` agree on.  Every time in the report is a frame's rig
-    time, exact.  The timing figures (late commands, compute percentiles) are measured by
-    benchmarks/lockstep_runs.py, not asserted here."""
-    s = lockstep("--seed", "11", "--out", str(tmp_path / "run"), duration_s=6.0)
+@pytest.mark.parametrize("model", ["erls", "erls-modal"])
+def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path, capsys, model):
+    """Bounded model error raises nothing, with the full ERLS twin and with the modal one.  On
+    loopback without a network fault every frame arrives (the emulator's clock slips rather
+    than skip a frame when it overruns), so the host counts each of the run's ticks and none
+    dropped, and its log holds every frame in order, those the host passed over to answer a
+    newer one included, with an account the summary, the file and ``twin replay`` agree on.
+    Every time in the report is a frame's rig time, exact.  The timing figures (late commands,
+    compute percentiles) are measured by benchmarks/lockstep_runs.py, not asserted here."""
+    s = lockstep("--seed", "11", "--model", model, "--out", str(tmp_path / "run"),
+                 duration_s=6.0)
+    assert s["twin_model"] == model
     log = read_log(tmp_path / "run" / "run.mcap", topics=("/rig/measurement",))
     sequences = [m.data["seq"] for m in log.on("/rig/measurement")]
     assert sequences == list(range(sequences[0], sequences[-1] + 1))
@@ -160,11 +162,14 @@ FAULTS = [
 ]
 
 
+@pytest.mark.parametrize("model", ["erls", "erls-modal"])
 @pytest.mark.parametrize("fault, channel, cause, deadline_s", [
     pytest.param(*f, marks=() if f[2] == "sensor" else pytest.mark.slow) for f in FAULTS],
     ids=[f[0].split("=")[0] for f in FAULTS])
-def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cause, deadline_s):
-    s = lockstep("--seed", "5", "--fault", f"{fault}@{ONSET_S}",
+def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cause, deadline_s,
+                                                             model):
+    """Every fault of issue 9, on the full ERLS twin and on the modal one (``--model``)."""
+    s = lockstep("--seed", "5", "--model", model, "--fault", f"{fault}@{ONSET_S}",
                  duration_s=ONSET_S + deadline_s + 0.3)
     # a loaded host's silences brake the drive, restart the twin and hold the detectors: an
     # event before the onset, or none after it, is then not judged

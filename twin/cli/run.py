@@ -9,7 +9,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hil.adapter import RigAdapter, RigEvent
@@ -27,7 +27,7 @@ from twin.lockstep.emulator_process import EmulatorProcess
 from twin.lockstep.rig_run import (FRAME_COLUMNS, FrameRecord, LockstepWatch, RigRun,
                                    run_lockstep)
 from twin.logs.process import LockstepLog
-from twin.loop.configuration import Configuration
+from twin.loop.configuration import OBSERVER_MODELS, Configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, warm_up
 from twin.loop.outputs import check_output_file, write_dict_rows
 from twin.view.feed import ViewFeed
@@ -44,8 +44,9 @@ def add_parser(sub) -> None:
         "run", formatter_class=HelpFormatter,
         help="the twin in lockstep with a rig or the built-in emulator; divergence flagged",
         description="The paper's controller drives the rig at 500 Hz over UDP (control mode) "
-                    "or the rig runs its own (observe mode); the ERLS twin runs beside it as an "
-                    "observer on the torque the rig applied, and the divergence monitor flags "
+                    "or the rig runs its own (observe mode); the ERLS twin (--model) runs beside "
+                    "it as an observer on the torque the rig applied, and the divergence "
+                    "monitor flags "
                     "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
                     "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
                     "model of the rig, a separate process on 127.0.0.1) is started and stopped "
@@ -79,6 +80,9 @@ def add_parser(sub) -> None:
                    help="show the linkage live in meshcat (a browser page on 127.0.0.1)")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run")
+    p.add_argument("--model", choices=OBSERVER_MODELS, default=None,
+                   help="the twin's engine: erls, or erls-modal (the modal ERLS twin) "
+                        "(default: the spec's [monitor.observer] model, else erls)")
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
                    help="shared key (a regular file of 32 bytes or 64 hex, mode 0600): every "
                         "session's datagrams authenticated with keys derived from it; required "
@@ -114,6 +118,9 @@ class Session:
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
+    if args.model is not None:
+        configuration = replace(configuration,
+                                observer=replace(configuration.observer, model=args.model))
     session = Session.from_args(args)
     check_session(session)
     out = output_dir(args.out, console) if args.out is not None else None
@@ -332,6 +339,7 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
               "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
+        "twin_model": configuration.observer.model,
         "rig_lost_after_s": result.rig_lost_after_s,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
         "twin_spec": configuration.linkage.source,

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
+from model_builder.engines import ENGINES
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, stop_on_sigint)
 from twin.studies.plan import load_study
@@ -27,15 +29,17 @@ def scheduler_type(text: str) -> str:
 
 
 def add_study_command(sub, name: str, *, help_text: str, description: str, file_dest: str,
-                      file_metavar: str, file_help: str, out_help: str, run) -> None:
+                      file_metavar: str, file_help: str, out_help: str, run,
+                      models: tuple[str, ...], model_help: str) -> None:
     """A command over a study-like file (``twin sweep``, ``twin tune``): the file (``args.<
-    file_dest>``), the common options without a model, --spec replacing the file's base spec,
-    the cluster options."""
+    file_dest>``), the common options, --spec replacing the file's base spec, --model (one of
+    ``models``, default None: the file's [experiment] engine), the cluster options."""
     p = sub.add_parser(name, formatter_class=HelpFormatter, help=help_text,
                        description=f"{description}\n\n--spec replaces the {file_help}'s base "
                                    f"spec.")
     p.add_argument(file_dest, type=Path, metavar=file_metavar, help=f"the {file_help}")
     add_common(p, model=False, out=out_help)
+    p.add_argument("--model", choices=models, default=None, help=model_help)
     p.set_defaults(spec=None)
     add_cluster_options(p)
     p.set_defaults(func=run)
@@ -71,12 +75,17 @@ def add_parser(sub) -> None:
                     "DIR/summary.json.",
         file_dest="study", file_metavar="STUDY.toml", file_help="study file",
         out_help="the study's folder, kept between runs for resume (default: ./NAME.sweep, "
-                 "NAME from the study file)", run=run)
+                 "NAME from the study file)", run=run,
+        models=ENGINES, model_help="the engine every run uses, replacing the study's "
+                                   "[experiment] engine (part of the plan: a folder holds one "
+                                   "engine's runs)")
 
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     study = load_study(args.study, args.spec)
+    if args.model is not None:
+        study = replace(study, experiment=replace(study.experiment, engine=args.model))
     warn_cluster_options(args, console)
     out = args.out if args.out is not None else Path(f"{study.name}.sweep")
     with StudyFolder(out, study) as folder, stop_on_sigint() as stop:

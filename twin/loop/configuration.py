@@ -85,19 +85,28 @@ class MonitorSettings:
     rig_lost_s: float = table_field(positive=True)
 
 
+OBSERVER_MODELS = ("erls", "erls-modal")
+"""The engines a lockstep twin can run on."""
+
+
 @dataclass(frozen=True)
 class ObserverSettings:
     """How the lockstep twin is built and tuned (the spec's ``[monitor.observer]`` table).
 
     Attributes
     ----------
+    model : str
+        The twin's engine: ``"erls"`` (the full ERLS) or ``"erls-modal"`` (the modal ERLS
+        twin reduced from it, the spec's ``[mesh] erls_modal_modes`` modes; ``twin run
+        --model`` chooses it too).
     mesh : tuple of int
         ERLS elements per link of the twin.  The built-in spec's is the emulator's 2,3,3: both
         engines interpolate the links by cubic Hermite functions on the same elements, so their
         gauge curvatures share the discretisation error (static C3 within 1 ADC count of each
         other, 4 % off the converged value); a real rig calls for a finer mesh.
     max_step_s : float
-        Largest integration step of the twin (s).
+        Largest integration step of the ERLS twin (s); the modal twin keeps its own (1 ms,
+        the step its basis is split for).
     grid_step_deg, grid_margin_deg : float
         Poses of the gain schedule: every ``grid_step_deg`` over the spec's operating range
         widened by ``grid_margin_deg`` on both sides.
@@ -112,6 +121,7 @@ class ObserverSettings:
         are added from the signal chain.
     """
 
+    model: str = table_field("choice", allowed=OBSERVER_MODELS)
     mesh: tuple[int, int, int] = table_field("mesh")
     max_step_s: float = table_field(positive=True)
     grid_step_deg: float = table_field(positive=True)
