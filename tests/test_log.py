@@ -13,11 +13,15 @@ import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Schema
 
 from twin.logs.writer import STATS_METADATA, LogError, McapLog, Topic
-from twin.logs.reader import JsonDecoderFactory, LogFormatError, read_log
-from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
-                              log_event, record_schema, scene_update, stamp)
+from twin.logs.decoding import MessageDecodeError, PlainDecoderFactory, decoder
+from twin.logs.reader import LogFormatError, read_log
+import foxglove.messages as fm
+
+from twin.logs.schemas import (RunClock, SceneBody, event_text, log_event, record_schema,
+                              scene_update, stamp)
 
 T_S = 2e-3
 CLOCK = RunClock(1_700_000_000_000_000_000)
@@ -27,8 +31,8 @@ TERMS = record_schema("fourbar.TorqueTerms", "the controller's torque terms", (
     "t_s", "total_nm", "gravity_nm"), ("k",))
 TOPICS = (Topic("/rig/measurement", "fourbar.RigMeasurement", RIG),
           Topic("/controller/terms", "fourbar.TorqueTerms", TERMS),
-          Topic("/events", "foxglove.Log", LOG_SCHEMA),
-          Topic("/scene", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, "scene"))
+          Topic("/events", "foxglove.Log", fm.Log),
+          Topic("/scene", "foxglove.SceneUpdate", fm.SceneUpdate, "scene"))
 PER_TICK = ("/rig/measurement", "/controller/terms")
 
 
@@ -70,16 +74,24 @@ def test_round_trip_every_tick_in_order_and_valid_against_its_schema(tmp_path):
         write_ticks(log, n_ticks)
     assert log.dropped == dict.fromkeys(log.dropped, 0)
 
+    # Every message valid against its schema: a record against its JSON Schema; a Foxglove
+    # message parsed by the published descriptor the SDK ships (the file's schema is that
+    # descriptor, byte for byte; the decoder refuses a message it does not read).
     by_topic: dict[str, list] = {}
     validators: dict[int, jsonschema.Draft202012Validator] = {}
+    published = {"foxglove.SceneUpdate": fm.SceneUpdate.get_schema().data,
+                 "foxglove.Log": fm.Log.get_schema().data}
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
+        reader = make_reader(f, decoder_factories=[PlainDecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages():
-            if schema.id not in validators:
-                body = json.loads(schema.data)
-                jsonschema.Draft202012Validator.check_schema(body)
-                validators[schema.id] = jsonschema.Draft202012Validator(body)
-            validators[schema.id].validate(decoded)
+            if schema.encoding == "protobuf":
+                assert schema.data == published[schema.name]
+            else:
+                if schema.id not in validators:
+                    body = json.loads(schema.data)
+                    jsonschema.Draft202012Validator.check_schema(body)
+                    validators[schema.id] = jsonschema.Draft202012Validator(body)
+                validators[schema.id].validate(decoded)
             by_topic.setdefault(channel.topic, []).append((schema.name, message, decoded))
     for topic in PER_TICK:
         rows = by_topic[topic]
@@ -113,7 +125,7 @@ def test_round_trip_every_tick_in_order_and_valid_against_its_schema(tmp_path):
     assert [[p["x"], p["y"], p["z"]] for p in strip["points"]] == [
         [x, y, 0.0] for x, y in links_at(16 * T_S)[1].tolist()]
     event = run.on("/events")[0].data
-    assert event["level"] == LogLevel.WARNING and event["line"] == 12
+    assert event["level"] == fm.LogLevel.Warning.value and event["line"] == 12
     assert "residual on c1" in event["message"] and "gauge step" in event["message"]
 
 
@@ -172,7 +184,7 @@ def test_full_queue_drops_oldest_scenes_first_and_never_a_measurement(tmp_path):
         log.close()
     run = reopen(stream, tmp_path)
     assert [m.data["k"] for m in run.on("/m")] == list(range(7))
-    assert [(m.sequence, m.data["i"]) for m in run.on("/scene")] == [(i, i) for i in (17, 18, 19)]
+    assert [m.data["i"] for m in run.on("/scene")] == [17, 18, 19]
     assert run.summaries["/scene"].n_missing == 17
     assert run.metadata[STATS_METADATA]["/scene.dropped"] == "17"
 
@@ -188,7 +200,8 @@ def test_measurements_past_the_hard_cap_are_refused_and_counted(tmp_path):
         stream.gate.set()
         log.close()
     run = reopen(stream, tmp_path)
-    assert [m.sequence for m in run.on("/m")] == list(range(6))
+    assert [m.data["k"] for m in run.on("/m")] == list(range(6))
+    assert run.summaries["/m"].n_missing == 4
     assert run.metadata[STATS_METADATA]["/m.dropped"] == "4"
     assert run.metadata[STATS_METADATA]["/m.enqueued"] == "10"
 
@@ -197,13 +210,14 @@ CHILD = """
 import math, os, sys, time
 import numpy as np
 from twin.logs.writer import McapLog, Topic
-from twin.logs.schemas import RunClock, SCENE_UPDATE_SCHEMA, SceneBody, record_schema, scene_update
+import foxglove.messages as fm
+from twin.logs.schemas import RunClock, SceneBody, record_schema, scene_update
 
 path, rate_hz = sys.argv[1], float(sys.argv[2])
 fields = [f"x{j}_rad" for j in range(25)]                    # ~750 bytes of JSON a message
 schema = record_schema("fourbar.Test", "test record", fields, ["k"])
 topics = [Topic(f"/m{i}", "fourbar.Test", schema) for i in range(5)]
-topics.append(Topic("/scene", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, "scene"))
+topics.append(Topic("/scene", "foxglove.SceneUpdate", fm.SceneUpdate, "scene"))
 clock, period_s, s = RunClock(), 1.0 / rate_hz, np.linspace(0.0, 0.3, 12)[:, None]
 with McapLog(path, topics) as log:
     deadline, k = time.perf_counter(), 0
@@ -380,8 +394,6 @@ def test_scene_and_event_helpers_refuse_bad_input():
         scene_update([SceneBody("twin", (np.zeros((4, 3)),), (0, 0, 1, 1))], CLOCK.start_ns)
     with pytest.raises(ValueError, match="color_rgba"):
         scene_update([SceneBody("twin", links_at(0.0), (0, 0, 2, 1))], CLOCK.start_ns)
-    with pytest.raises(ValueError, match="missing"):
-        log_event({"t": 0.1, "channel": "c1"}, CLOCK)
 
 
 def broken(message: dict, path: tuple, value) -> dict:
@@ -397,22 +409,38 @@ def broken(message: dict, path: tuple, value) -> dict:
     return out
 
 
-SCENE = scene_update([SceneBody("twin", links_at(0.0), (0, 0, 1, 1))], CLOCK.start_ns)
-EVENT = log_event({"t": 0.1, "channel": "c3", "kind": "residual", "magnitude": 2.0,
-                   "cause": "x"}, CLOCK)
-
-
-@pytest.mark.parametrize("schema, message", [
-    (SCENE_UPDATE_SCHEMA, broken(SCENE, ("entities", 0, "lines", 0, "type"), 7)),
-    (SCENE_UPDATE_SCHEMA, broken(SCENE, ("entities", 0, "timestamp", "nsec"), 10**9)),
-    (SCENE_UPDATE_SCHEMA, broken(SCENE, ("entities", 0, "frame_id"), None)),
-    (LOG_SCHEMA, broken(EVENT, ("level",), 9)),
-    (LOG_SCHEMA, broken(EVENT, ("message",), None)),
-    (RIG, broken(tick(0), ("alpha_rad",), "0.1")),
-    (RIG, broken(tick(0), ("k",), None)),
+@pytest.mark.parametrize("message", [
+    broken(tick(0), ("alpha_rad",), "0.1"),
+    broken(tick(0), ("k",), None),
+    broken(tick(0), ("k",), 0.5),
 ])
-def test_the_schemas_reject_what_foxglove_would_not_read(schema, message):
-    jsonschema.Draft202012Validator(SCENE_UPDATE_SCHEMA).validate(SCENE)
-    jsonschema.Draft202012Validator(LOG_SCHEMA).validate(EVENT)
+def test_a_record_schema_rejects_what_a_plot_could_not_read(message):
+    jsonschema.Draft202012Validator(RIG).validate(tick(0))
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.Draft202012Validator(schema).validate(message)
+        jsonschema.Draft202012Validator(RIG).validate(message)
+
+
+SCENE_BYTES = scene_update([SceneBody("twin", links_at(0.0), (0, 0, 1, 1))],
+                           CLOCK.start_ns).encode()
+
+
+@pytest.mark.parametrize("data", [
+    SCENE_BYTES[:-3],                                    # cut inside a point
+    SCENE_BYTES + bytes([0xF8, 0x06, 0x01]),            # field 111, which SceneUpdate lacks
+    b"\xff" * 12,
+])
+def test_a_foxglove_message_that_its_published_schema_does_not_read_is_refused(data):
+    schema = Schema(id=1, name="foxglove.SceneUpdate", encoding="protobuf",
+                    data=fm.SceneUpdate.get_schema().data)
+    decode = decoder(schema, "protobuf")
+    assert [e["id"] for e in decode(SCENE_BYTES)["entities"]] == ["twin"]
+    with pytest.raises(MessageDecodeError):
+        decode(data)
+
+
+def test_event_lines_need_every_field():
+    assert event_text({"t": 0.25, "channel": "C3", "kind": "shift", "magnitude": 2e-4,
+                       "cause": "stiffness"}) == ("shift on C3 at t = 0.2500 s: magnitude "
+                                                  "0.0002 (stiffness)")
+    with pytest.raises(ValueError, match="missing"):
+        event_text({"t": 0.1, "channel": "c1"})

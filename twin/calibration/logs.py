@@ -12,9 +12,9 @@ angle, and lasts a horizon H (0.5 s: the move, its vibrations and their decay; t
 grows errors by exp(1.5 H) ~ 2 in it).
 
 A frame at rig time t_s is tick k = round(t_s / T).  A rig's frame reports the torque applied
-over the tick that *ended* at it (``twin run``); a simulated loop's log (``twin step``: the log
-holds ``/plant/measurement`` messages -- a rig run's log registers that topic too, empty) the
-torque computed at the frame, applied over the next tick.
+over the tick that *ended* at it (``twin run``); a simulated loop's log (``twin step``: its
+frames are the simulated sensors in ``/plant/measurement``) the torque computed at the frame,
+applied over the next tick.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from hil.signals import SignalConfig
 from model_builder.errors import ArgumentError
 from twin.loop.configuration import Configuration
 from twin.logs.reader import read_log
-from twin.logs.replay import (FRAME_TOPIC, LoggedFrame, logged_configuration, logged_frames,
-                         sampling_time_s)
+from twin.logs.replay import (FRAME_TOPIC, PLANT_TOPIC, LoggedFrame, logged_configuration,
+                              logged_frames, sampling_time_s)
 
 DEFAULT_HORIZON_S = 0.5
 LEAD_S = 0.02              # a segment starts this long before the reference changes
@@ -39,7 +39,6 @@ REST_S = 0.05              # ... after the encoder held within REST_SECTORS for 
 REST_SECTORS = 3
 TORQUE_JUMP_NM = 0.1       # a move without a logged reference: the torque jumps this much
 MIN_SEGMENT_S = 0.1
-SIMULATION_TOPIC = "/plant/measurement"
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,17 +122,17 @@ def load_log(path: str | Path, spec: Path | None = None) -> LoadedLog:
     LogFormatError, SpecError
         As :func:`twin.logs.reader.read_log` and :func:`twin.logs.replay.logged_configuration`.
     """
-    log = read_log(path, topics=(FRAME_TOPIC,))
+    log = read_log(path, topics=(FRAME_TOPIC, PLANT_TOPIC))
     frames = tuple(logged_frames(log))
     if len(frames) < 2:
-        raise ArgumentError("LOG.mcap", f"{path} holds no rig frames ({FRAME_TOPIC}) to "
+        raise ArgumentError("LOG.mcap", f"{path} holds no rig frames ({FRAME_TOPIC}, or a "
+                                        f"simulation's sensors in {PLANT_TOPIC}) to "
                                         f"calibrate on")
     T = sampling_time_s(log)
     if not math.isfinite(T) or T <= 0.0:
         raise ArgumentError("LOG.mcap", f"{path}: no sampling time in the log")
     configuration = logged_configuration(log, spec if "spec" not in log.metadata else None)
-    simulated = log.summaries.get(SIMULATION_TOPIC)
-    # Every log registers every topic: a rig run's /plant/measurement is there, empty.
+    simulated = log.summaries.get(PLANT_TOPIC)
     lag = 0 if simulated is not None and simulated.n_messages > 0 else 1
     return LoadedLog(str(path), frames, configuration, T, lag)
 

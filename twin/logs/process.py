@@ -21,6 +21,7 @@ from twin.lockstep.events import Event
 from twin.logs.schemas import RunClock
 from twin.lockstep.rig_run import FrameRecord
 from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
+from twin.logs.sinks import Endpoint
 from twin.lockstep.side_process import SideProcess
 
 BATCH_S = 0.05
@@ -33,19 +34,23 @@ class LockstepLog:
 
     Parameters
     ----------
-    path : Path
+    path : Path or None
     configuration : Configuration
         As for :class:`~twin.logs.run_log.RunLogger`; its observer mesh is the twin's, whose deformed
         links the scene draws.
     profile_text : str
         The rig profile's text.
+    live : Endpoint, optional
+        Stream the messages live to Foxglove from the same process (no file if ``path`` is
+        None).
     """
 
-    def __init__(self, path: Path, configuration: Configuration, *, profile_text: str = ""
-                 ) -> None:
+    def __init__(self, path: Path | None, configuration: Configuration, *,
+                 profile_text: str = "", live: Endpoint | None = None) -> None:
         self.clock = RunClock()
-        self._process = SideProcess(_write_log, str(path), configuration, profile_text,
-                                    self.clock.start_ns, name="run-log", batch_s=BATCH_S)
+        self._process = SideProcess(_write_log, None if path is None else str(path),
+                                    configuration, profile_text, self.clock.start_ns, live,
+                                    name="run-log", batch_s=BATCH_S)
         self._next_scene_s = 0.0
         self._process.expect_ready()
 
@@ -85,12 +90,14 @@ class LockstepLog:
         self.close()
 
 
-def _write_log(messages: Iterator[tuple], path: str, configuration: Configuration,
-               profile_text: str, start_ns: int) -> None:
-    """The side process: every message into the log, then the file closed."""
+def _write_log(messages: Iterator[tuple], path: str | None, configuration: Configuration,
+               profile_text: str, start_ns: int, live: Endpoint | None) -> None:
+    """The side process: every message into the log (and the live stream), then the file
+    closed."""
     model = build_erls(configuration.linkage, configuration.observer.mesh)
-    with RunLogger(Path(path), configuration, profile_text=profile_text,
-                   clock=RunClock(start_ns), real_time=True) as log:
+    with RunLogger(None if path is None else Path(path), configuration,
+                   profile_text=profile_text, clock=RunClock(start_ns), real_time=True,
+                   live=live) as log:
         for message in messages:
             if message[0] == "event":
                 log.event(message[1])

@@ -2,20 +2,23 @@
 
 ``mcap.reader.make_reader`` refuses a file without its summary (a run killed with SIGKILL), so
 :func:`read_log` first walks the file's top-level records (opcode, length) to find where the last
-whole record ends, then reads up to there with the mcap stream reader and decodes the JSON
-messages.  A cut-off file is not an error: the result says ``truncated`` and what was read.  A
+whole record ends, then reads up to there with the mcap stream reader and decodes the messages
+(JSON records; Foxglove's protobuf scene and log messages, :mod:`twin.logs.decoding`).  A cut-off file is not an error: the result says ``truncated`` and what was read.  A
 file that is not MCAP, or a whole record that does not decode, raises :class:`LogFormatError`.
 
-The per-topic summaries (counts, rates, gaps, messages missing from the sequence numbers) cover
-every topic even when only some topics' messages are kept, so a long run can be summarised
-without holding its messages in memory.
+The per-topic summaries (counts, rates, gaps, messages missing) cover every topic even when only
+some topics' messages are kept, so a long run can be summarised without holding its messages in
+memory.  Missing messages: a file written by Foxglove's SDK (this version) numbers each
+channel's messages from 1 as they were written, and its ``log_stats`` metadata counts what the
+log's queue dropped; an older file's sequence numbers were the log's enqueue counter from 0, so
+a drop shows as a jump.
 """
 
 from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -23,28 +26,23 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
-from mcap.decoder import DecoderFactory
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.well_known import SchemaEncoding
 
 from model_builder.errors import TwinError
+from twin.logs.decoding import MessageDecodeError, decoder
+from twin.logs.writer import STATS_METADATA
 
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEAD = struct.Struct("<BQ")
+_SDK_LIBRARY = "foxglove-sdk"
 
 
 class LogFormatError(TwinError):
     """A file is not an MCAP log, or a whole record in it does not decode."""
-
-
-class JsonDecoderFactory(DecoderFactory):
-    """Decoder of JSON-encoded messages for ``mcap.reader.make_reader(decoder_factories=...)``."""
-
-    def decoder_for(self, message_encoding: str, schema: Schema | None):
-        return json.loads if message_encoding == MessageEncoding.JSON else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,8 +82,9 @@ class TopicSummary:
     median_period_s, max_gap_s : float
         Median and largest interval between consecutive log times (s; NaN when undefined).
     n_missing : int
-        Messages missing from the sequence numbers up to the last one read (dropped by the
-        writer's queue; drops after it are counted only in the ``log_stats`` metadata).
+        Messages the log's queue dropped: as its ``log_stats`` metadata counts them (a file of
+        this version), or from the jumps in the sequence numbers up to the last one read (an
+        older file, whose drops after that are counted only in ``log_stats``).
     """
 
     topic: str
@@ -109,7 +108,10 @@ class RunLog:
     messages : tuple of LoggedMessage
         The kept topics' messages, in file order.
     schemas : mapping
-        Topic -> (schema name, JSON Schema as a dict).
+        Topic -> (schema name, JSON Schema as a dict; empty for a protobuf schema).
+    schema_records : mapping
+        Topic -> the file's schema record (name, encoding, data: e.g. the protobuf
+        ``FileDescriptorSet`` of a Foxglove message).
     metadata : mapping
         Metadata record name -> its key/value strings.
     summaries : mapping
@@ -123,6 +125,7 @@ class RunLog:
     path: str
     messages: tuple[LoggedMessage, ...]
     schemas: Mapping[str, tuple[str, dict[str, Any]]]
+    schema_records: Mapping[str, Schema]
     metadata: Mapping[str, Mapping[str, str]]
     summaries: Mapping[str, TopicSummary]
     truncated: bool
@@ -167,16 +170,22 @@ class _Bounded:
 
 
 def summarize_topic(topic: str, schema_name: str, log_times_ns: list[int],
-                    sequences: list[int]) -> TopicSummary:
-    """Counts, rate and gaps of one topic from its messages' log times and sequence numbers."""
+                    sequences: list[int], first_sequence: int = 0,
+                    dropped: int | None = None) -> TopicSummary:
+    """Counts, rate and gaps of one topic from its messages' log times and sequence numbers.
+
+    Missing messages are ``dropped`` when the log counted them, else the jumps in the sequence
+    numbers, which start at ``first_sequence``.
+    """
     n = len(log_times_ns)
     if n == 0:
-        return TopicSummary(topic, schema_name, 0, 0, 0, *(3 * [float("nan")]), 0)
+        return TopicSummary(topic, schema_name, 0, 0, 0, *(3 * [float("nan")]), dropped or 0)
     t = np.asarray(log_times_ns, dtype=np.int64)
     dt_s = np.diff(t) / 1e9
     seq = np.asarray(sequences, dtype=np.int64)
     jumps = np.diff(seq)
-    missing = int(np.sum(jumps[jumps > 1] - 1)) + int(seq[0])
+    missing = (int(np.sum(jumps[jumps > 1] - 1)) + int(seq[0]) - first_sequence
+               if dropped is None else dropped)
     span_s = (t[-1] - t[0]) / 1e9
     rate = (n - 1) / float(span_s) if n > 1 and span_s > 0 else float("nan")
     median = float(np.median(dt_s)) if n > 1 else float("nan")
@@ -215,7 +224,9 @@ def read_log(path: str | PathLike[str], topics: Collection[str] | None = None) -
         n_whole, complete = _whole_prefix(f, size)
         f.seek(0)
         reader = StreamReader(_Bounded(f, n_whole), validate_crcs=True)
+        library = ""
         schemas: dict[int, Schema] = {}
+        decoders: dict[int, Callable[[bytes], Any]] = {}
         channels: dict[int, Channel] = {}
         metadata: dict[str, dict[str, str]] = {}
         kept: list[LoggedMessage] = []
@@ -231,34 +242,48 @@ def read_log(path: str | PathLike[str], topics: Collection[str] | None = None) -
                     times.setdefault(record.channel_id, []).append(record.log_time)
                     sequences.setdefault(record.channel_id, []).append(record.sequence)
                     if topics is None or channel.topic in topics:
-                        data = (json.loads(record.data)
-                                if channel.message_encoding == MessageEncoding.JSON
-                                else record.data)
+                        decode = decoders.get(channel.id)
+                        if decode is None:
+                            decode = decoders[channel.id] = decoder(
+                                schemas.get(channel.schema_id), channel.message_encoding)
                         kept.append(LoggedMessage(channel.topic, record.log_time,
-                                                  record.publish_time, record.sequence, data))
+                                                  record.publish_time, record.sequence,
+                                                  decode(record.data)))
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Header):
+                    library = record.library
         except EndOfFile:
             if complete:
                 raise LogFormatError(f"{path}: ends inside its footer") from None
-        except (McapError, ValueError, struct.error, zstandard.ZstdError) as exc:
+        except (McapError, MessageDecodeError, ValueError, struct.error,
+                zstandard.ZstdError) as exc:
             raise LogFormatError(f"{path}: corrupt record in the first {n_whole} bytes: "
                                  f"{exc}") from exc
     topic_schemas: dict[str, tuple[str, dict[str, Any]]] = {}
+    schema_records: dict[str, Schema] = {}
     summaries: dict[str, TopicSummary] = {}
+    by_sdk = library.startswith(_SDK_LIBRARY)
+    stats = metadata.get(STATS_METADATA, {})
     for cid, channel in channels.items():
         schema = schemas.get(channel.schema_id)
         name = schema.name if schema is not None else ""
         body = (json.loads(schema.data) if schema is not None
                 and schema.encoding == SchemaEncoding.JSONSchema else {})
         topic_schemas[channel.topic] = (name, body)
-        summaries[channel.topic] = summarize_topic(channel.topic, name, times.get(cid, []),
-                                                   sequences.get(cid, []))
+        if schema is not None:
+            schema_records[channel.topic] = schema
+        dropped = stats.get(f"{channel.topic}.dropped")
+        summaries[channel.topic] = summarize_topic(
+            channel.topic, name, times.get(cid, []), sequences.get(cid, []),
+            first_sequence=1 if by_sdk else 0,
+            dropped=int(dropped) if by_sdk and dropped is not None else None)
     note = "" if complete else (
         f"{path}: cut off after {n_whole} of {size} bytes (the run did not finish the log); "
         f"read {sum(s.n_messages for s in summaries.values())} whole messages")
-    return RunLog(str(path), tuple(kept), topic_schemas, metadata, summaries, not complete, note)
+    return RunLog(str(path), tuple(kept), topic_schemas, schema_records, metadata, summaries,
+                  not complete, note)

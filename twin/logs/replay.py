@@ -44,6 +44,7 @@ from twin.lockstep.rig_run import LockstepWatch
 from twin.view.scene import LinkageFrame, decimate, rigid_frame
 
 FRAME_TOPIC = "/rig/measurement"
+PLANT_TOPIC = "/plant/measurement"
 RESIDUAL_TOPIC = "/twin/residual"
 EVENT_TOPIC = "/twin/events"
 RESIDUAL_FIELDS = ("residual_alpha_sectors", "residual_c1_per_m", "residual_c3_per_m",
@@ -82,7 +83,10 @@ class LoggedFrame:
 
 
 def logged_frames(log: RunLog) -> list[LoggedFrame]:
-    """The ``/rig/measurement`` frames of a log, in order (empty for a ``twin simulate`` log)."""
+    """The frames a lockstep twin would get from a log, in order: the rig's
+    (``/rig/measurement``), or a simulated plant's sensors (``twin step``: the
+    ``/plant/measurement`` records with ``sensed_*`` fields; older ``twin step`` logs held them
+    in ``/rig/measurement``); empty for a ``twin simulate`` log, which simulates no sensors."""
     out = []
     for m in log.on(FRAME_TOPIC):
         d = m.data
@@ -90,6 +94,16 @@ def logged_frames(log: RunLog) -> list[LoggedFrame]:
             int(d["sensed_sectors"]), float(d["alpha_rad"]), float(d["c1_per_m"]),
             float(d["c3_per_m"])), float(d["applied_torque_nm"]), bool(d["drive_enabled"]),
             _number(d.get("reference_rad"))))
+    if out:
+        return out
+    for m in log.on(PLANT_TOPIC):
+        d = m.data
+        if "sensed_sectors" not in d:
+            return []
+        out.append(LoggedFrame(float(d["t_s"]), int(d["k"]), DecodedSensors(
+            int(d["sensed_sectors"]), float(d["sensed_alpha_rad"]),
+            float(d["sensed_c1_per_m"]), float(d["sensed_c3_per_m"])),
+            float(d["torque_nm"]), True, _number(d.get("reference_rad"))))
     return out
 
 
@@ -113,7 +127,7 @@ def sampling_time_s(log: RunLog) -> float:
     text = log.metadata.get("controller", {}).get("sampling_time_s")
     if text is not None:
         return float(text)
-    summary = log.summaries.get(FRAME_TOPIC)
+    summary = log.summaries.get(FRAME_TOPIC) or log.summaries.get(PLANT_TOPIC)
     return summary.median_period_s if summary is not None else math.nan
 
 
@@ -391,21 +405,19 @@ def residual_differences(rerun_result: Rerun, log: RunLog) -> dict[str, float]:
 
 # --- drawings of a log without a twin -----------------------------------------------------
 
-def plant_frames(log: RunLog, geometry: FourBarGeometry, fps: float
-                 ) -> tuple[list[LinkageFrame], list[LinkageFrame] | None]:
+def plant_frames(log: RunLog, geometry: FourBarGeometry, fps: float) -> list[LinkageFrame]:
     """Drawings of a simulated plant's log (``twin step``, ``twin simulate``): no twin to rerun.
 
-    The plant's deformed links come from the ``/linkage/scene`` entity ``twin`` (its nodal
-    positions), drawn bent about each link's chord (the rigid line through its end nodes: the
-    transverse deflection is magnified, the joints' own small displacements are not); the ghost
-    is the rig's measured pose at the nearest ``/rig/measurement`` frame.  A log without the
-    plant's points (``twin simulate``) shows the rigid linkage at the plant's angle, no ghost.
-    Returns the solid frames and the ghost frames (or None).
+    The plant's deformed links come from the ``/linkage/scene`` entity ``plant`` (``twin`` in
+    older logs; its nodal positions), drawn bent about each link's chord (the rigid line through
+    its end nodes: the transverse deflection is magnified, the joints' own small displacements
+    are not).  A log without the plant's points shows the rigid linkage at the plant's angle.
     """
     scenes = [(m.log_time_ns, m.data) for m in log.on("/linkage/scene")]
     start = int(log.metadata.get("run", {}).get("start_ns", 0))
-    plant = [(t, e) for t, d in scenes for e in d.get("entities", []) if e.get("id") == "twin"]
-    rig = topic_columns(log, FRAME_TOPIC)
+    plant = [(t, e) for t, d in scenes for e in d.get("entities", [])
+             if e.get("id") in ("plant", "twin")
+             and all(len(line["points"]) > 2 for line in e["lines"])]
     if plant:
         solid = []
         for t_ns, entity in plant:
@@ -413,19 +425,12 @@ def plant_frames(log: RunLog, geometry: FourBarGeometry, fps: float
                       for line in entity["lines"]]
             solid.append(LinkageFrame((t_ns - start) / 1e9, tuple(
                 (_chord(p), p) for p in points)))
-        ghost = None
-        if rig:
-            idx = np.clip(np.searchsorted(rig["t_s"], [f.t_s for f in solid]), 0,
-                          len(rig["t_s"]) - 1)
-            ghost = [rigid_frame(geometry, rig["alpha_rad"][i], f.t_s)
-                     for i, f in zip(idx, solid)]
-        return solid, ghost
-    source = topic_columns(log, "/plant/measurement") or rig
+        return solid
+    source = topic_columns(log, PLANT_TOPIC) or topic_columns(log, FRAME_TOPIC)
     if not source:
         raise ArgumentError("--html", f"{log.path} holds no frames to draw")
     keep = decimate(source["t_s"], fps)
-    return [rigid_frame(geometry, source["alpha_rad"][i], source["t_s"][i])
-            for i in keep], None
+    return [rigid_frame(geometry, source["alpha_rad"][i], source["t_s"][i]) for i in keep]
 
 
 def _chord(points: np.ndarray) -> np.ndarray:

@@ -1,22 +1,29 @@
 """The project's topics in a run's MCAP log, and the messages each loop writes to them.
 
-Every command that runs a loop writes ``DIR/run.mcap`` (Foxglove opens it as it is):
+Every command that runs a loop writes ``DIR/run.mcap`` (Foxglove opens it as it is) and, with
+``--foxglove``, streams the same messages live (:mod:`twin.logs.sinks`).  A topic appears in the
+file with its first message: a simulation (``twin step``, ``twin simulate``) has no rig, so its
+log holds ``/plant/measurement``, ``/controller/command`` (``twin step``) and the scene; a
+lockstep run (``twin run``) the rig's frames, the twin's prediction and residuals, the commands,
+the scene and, if any were raised, the events.
 
 =========================  ===========================  =========================================
 topic                      schema                       one message
 =========================  ===========================  =========================================
 ``/rig/measurement``       ``fourbar.RigMeasurement``   a frame as received: raw counter and ADC
                                                         codes, applied DAC code, status, decoded
-                                                        SI values (the simulated signal chain's
-                                                        frame for ``twin step``)
-``/plant/measurement``     ``fourbar.PlantMeasurement`` a simulated plant's true signals
+                                                        SI values
+``/plant/measurement``     ``fourbar.PlantMeasurement`` a simulated plant's true signals and, for
+                                                        ``twin step``, what its simulated cards
+                                                        read (``k``, codes, ``sensed_*``)
 ``/twin/prediction``       ``fourbar.TwinPrediction``   the twin's prediction of the frame
 ``/twin/residual``         ``fourbar.TwinResidual``     residuals, innovations and their scales
 ``/controller/command``    ``fourbar.ControllerCommand`` every term of the control law, the DAC
                                                         code, the delivered torque
 ``/twin/events``           ``foxglove.Log``             a divergence event
-``/linkage/scene``         ``foxglove.SceneUpdate``     the twin's deformed links and the rig's
-                                                        pose, at most 30 Hz
+``/linkage/scene``         ``foxglove.SceneUpdate``     entities ``rig`` (its measured pose) and
+                                                        ``twin`` (its deformed links), or
+                                                        ``plant`` for a simulation; at most 30 Hz
 =========================  ===========================  =========================================
 
 Metadata records: ``run`` (command line, package version, start time), ``spec`` (the spec
@@ -32,6 +39,7 @@ from dataclasses import asdict, fields
 from functools import partial
 from pathlib import Path
 
+import foxglove.messages as fm
 import numpy as np
 
 from controller.scheme import TorqueTerms
@@ -44,8 +52,8 @@ from twin.loop.configuration import Configuration
 from twin.lockstep.events import Event
 from twin.lockstep.observer import TwinTick
 from twin.logs.writer import SCENE, McapLog, Topic
-from twin.logs.schemas import (LOG_SCHEMA, SCENE_UPDATE_SCHEMA, LogLevel, RunClock, SceneBody,
-                              log_event, record_schema, scene_update)
+from twin.logs.schemas import RunClock, SceneBody, log_event, record_schema, scene_update
+from twin.logs.sinks import Endpoint
 from twin.loop.discrete import TickRecord
 
 SCENE_RATE_HZ = 30.0
@@ -59,6 +67,8 @@ RIG_FIELDS = ("t_s", "alpha_rad", "c1_per_m", "c3_per_m", "applied_torque_nm",
 RIG_INTEGERS = ("seq", "rig_clock_ns", "encoder_count", "adc_c1", "adc_c3", "dac_code",
                 "command_seq", "status", "sensed_sectors", "drive_enabled")
 PLANT_FIELDS = ("t_s", "alpha_rad", "c1_per_m", "c2_per_m", "c3_per_m", "torque_nm")
+SENSOR_FIELDS = ("sensed_alpha_rad", "sensed_c1_per_m", "sensed_c3_per_m", "reference_rad")
+SENSOR_INTEGERS = ("k", "encoder_count", "adc_c1", "adc_c3", "dac_code", "sensed_sectors")
 PREDICTION_FIELDS = ("t_s", "predicted_sectors", "predicted_alpha_rad", "predicted_c1_per_m",
                      "predicted_c3_per_m", "twin_alpha_rad", "twin_c1_per_m", "twin_c2_per_m",
                      "twin_c3_per_m", "torque_disturbance_nm", "crank_hz", "coupler_hz",
@@ -73,8 +83,9 @@ TOPICS = (
         "fourbar.RigMeasurement", "A rig frame as received: raw codes and decoded SI values",
         RIG_FIELDS, RIG_INTEGERS)),
     Topic("/plant/measurement", "fourbar.PlantMeasurement", record_schema(
-        "fourbar.PlantMeasurement", "A simulated plant's true signals (rad, 1/m, N m)",
-        PLANT_FIELDS)),
+        "fourbar.PlantMeasurement", "A simulated plant's true signals (rad, 1/m, N m) and "
+        "what its simulated cards read (codes; sensed_* decoded, rad, 1/m)",
+        PLANT_FIELDS, optional_fields=SENSOR_FIELDS, optional_integer_fields=SENSOR_INTEGERS)),
     Topic("/twin/prediction", "fourbar.TwinPrediction", record_schema(
         "fourbar.TwinPrediction", "The lockstep twin's prediction of a frame",
         PREDICTION_FIELDS, ("tracking",))),
@@ -84,17 +95,19 @@ TOPICS = (
     Topic("/controller/command", "fourbar.ControllerCommand", record_schema(
         "fourbar.ControllerCommand", "Every term of the control law of section 4.3 (sectors, "
         "N m), the DAC code and the torque it delivers", COMMAND_FIELDS, ("dac_code",))),
-    Topic("/twin/events", "foxglove.Log", LOG_SCHEMA),
-    Topic("/linkage/scene", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, priority=SCENE),
+    Topic("/twin/events", "foxglove.Log", fm.Log),
+    Topic("/linkage/scene", "foxglove.SceneUpdate", fm.SceneUpdate, priority=SCENE),
 )
 
 
 class RunLogger:
-    """``DIR/run.mcap`` of one run: the topics above, the metadata, a decimated scene.
+    """``DIR/run.mcap`` of one run (and/or its live stream): the topics above, the metadata, a
+    decimated scene.
 
     Parameters
     ----------
-    path : Path
+    path : Path or None
+        The log file; None for the live stream alone.
     configuration : Configuration
         Its spec text and controller go into the metadata.
     profile_text : str, optional
@@ -105,14 +118,19 @@ class RunLogger:
         A loop paced by a rig (never waits on the log) or a simulation, which runs faster than
         the disk can take its messages and is held back instead (``McapLog(max_backlog=...)``),
         so that a killed simulation loses no more than its last flush interval either.
+    live : Endpoint, optional
+        Stream every message live to Foxglove there too (a free loopback port:
+        :func:`twin.logs.sinks.claim`).
     """
 
-    def __init__(self, path: Path, configuration: Configuration, *, profile_text: str = "",
-                 clock: RunClock | None = None, real_time: bool = False) -> None:
+    def __init__(self, path: Path | None, configuration: Configuration, *,
+                 profile_text: str = "", clock: RunClock | None = None, real_time: bool = False,
+                 live: Endpoint | None = None) -> None:
         self.clock = clock if clock is not None else RunClock()
         self.spec: LinkageSpec = configuration.linkage
-        self.log = (McapLog(path, TOPICS) if real_time else
-                    McapLog(path, TOPICS, max_backlog=SIMULATION_BACKLOG, flush_interval_s=0.02))
+        self.log = (McapLog(path, TOPICS, live=live) if real_time else
+                    McapLog(path, TOPICS, max_backlog=SIMULATION_BACKLOG, flush_interval_s=0.02,
+                            live=live))
         self._next_scene_s = 0.0
         self.log.add_metadata("run", {"command_line": " ".join(sys.argv),
                                       "version": package_version(),
@@ -136,26 +154,25 @@ class RunLogger:
     def _write(self, topic: str, message, t_s: float) -> None:
         """Enqueue a message, or the function of immutable data that builds it (called on the
         log's writer thread, so the loop does not pay for the dictionary)."""
-        t_ns = self.clock.t_ns(t_s)
-        self.log.write(topic, message, t_ns, t_ns)
+        self.log.write(topic, message, self.clock.t_ns(t_s))
 
     # --- the loop's records -----------------------------------------------------------------
 
     def tick_record(self, rec: TickRecord) -> None:
         """One tick of the shared loop on a simulated plant (``twin step``)."""
-        self._write("/rig/measurement", partial(_simulated_rig_message, rec), rec.t_s)
         self._write("/plant/measurement", partial(_plant_message, rec), rec.t_s)
         self.command(rec.t_s, rec.terms, rec.dac_code, rec.torque_nm)
         p = rec.plant
-        self.scene(rec.t_s, p.alpha_rad, lambda: p.link_points_m)
+        self.plant_scene(rec.t_s, p.alpha_rad, lambda: p.link_points_m)
 
-    def open_loop_row(self, row: tuple[float, ...]) -> None:
-        """One row of an open-loop run (``twin simulate``): t, torque, alpha, C1, C2, C3."""
+    def open_loop_row(self, row: tuple[float, ...], plant_links=None) -> None:
+        """One row of an open-loop run (``twin simulate``): t, torque, alpha, C1, C2, C3; and
+        (``plant_links()``, as for :meth:`plant_scene`) the plant's deformed links."""
         t, torque, alpha, c1, c2, c3 = row
         self._write("/plant/measurement", {"t_s": t, "alpha_rad": alpha, "c1_per_m": c1,
                                            "c2_per_m": c2, "c3_per_m": c3,
                                            "torque_nm": torque}, t)
-        self.scene(t, alpha)
+        self.plant_scene(t, alpha, plant_links)
 
     def command(self, t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: float) -> None:
         self._write("/controller/command",
@@ -173,10 +190,10 @@ class RunLogger:
         self._write("/twin/residual", partial(_residual_message, t_s, tick), t_s)
 
     def event(self, event: Event) -> None:
-        message = log_event(event.as_dict(), self.clock, level=LogLevel.WARNING,
-                            name="divergence monitor")
-        message["message"] += f"; {event.where}; {event.detail}"
-        self._write("/twin/events", message, event.t)
+        """A divergence event, as a ``foxglove.Log`` warning."""
+        self._write("/twin/events", log_event(event.as_dict(), self.clock,
+                                              name="divergence monitor",
+                                              details=(event.where, event.detail)), event.t)
 
     def scene(self, t_s: float, rig_alpha_rad: float, twin_links=None) -> None:
         """The rig's rigid pose at its measured angle and (``twin_links()``: per-link points,
@@ -188,23 +205,26 @@ class RunLogger:
         self._write("/linkage/scene", partial(_scene_message, self.spec, self.clock, t_s,
                                               rig_alpha_rad, twin_links), t_s)
 
+    def plant_scene(self, t_s: float, alpha_rad: float, plant_links=None) -> None:
+        """A simulated plant's deformed links (``plant_links()``, per-link points, m; without
+        them the rigid linkage at its angle), at most 30 Hz, as the entity ``plant``."""
+        if t_s < self._next_scene_s:
+            return
+        self._next_scene_s = t_s + 1.0 / SCENE_RATE_HZ
+        self._write("/linkage/scene", partial(_plant_scene_message, self.spec, self.clock, t_s,
+                                              alpha_rad, plant_links), t_s)
+
 
 # --- the messages, built on the log's writer thread ----------------------------------------------
 
-def _simulated_rig_message(rec: TickRecord) -> dict:
-    f, s = rec.frame, rec.sensed
-    return {"t_s": rec.t_s, "seq": rec.k, "rig_clock_ns": round(rec.t_s * 1e9),
-            "encoder_count": f.encoder_count, "adc_c1": f.adc_c1, "adc_c3": f.adc_c3,
-            "dac_code": rec.dac_code, "command_seq": rec.k, "status": 1, "drive_enabled": 1,
-            "sensed_sectors": s.sectors, "alpha_rad": s.alpha_rad, "c1_per_m": s.c1_per_m,
-            "c3_per_m": s.c3_per_m, "applied_torque_nm": rec.torque_nm,
-            "reference_rad": rec.reference_rad}
-
-
 def _plant_message(rec: TickRecord) -> dict:
-    p = rec.plant
+    p, f, s = rec.plant, rec.frame, rec.sensed
     return {"t_s": rec.t_s, "alpha_rad": p.alpha_rad, "c1_per_m": p.c1_per_m,
-            "c2_per_m": p.c2_per_m, "c3_per_m": p.c3_per_m, "torque_nm": rec.torque_nm}
+            "c2_per_m": p.c2_per_m, "c3_per_m": p.c3_per_m, "torque_nm": rec.torque_nm,
+            "k": rec.k, "encoder_count": f.encoder_count, "adc_c1": f.adc_c1,
+            "adc_c3": f.adc_c3, "dac_code": rec.dac_code, "sensed_sectors": s.sectors,
+            "sensed_alpha_rad": s.alpha_rad, "sensed_c1_per_m": s.c1_per_m,
+            "sensed_c3_per_m": s.c3_per_m, "reference_rad": rec.reference_rad}
 
 
 def _command_message(t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: float) -> dict:
@@ -248,12 +268,20 @@ def link_points(model, x: np.ndarray) -> tuple[np.ndarray, ...]:
     return measure(model, x)[2]
 
 
+def _rigid_links(spec: LinkageSpec, alpha_rad: float) -> tuple[np.ndarray, ...]:
+    p = pose(spec.geometry, alpha_rad)
+    return tuple(np.array(ends) for ends in ((p.a_m, p.b_m), (p.b_m, p.c_m), (p.d_m, p.c_m)))
+
+
 def _scene_message(spec: LinkageSpec, clock: RunClock, t_s: float, rig_alpha_rad: float,
-                   twin_links) -> dict:
-    p = pose(spec.geometry, rig_alpha_rad)
-    rig_links = tuple(np.array(ends) for ends in ((p.a_m, p.b_m), (p.b_m, p.c_m),
-                                                  (p.d_m, p.c_m)))
-    bodies = [SceneBody("rig", rig_links, RIG_COLOUR, 0.003)]
+                   twin_links) -> fm.SceneUpdate:
+    bodies = [SceneBody("rig", _rigid_links(spec, rig_alpha_rad), RIG_COLOUR, 0.003)]
     if twin_links is not None:
         bodies.append(SceneBody("twin", tuple(twin_links()), TWIN_COLOUR))
     return scene_update(bodies, clock.t_ns(t_s))
+
+
+def _plant_scene_message(spec: LinkageSpec, clock: RunClock, t_s: float, alpha_rad: float,
+                         plant_links) -> fm.SceneUpdate:
+    links = tuple(plant_links()) if plant_links is not None else _rigid_links(spec, alpha_rad)
+    return scene_update([SceneBody("plant", links, TWIN_COLOUR)], clock.t_ns(t_s))

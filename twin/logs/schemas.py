@@ -1,17 +1,17 @@
-"""What the run log's messages look like: JSON Schemas, epoch stamps, scene and event messages.
+"""What the run log's messages look like: epoch stamps, JSON record schemas, scene and event messages.
 
-Foxglove recognises JSON messages by the *name* of their schema: ``foxglove.Log`` (the Log
-panel) and ``foxglove.SceneUpdate`` (the 3D panel) are its well-known ones, with the field names
-and enumerations of its published schemas (``timestamp`` as ``{sec, nsec}``, ``LineType``
-``LINE_STRIP = 0``, ``LogLevel`` ``UNKNOWN = 0 ... FATAL = 5``).  The schemas below are written
-here from those facts; they declare as *required* the fields this project always emits, so a
-``jsonschema`` check of a logged message is a real check.  The project's own flat records (one
-number per field, e.g. ``fourbar.RigMeasurement``) use :func:`record_schema`.
+Foxglove recognises its well-known messages by schema name; the scene (``foxglove.SceneUpdate``,
+the 3D panel) and the divergence events (``foxglove.Log``, the Log panel) are built here as the
+SDK's own message objects (``foxglove.messages``), so they carry Foxglove's published schemas
+(protobuf, the descriptors the SDK ships) in the file and on the live stream.  The project's own
+flat records (one number per field, e.g. ``fourbar.RigMeasurement``) are JSON with the schema
+of :func:`record_schema`, which declares as *required* every field the project always emits, so
+a ``jsonschema`` check of a logged record is a real check.
 
-Messages are compact JSON (:func:`encode_json`): numpy values become numbers, NaN and
-infinity ``null`` (JSON has no NaN).  Times are real epoch nanoseconds (a zero stamp breaks
-Foxglove's time range): a :class:`RunClock` maps a run's ``t_s`` onto the wall-clock instant the
-run started.
+Records are compact JSON (:func:`encode_json`): numpy values become numbers, NaN and infinity
+``null`` (JSON has no NaN).  Times are real epoch nanoseconds (a zero stamp breaks Foxglove's
+time range): a :class:`RunClock` maps a run's ``t_s`` onto the wall-clock instant the run
+started.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any
 
+import foxglove.messages as fm
 import numpy as np
 
 _NS_PER_S = 1_000_000_000
@@ -93,106 +93,9 @@ def encode_json(message: Mapping[str, Any]) -> bytes:
     return text.encode()
 
 
-def _number(description: str) -> dict[str, Any]:
-    return {"type": "number", "description": description}
-
-
-def _object(title: str, properties: Mapping[str, Any], description: str = "") -> dict[str, Any]:
-    return {"title": title, "description": description, "type": "object",
-            "properties": dict(properties), "required": list(properties)}
-
-
-def _enum(title: str, names: Sequence[str]) -> dict[str, Any]:
-    return {"title": title, "oneOf": [{"title": n, "const": i} for i, n in enumerate(names)]}
-
-
-def _time(description: str) -> dict[str, Any]:
-    return {"title": "time", "description": description, "type": "object",
-            "properties": {"sec": {"type": "integer", "minimum": 0},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": _NS_PER_S - 1}},
-            "required": ["sec", "nsec"]}
-
-
-def _vector3(title: str, what: str) -> dict[str, Any]:
-    return _object(title, {a: _number(f"{a} {what} (m)") for a in "xyz"})
-
-
-_COLOR = _object("foxglove.Color", {c: _number(f"{name} between 0 and 1") for c, name in
-                                    zip("rgba", ("red", "green", "blue", "alpha"))})
-_POSE = _object("foxglove.Pose", {
-    "position": _vector3("foxglove.Vector3", "coordinate"),
-    "orientation": _object("foxglove.Quaternion", {a: _number(f"{a} value") for a in "xyzw"})})
-_LINE = _object("foxglove.LinePrimitive", {
-    "type": _enum("foxglove.LineType", ("LINE_STRIP", "LINE_LOOP", "LINE_LIST")),
-    "pose": _POSE,
-    "thickness": _number("line thickness (m, or pixels when scale_invariant)"),
-    "scale_invariant": {"type": "boolean"},
-    "points": {"type": "array", "items": _vector3("foxglove.Point3", "position")},
-    "color": _COLOR,
-    "colors": {"type": "array", "items": _COLOR},
-    "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-}, "points connected by lines")
-
-
-def _solid(title: str, description: str) -> dict[str, Any]:
-    return _object(title, {"pose": _POSE, "size": _vector3("foxglove.Vector3", "size"),
-                           "color": _COLOR}, description)
-
-
-# Primitive arrays of a SceneEntity that this project leaves empty (declared, not constrained).
-_UNUSED_PRIMITIVES = ("arrows", "cylinders", "triangles", "texts", "models")
-
-SCENE_UPDATE_SCHEMA: dict[str, Any] = _object("foxglove.SceneUpdate", {
-    "deletions": {"type": "array", "items": _object("foxglove.SceneEntityDeletion", {
-        "timestamp": _time("only matching entities earlier than this are deleted"),
-        "type": _enum("foxglove.SceneEntityDeletionType", ("MATCHING_ID", "ALL")),
-        "id": {"type": "string"}})},
-    "entities": {"type": "array", "items": _object("foxglove.SceneEntity", {
-        "timestamp": _time("timestamp of the entity"),
-        "frame_id": {"type": "string", "description": "frame of reference"},
-        "id": {"type": "string", "description": "replaces any prior entity with this id"},
-        "lifetime": {"title": "duration", "type": "object",
-                     "properties": {"sec": {"type": "integer"},
-                                    "nsec": {"type": "integer", "minimum": 0,
-                                             "maximum": _NS_PER_S - 1}},
-                     "required": ["sec", "nsec"]},
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": _object("foxglove.KeyValuePair", {
-            "key": {"type": "string"}, "value": {"type": "string"}})},
-        "lines": {"type": "array", "items": _LINE},
-        "spheres": {"type": "array", "items": _solid("foxglove.SpherePrimitive",
-                                                     "sphere or ellipsoid; size = diameters")},
-        "cubes": {"type": "array", "items": _solid("foxglove.CubePrimitive", "box")},
-        **{name: {"type": "array", "description": "not used by this project (empty)"}
-           for name in _UNUSED_PRIMITIVES},
-    }, "a visual element of the 3D scene")},
-}, "an update to the entities displayed in a 3D scene")
-
-
-class LogLevel(IntEnum):
-    """Foxglove ``LogLevel``."""
-
-    UNKNOWN = 0
-    DEBUG = 1
-    INFO = 2
-    WARNING = 3
-    ERROR = 4
-    FATAL = 5
-
-
-LOG_SCHEMA: dict[str, Any] = _object("foxglove.Log", {
-    "timestamp": _time("timestamp of the log message"),
-    "level": _enum("foxglove.LogLevel", [lv.name for lv in LogLevel]),
-    "message": {"type": "string"},
-    "name": {"type": "string", "description": "process or node name"},
-    "file": {"type": "string", "description": "file name"},
-    "line": {"type": "integer", "minimum": 0, "maximum": 2**32 - 1,
-             "description": "line number in the file"},
-}, "a log message")
-
-
 def record_schema(title: str, description: str, fields: Sequence[str],
-                  integer_fields: Sequence[str] = ()) -> dict[str, Any]:
+                  integer_fields: Sequence[str] = (), optional_fields: Sequence[str] = (),
+                  optional_integer_fields: Sequence[str] = ()) -> dict[str, Any]:
     """JSON Schema of a flat record: named numbers (``null`` for NaN), nothing nested.
 
     Parameters
@@ -205,15 +108,20 @@ def record_schema(title: str, description: str, fields: Sequence[str],
         Required number fields (name them with their unit, e.g. ``"alpha_rad"``).
     integer_fields : sequence of str
         Required integer fields (counts, codes, the tick index ``k``).
+    optional_fields, optional_integer_fields : sequence of str
+        Fields that only some writers emit (e.g. the simulated sensors of ``twin step``).
 
     Further number fields are allowed (e.g. one per lockstep twin).
     """
     number = {"type": ["number", "null"]}
-    properties: dict[str, Any] = {name: {"type": "integer"} for name in integer_fields}
+    integer = {"type": "integer"}
+    properties: dict[str, Any] = {name: integer for name in integer_fields}
     properties.update({name: number for name in fields})
+    required = list(properties)
+    properties.update({name: integer for name in optional_integer_fields})
+    properties.update({name: number for name in optional_fields})
     return {"title": title, "description": description, "type": "object",
-            "properties": properties, "required": list(properties),
-            "additionalProperties": number}
+            "properties": properties, "required": required, "additionalProperties": number}
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,29 +147,34 @@ class SceneBody:
     thickness_m: float = 0.004
 
 
-def _color(rgba: Sequence[float]) -> dict[str, float]:
+def _color(rgba: Sequence[float]) -> fm.Color:
     if len(rgba) != 4 or not all(0.0 <= c <= 1.0 for c in rgba):
         raise ValueError(f"color_rgba: expected 4 values in [0, 1], got {tuple(rgba)}")
-    return dict(zip("rgba", map(float, rgba)))
+    return fm.Color(**dict(zip("rgba", map(float, rgba))))
 
 
-_IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                  "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+def timestamp(t_ns: int) -> fm.Timestamp:
+    """Foxglove's ``Timestamp`` of epoch nanoseconds."""
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return fm.Timestamp(sec=sec, nsec=nsec)
 
 
-def _line_strip(points_m: np.ndarray, color: dict[str, float], thickness_m: float
-                ) -> dict[str, Any]:
+_IDENTITY_POSE = fm.Pose(position=fm.Vector3(x=0.0, y=0.0, z=0.0),
+                         orientation=fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+
+
+def _line_strip(points_m: np.ndarray, color: fm.Color, thickness_m: float) -> fm.LinePrimitive:
     pts = np.asarray(points_m, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
         raise ValueError(f"link polyline: expected shape (k >= 2, 2) in m, got {pts.shape}")
-    return {"type": 0, "pose": _IDENTITY_POSE, "thickness": thickness_m,
-            "scale_invariant": False,
-            "points": [{"x": x, "y": y, "z": 0.0} for x, y in pts.tolist()],
-            "color": color, "colors": [], "indices": []}
+    return fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=_IDENTITY_POSE,
+                            thickness=thickness_m,
+                            points=[fm.Point3(x=x, y=y, z=0.0) for x, y in pts.tolist()],
+                            color=color)
 
 
 def scene_update(bodies: Sequence[SceneBody], t_ns: int, frame_id: str = "world"
-                 ) -> dict[str, Any]:
+                 ) -> fm.SceneUpdate:
     """A ``foxglove.SceneUpdate`` message: one entity per body, one line strip per link.
 
     Parameters
@@ -275,25 +188,32 @@ def scene_update(bodies: Sequence[SceneBody], t_ns: int, frame_id: str = "world"
 
     Returns
     -------
-    dict
-        The message, valid against :data:`SCENE_UPDATE_SCHEMA`.
+    foxglove.messages.SceneUpdate
     """
-    ts = stamp(t_ns)
-    entities = []
-    for body in bodies:
-        color = _color(body.color_rgba)
-        entity: dict[str, Any] = {
-            "timestamp": ts, "frame_id": frame_id, "id": body.id,
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-            "lines": [_line_strip(p, color, body.thickness_m) for p in body.links_m],
-            "spheres": [], "cubes": []}
-        entity.update({name: [] for name in _UNUSED_PRIMITIVES})
-        entities.append(entity)
-    return {"deletions": [], "entities": entities}
+    ts = timestamp(t_ns)
+    entities = [fm.SceneEntity(timestamp=ts, frame_id=frame_id, id=body.id, lines=[
+        _line_strip(p, _color(body.color_rgba), body.thickness_m) for p in body.links_m])
+        for body in bodies]
+    return fm.SceneUpdate(entities=entities)
 
 
-def log_event(event: Mapping[str, Any], clock: RunClock, *, level: LogLevel = LogLevel.WARNING,
-              name: str = "twin", file: str = "", line: int = 0) -> dict[str, Any]:
+def event_text(event: Mapping[str, Any]) -> str:
+    """The one line an event is logged as: ``KIND on CHANNEL at t = T s: magnitude M (CAUSE)``.
+
+    ``event`` holds ``t`` (run time, s), ``channel``, ``kind``, ``magnitude`` and ``cause``
+    (:func:`twin.logs.replay.logged_events` reads the line back).
+    """
+    missing = {"t", "channel", "kind", "magnitude", "cause"} - set(event)
+    if missing:
+        raise ValueError(f"event: expected keys t, channel, kind, magnitude, cause; "
+                         f"missing {sorted(missing)}")
+    return (f"{event['kind']} on {event['channel']} at t = {float(event['t']):.4f} s: "
+            f"magnitude {float(event['magnitude']):.4g} ({event['cause']})")
+
+
+def log_event(event: Mapping[str, Any], clock: RunClock, *,
+              level: fm.LogLevel = fm.LogLevel.Warning, name: str = "twin", file: str = "",
+              line: int = 0, details: Sequence[str] = ()) -> fm.Log:
     """A ``foxglove.Log`` message from a divergence event.
 
     Parameters
@@ -302,23 +222,19 @@ def log_event(event: Mapping[str, Any], clock: RunClock, *, level: LogLevel = Lo
         ``{"t": run time (s), "channel": str, "kind": str, "magnitude": float, "cause": str}``.
     clock : RunClock
         Maps the event's ``t`` onto the epoch.
-    level : LogLevel
+    level : foxglove.messages.LogLevel
         Severity shown by Foxglove.
     name : str
         Which part of the twin raised it (Foxglove's "process or node name").
     file, line : str, int
         Source location, when there is one (Foxglove's fields; empty and 0 otherwise).
+    details : sequence of str
+        Appended to the line, each after ``"; "`` (where, what the diagnosis saw).
 
     Returns
     -------
-    dict
-        The message, valid against :data:`LOG_SCHEMA`.
+    foxglove.messages.Log
     """
-    missing = {"t", "channel", "kind", "magnitude", "cause"} - set(event)
-    if missing:
-        raise ValueError(f"event: expected keys t, channel, kind, magnitude, cause; "
-                         f"missing {sorted(missing)}")
-    text = (f"{event['kind']} on {event['channel']} at t = {float(event['t']):.4f} s: "
-            f"magnitude {float(event['magnitude']):.4g} ({event['cause']})")
-    return {"timestamp": stamp(clock.t_ns(float(event["t"]))), "level": int(level),
-            "message": text, "name": name, "file": file, "line": int(line)}
+    text = "; ".join((event_text(event), *details))
+    return fm.Log(timestamp=timestamp(clock.t_ns(float(event["t"]))), level=level,
+                  message=text, name=name, file=file, line=int(line))

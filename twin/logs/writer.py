@@ -1,8 +1,10 @@
-"""The run's MCAP log: a bounded queue in front of a writer thread.
+"""The run's MCAP log (and its live stream): a bounded queue in front of a writer thread.
 
 The 2 ms control tick only enqueues (:meth:`McapLog.write`, a few microseconds under a lock); a
-thread encodes the messages as JSON, adds them to zstd-compressed MCAP chunks and flushes the file
-on a timer, so a chunk flush (milliseconds) never lands in the tick.  A message may also be handed
+thread encodes the messages (JSON records, Foxglove's protobuf scene and log messages), hands
+them to Foxglove's SDK, which adds them to zstd-compressed MCAP chunks and/or streams them live
+(:mod:`twin.logs.sinks`), and flushes the file on a timer, so a chunk flush (milliseconds) never
+lands in the tick.  A message may also be handed
 over unbuilt, as a function of immutable data that the writer thread calls: then building its
 dictionary does not land in the tick either.
 
@@ -11,9 +13,9 @@ are never dropped by the policy, ``scene`` messages may be.  When ``queue_capaci
 waiting, the oldest queued scene messages are dropped first, and a new scene message finding only
 measurements queued is dropped itself.  Measurements are still accepted beyond the capacity (the
 disk may catch up) up to ``measurement_cap``; past that hard cap the disk has not kept up for
-tens of seconds, and new measurements are refused: counted per topic in :attr:`McapLog.dropped`,
-visible as a jump in the topic's sequence numbers in the file, and totalled in the ``log_stats``
-metadata record written at the end.  The loop keeps its real time either way.  If writing fails
+tens of seconds, and new measurements are refused: counted per topic in :attr:`McapLog.dropped`
+and totalled in the ``log_stats`` metadata record written at the end (the file's sequence numbers
+are the SDK's, counting what was written).  The loop keeps its real time either way.  If writing fails
 (a full disk), the file keeps what was flushed, and every later :meth:`~McapLog.write` raises
 :class:`LogError` naming the cause.
 
@@ -31,8 +33,8 @@ interval.  :func:`twin.logs.reader.read_log` reads a file cut off this way.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import heapq
-import json
 import threading
 import time
 from collections import deque
@@ -41,11 +43,10 @@ from dataclasses import dataclass
 from os import PathLike
 from typing import Any, BinaryIO
 
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
-
 from model_builder.errors import TwinError
 from twin.logs.schemas import EPOCH_FLOOR_NS, encode_json
+from twin.logs.sinks import (ChannelSpec, Endpoint, FoxgloveSinks, json_channel, sdk_error,
+                             well_known_channel)
 
 MEASUREMENT = "measurement"
 SCENE = "scene"
@@ -71,15 +72,17 @@ class Topic:
     schema_name : str
         Schema name: Foxglove's well-known one where it applies (``"foxglove.Log"``,
         ``"foxglove.SceneUpdate"``), the project's own otherwise (``"fourbar.RigMeasurement"``).
-    schema : mapping
-        JSON Schema of one message.
+    schema : mapping or type
+        JSON Schema of one message (JSON-encoded), or the ``foxglove.messages`` class of a
+        well-known message (protobuf-encoded with the SDK's schema; its name must be
+        ``schema_name``).
     priority : str
         ``"measurement"`` (never dropped by the queue policy) or ``"scene"`` (droppable).
     """
 
     name: str
     schema_name: str
-    schema: Mapping[str, Any]
+    schema: Mapping[str, Any] | type
     priority: str = MEASUREMENT
 
     def __post_init__(self) -> None:
@@ -88,6 +91,18 @@ class Topic:
         if self.priority not in (MEASUREMENT, SCENE):
             raise LogError(f"topic {self.name!r}: priority expected 'measurement' or 'scene', "
                            f"got {self.priority!r}")
+        if not isinstance(self.schema, Mapping):
+            get_schema = getattr(self.schema, "get_schema", None)
+            if get_schema is None or get_schema().name != self.schema_name:
+                raise LogError(f"topic {self.name!r}: expected a JSON Schema or the Foxglove "
+                               f"message class of {self.schema_name!r}, got {self.schema!r}")
+
+    @property
+    def channel(self) -> ChannelSpec:
+        """The topic as the SDK declares it."""
+        if isinstance(self.schema, Mapping):
+            return json_channel(self.name, self.schema_name, self.schema)
+        return well_known_channel(self.name, self.schema)
 
 
 @dataclass(frozen=True)
@@ -104,21 +119,21 @@ class LogStats:
 class _Channel:
     """Mutable per-topic counters, guarded by the log's lock."""
 
-    __slots__ = ("name", "channel_id", "scene", "next_seq", "dropped", "written")
+    __slots__ = ("name", "channel_id", "scene", "json", "next_seq", "dropped", "written")
 
-    def __init__(self, name: str, channel_id: int, scene: bool) -> None:
-        self.name, self.channel_id, self.scene = name, channel_id, scene
+    def __init__(self, name: str, channel_id: int, scene: bool, json: bool) -> None:
+        self.name, self.channel_id, self.scene, self.json = name, channel_id, scene, json
         self.next_seq = self.dropped = self.written = 0
 
 
 class McapLog:
-    """An MCAP file written by its own thread from a bounded queue.
+    """An MCAP file (and/or the live stream) written by its own thread from a bounded queue.
 
     Parameters
     ----------
-    target : str, path or binary stream
-        File to create, or a writable binary stream with ``write``, ``tell``, ``flush`` (left
-        open).
+    target : str, path, binary stream or None
+        File to create, or a writable binary stream with ``write``, ``seek``, ``flush`` (left
+        open), or None for the live stream alone.
     topics : sequence of Topic
         Every topic the run will write.
     queue_capacity : int
@@ -130,19 +145,23 @@ class McapLog:
         written): about what a SIGKILL loses.
     chunk_size_bytes : int
         Uncompressed size at which a chunk is closed before the timer.
+    live : Endpoint, optional
+        Also stream every message live to Foxglove there (:mod:`twin.logs.sinks`).
 
     Raises
     ------
     LogError
-        Bad topics or limits.
-    OSError
+        Bad topics or limits, or neither a file nor a live stream.
+    LiveStreamError
+        The live server did not start.
+    OSError, RuntimeError
         The file cannot be created.
     """
 
-    def __init__(self, target: str | PathLike[str] | BinaryIO, topics: Sequence[Topic], *,
-                 queue_capacity: int = 4096, measurement_cap: int = 65536,
+    def __init__(self, target: str | PathLike[str] | BinaryIO | None, topics: Sequence[Topic],
+                 *, queue_capacity: int = 4096, measurement_cap: int = 65536,
                  flush_interval_s: float = 0.05, chunk_size_bytes: int = 256 * 1024,
-                 max_backlog: int | None = None) -> None:
+                 max_backlog: int | None = None, live: Endpoint | None = None) -> None:
         names = [t.name for t in topics]
         if not names or len(set(names)) != len(names):
             raise LogError(f"topics: expected distinct topic names, got {names}")
@@ -153,26 +172,21 @@ class McapLog:
             raise LogError(f"flush_interval_s: expected (0, 1] s, got {flush_interval_s}")
         if max_backlog is not None and not 1 <= max_backlog <= queue_capacity:
             raise LogError(f"max_backlog: expected None or 1 .. queue_capacity, got {max_backlog}")
+        if target is None and live is None:
+            raise LogError("target: expected a file, a stream or a live endpoint, got none")
         self.queue_capacity = queue_capacity
         self.measurement_cap = measurement_cap
         self.max_backlog = max_backlog
         self.flush_interval_s = flush_interval_s
         self.chunk_size_bytes = chunk_size_bytes
-        self._owned = not hasattr(target, "write")
-        self.name = str(target) if self._owned else repr(target)
-        self._stream: BinaryIO = open(target, "wb") if self._owned else target
-        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
-                              compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE)
-        self._channels: dict[str, _Channel] = {}
-        for topic in topics:
-            schema_id = self._writer.register_schema(
-                topic.schema_name, SchemaEncoding.JSONSchema, json.dumps(topic.schema).encode())
-            channel_id = self._writer.register_channel(topic.name, MessageEncoding.JSON,
-                                                       schema_id)
-            self._channels[topic.name] = _Channel(topic.name, channel_id,
-                                                  topic.priority == SCENE)
-        self._stream.flush()
+        self.name = (f"live stream {live.url}" if target is None else
+                     repr(target) if hasattr(target, "write") else str(target))
+        self._sinks = FoxgloveSinks(target, [t.channel for t in topics],
+                                    chunk_size_bytes=chunk_size_bytes, profile=PROFILE,
+                                    live=live)
+        self._channels = {t.name: _Channel(t.name, i, t.priority == SCENE,
+                                           isinstance(t.schema, Mapping))
+                          for i, t in enumerate(topics)}
         self._metadata_names: set[str] = {STATS_METADATA}
         self._lock = threading.Lock()
         self._measurements: deque[tuple] = deque()
@@ -189,8 +203,7 @@ class McapLog:
         self._thread.start()
         atexit.register(self.close)
 
-    def write(self, topic: str, message: Mapping[str, Any] | Callable[[], Mapping[str, Any]],
-              log_time_ns: int, publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, message: Any, log_time_ns: int) -> None:
         """Enqueue one message; never waits on the disk (unless ``max_backlog`` is set).
 
         A log made with ``max_backlog`` (for a simulation that runs faster than the disk, never
@@ -201,14 +214,15 @@ class McapLog:
         ----------
         topic : str
             A declared topic.
-        message : mapping or callable
-            The message (JSON-encodable; numpy values allowed, NaN logged as null), or a
-            function of no arguments that returns it, called on the writer thread (it must read
-            only data that no longer changes).  The log keeps a reference until it is written:
-            do not mutate it afterwards.
-        log_time_ns, publish_time_ns : int
-            Epoch nanoseconds (see :class:`~twin.logs.schemas.RunClock`); publish time defaults
-            to the log time.
+        message : mapping, Foxglove message or callable
+            The message: for a JSON topic a mapping (numpy values allowed, NaN logged as null),
+            for a well-known topic its ``foxglove.messages`` object; or a function of no
+            arguments that returns it, called on the writer thread (it must read only data that
+            no longer changes).  The log keeps a reference until it is written: do not mutate
+            it afterwards.
+        log_time_ns : int
+            Epoch nanoseconds (see :class:`~twin.logs.schemas.RunClock`), also the publish
+            time.
 
         Raises
         ------
@@ -221,7 +235,6 @@ class McapLog:
         if log_time_ns < EPOCH_FLOOR_NS:
             raise LogError(f"log_time_ns: expected epoch nanoseconds, got {log_time_ns} "
                            f"(map run time with RunClock.t_ns)")
-        publish = log_time_ns if publish_time_ns is None else publish_time_ns
         with self._lock:
             if self.max_backlog is not None:
                 while (self._open and len(self._measurements) + len(self._scenes)
@@ -237,7 +250,7 @@ class McapLog:
                 if (chan.scene and n >= self.queue_capacity) or n >= self.measurement_cap:
                     chan.dropped += 1
                     return
-            item = (self._order, chan, message, log_time_ns, publish, seq)
+            item = (self._order, chan, message, log_time_ns)
             self._order += 1
             (self._scenes if chan.scene else self._measurements).append(item)
             self._high_water = max(self._high_water, n + 1)
@@ -266,7 +279,7 @@ class McapLog:
             if not self._open:
                 raise LogError(self._closed_reason())
             self._metadata_names.add(name)
-            self._measurements.append((self._order, None, (name, dict(data)), 0, 0, 0))
+            self._measurements.append((self._order, None, (name, dict(data)), 0))
             self._order += 1
 
     def _closed_reason(self) -> str:
@@ -298,20 +311,18 @@ class McapLog:
                 deadline += self.flush_interval_s
                 stopping = self._stop.wait(max(0.0, deadline - time.monotonic()))
                 self._drain()
-                self._writer.flush()
+                self._sinks.flush()
                 if stopping:
                     break
                 deadline = max(deadline, time.monotonic())
-            self._writer.add_metadata(STATS_METADATA, self._stats_record())
-            self._writer.finish()
-            self._stream.flush()
+            self._sinks.add_metadata(STATS_METADATA, self._stats_record())
+            self._sinks.close()
         except Exception as exc:  # whatever the disk or the encoder raised: reported, not lost
-            self._failure = (f"log {self.name}: writer failed ({type(exc).__name__}: {exc}); "
-                             f"the file keeps what was flushed before")
+            self._failure = (f"log {self.name}: writer failed ({sdk_error(exc)}); the file "
+                             f"keeps what was flushed before")
             self._open = False
-        finally:
-            if self._owned:
-                self._stream.close()
+            with contextlib.suppress(Exception):   # the file refuses more; the server stops
+                self._sinks.close()
 
     def _drain(self) -> None:
         """Write what is queued, in enqueue order, pausing between bursts, for at most one flush
@@ -333,16 +344,14 @@ class McapLog:
                     self._measurements.extendleft(reversed(rest_m))
                     self._scenes.extendleft(reversed(rest_s))
             burst_start = time.perf_counter()
-            for _, chan, message, log_ns, publish_ns, seq in heapq.merge(measurements, scenes):
+            for _, chan, message, log_ns in heapq.merge(measurements, scenes):
                 if chan is None:
-                    self._writer.add_metadata(*message)
+                    self._sinks.add_metadata(*message)
                 else:
                     if callable(message):
                         message = message()
-                    self._writer.add_message(chan.channel_id, log_time=int(log_ns),
-                                             data=encode_json(message),
-                                             publish_time=int(publish_ns),
-                                             sequence=seq & 0xFFFFFFFF)
+                    data = encode_json(message) if chan.json else message.encode()
+                    self._sinks.write(chan.channel_id, data, int(log_ns))
                     chan.written += 1
                 if time.perf_counter() - burst_start > _BURST_S:
                     time.sleep(_PAUSE_S)
