@@ -1,9 +1,11 @@
 """The meshcat view: frames, framing and poses against geometry; the live view and the HTML
-replay rendered in a real headless Chromium (loopback only) and checked pixel by pixel."""
+replay rendered in a real headless Chromium (loopback only) and checked pixel by pixel; the
+timeline under the scene driven as a user drives it (the slider moved, a marker clicked, the
+speed and loop set) and what the page then shows read back."""
 
 from __future__ import annotations
 
-import base64
+import json
 import math
 import os
 import re
@@ -17,26 +19,31 @@ from urllib.parse import urlparse
 import numpy as np
 import psutil
 import pytest
-import umsgpack
 from PIL import Image
 
-from chromium import WINDOW_PX, screenshot
+from chromium import WINDOW_PX, Page, screenshot
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import FourBarGeometry, pose
 from model_builder.spec import load_spec
 from twin.view.meshcat_view import MAX_RATE_HZ, LiveView, export_html
 from twin.view.scene import (ALARM_RGB, BACKGROUND_RGB, NORMAL_RGB, WARNING_RGB, LinkageFrame,
-                            NodePose, body_poses, colour_keys, decimate, drawn_points,
-                            ghost_matrix, layout_for, residual_rgb, rigid_frame)
+                            NodePose, body_poses, decimate, drawn_points, ghost_matrix,
+                            layout_for, residual_rgb, rigid_frame)
 from twin.view.server import ViewerError
+from twin.view.timeline import BAR_PX, GHOST_LABEL, PLANT_LABEL, TWIN_LABEL, Legend, Marker
 
 SPEC = load_spec()
 GEOM = SPEC.geometry
 LAYOUT = layout_for(GEOM, SPEC.alpha_range_rad, deflection_m=1e-3)
 T_S = 2e-3
-# meshcat's control panel (dat.GUI "Open Controls"), top right of the page: not the scene.
+# The scene fills the page above the timeline bar.
+PANE_PX = (WINDOW_PX[0], WINDOW_PX[1] - BAR_PX)
+# meshcat's control panel (dat.GUI "Open Controls"), top right, and the page's legend, top
+# left (at most this big): not the scene.
 GUI_ROWS, GUI_COLS = slice(0, 24), slice(WINDOW_PX[0] - 250, WINDOW_PX[0])
+LEGEND_ROWS, LEGEND_COLS = slice(0, 140), slice(0, 400)
 BACKGROUND = np.round(255 * np.array(BACKGROUND_RGB))
+SKY = np.array([[135, 206, 250], [25, 25, 112]])      # meshcat's default background
 
 
 def bent_frame(alpha_rad: float, t_s: float, amp_m: float, residual: float | None = None,
@@ -53,7 +60,7 @@ def bent_frame(alpha_rad: float, t_s: float, amp_m: float, residual: float | Non
     return LinkageFrame(t_s, tuple(links), residual)
 
 
-def to_pixels(points_m: np.ndarray, layout=LAYOUT, size=WINDOW_PX) -> np.ndarray:
+def to_pixels(points_m: np.ndarray, layout=LAYOUT, size=PANE_PX) -> np.ndarray:
     """Pinhole projection of plane points (m) by the camera the layout asks for: on the plane's
     normal through ``center_m`` at ``camera_distance_m``, vertical field of view ``fov_deg``."""
     w, h = size
@@ -73,9 +80,12 @@ def load_rgb(png) -> np.ndarray:
 
 
 def scene_mask(img: np.ndarray) -> np.ndarray:
-    """Pixels that differ from the empty background, meshcat's control panel left out."""
+    """Pixels of the scene that differ from the empty background (meshcat's control panel,
+    the legend and the timeline bar left out)."""
     mask = np.abs(img - BACKGROUND).max(axis=2) > 12
     mask[GUI_ROWS, GUI_COLS] = False
+    mask[LEGEND_ROWS, LEGEND_COLS] = False
+    mask[PANE_PX[1]:] = False
     return mask
 
 
@@ -89,6 +99,8 @@ def assert_background_is_empty_colour(img: np.ndarray) -> None:
     values, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
     mode = values[np.argmax(counts)]
     assert np.all(np.abs(mode - BACKGROUND) <= 3), mode
+    sky = np.abs(img[:PANE_PX[1], :, None, :] - SKY[None, None]).max(axis=3) <= 8
+    assert not sky.any(), "meshcat's default blue sky on the page"
 
 
 def assert_dead(pid: int, timeout_s: float = 10.0) -> None:
@@ -154,7 +166,7 @@ def test_framing_keeps_the_whole_motion_in_view_and_fills_it():
     joints = np.array([getattr(pose(GEOM, a), j) for a in alphas for j in ("a_m", "b_m", "c_m",
                                                                            "d_m")])
     px = to_pixels(joints)
-    w, h = WINDOW_PX
+    w, h = PANE_PX
     assert px[:, 0].min() > 0.05 * w and px[:, 0].max() < 0.95 * w
     assert px[:, 1].min() > 0.05 * h and px[:, 1].max() < 0.95 * h
     assert np.ptp(px[:, 1]) > 0.7 * h
@@ -227,32 +239,29 @@ def test_decimation_keeps_at_most_fps_per_second_and_the_latest_frame_of_each_sl
             decimate(np.array(bad_times), fps)
 
 
-def test_colour_keys_step_the_colour_frame_by_frame():
-    residuals = [None, None, 0.3, 0.3, 0.3, 2.0, None, None]
-    frames = [bent_frame(0.1, n * T_S, 0.0, r) for n, r in enumerate(residuals)]
-    keys = colour_keys(frames)
-    times = [n for n, _ in keys]
-    for n, frame in enumerate(frames):
-        rgb = [np.interp(n, times, [c[i] for _, c in keys]) for i in range(3)]
-        np.testing.assert_allclose(rgb, residual_rgb(frame.residual), atol=1e-12)
-    assert colour_keys(frames[:2]) == []
-
-
 # ---- the HTML replay, in a real browser --------------------------------------------------------
 
-def _commands(html: str) -> list[dict]:
-    """The meshcat commands embedded in the static HTML (base64 msgpack data URLs)."""
-    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([^"]+)"\)', html)
-    return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+def _config(html: str) -> dict:
+    """The timeline player's configuration embedded in an exported page."""
+    found = re.search(r'<script id="twin-timeline-config" type="application/json">(.*?)</script>',
+                      html, re.DOTALL)
+    return json.loads(found.group(1))
+
+
+def ramp_run(duration_s: float = 1.0, residual_from_s: float = 0.5):
+    """A made-up run: the crank from 0 to the top of the motion in 0.8 s, bending at 3 Hz, an
+    event's residual from ``residual_from_s``; the rig 2 % ahead of the twin."""
+    times = np.arange(0.0, duration_s + T_S / 2, T_S)
+    alphas = SPEC.alpha_range_rad[1] * np.clip(times / 0.8, 0.0, 1.0)
+    frames = [bent_frame(a, t, 4e-4 * math.sin(2 * math.pi * 3 * t),
+                         None if t < residual_from_s else 2 * t) for t, a in zip(times, alphas)]
+    rig = [rigid_frame(GEOM, 1.02 * a, t) for t, a in zip(times, alphas)]
+    return times, alphas, frames, rig
 
 
 def test_export_is_self_contained_decimated_and_draws_the_linkage(tmp_path):
     duration_s = 1.0
-    times = np.arange(0.0, duration_s + T_S / 2, T_S)
-    alphas = SPEC.alpha_range_rad[1] * np.clip(times / 0.8, 0.0, 1.0)
-    frames = [bent_frame(a, t, 4e-4 * math.sin(2 * math.pi * 3 * t), None if t < 0.5 else 2 * t)
-              for t, a in zip(times, alphas)]
-    rig = [rigid_frame(GEOM, 1.02 * a, t) for t, a in zip(times, alphas)]
+    _, _, frames, rig = ramp_run(duration_s)
     out = export_html(frames, tmp_path / "run.html", LAYOUT, rig_frames=rig)
     html = out.read_text()
 
@@ -261,13 +270,14 @@ def test_export_is_self_contained_decimated_and_draws_the_linkage(tmp_path):
     assert all(f.startswith("data:") for f in re.findall(r'fetch\("([^"]*)"', html))
     assert not re.search(r'(src|href)\s*=\s*["\']?\s*(https?:)?//', html)
     assert set(re.findall(r'https?://[^\s"\'<>)]+', html)) <= {"http://www.w3.org/1999/xhtml"}
-    # decimated: one clip per node at 30 fps, at most 30 keys per second of run (+1)
-    animation = [c for c in _commands(html) if c["type"] == "set_animation"]
-    assert len(animation) == 1
-    for clip in (a["clip"] for a in animation[0]["animations"]):
-        assert clip["fps"] == MAX_RATE_HZ
-        for track in clip["tracks"]:
-            assert len(track["keys"]) <= MAX_RATE_HZ * duration_s + 1
+    # decimated: at most 30 frames per second of run (+1), each posing every node of both bodies
+    config = _config(html)
+    shown = config["frames"]
+    assert len(shown) <= MAX_RATE_HZ * duration_s + 1 and shown[0]["t"] == 0.0
+    assert np.all(np.diff([f["t"] for f in shown]) > 0)
+    for body in ("twin", "rig"):
+        n_nodes = len(config["bodies"][body]["paths"])
+        assert all(len(f["bodies"][body]) == 4 * n_nodes for f in shown)
 
     shot = screenshot(out.resolve().as_uri(), tmp_path / "run.png")
     assert {urlparse(u).scheme for u in shot.requested_urls} <= {"file", "data"}
@@ -287,7 +297,108 @@ def test_export_is_self_contained_decimated_and_draws_the_linkage(tmp_path):
     rows, cols = np.nonzero(drawn)
     assert c0 - 2 <= cols.min() and cols.max() <= c1 + 2
     assert r0 - 2 <= rows.min() and rows.max() <= r1 + 2
-    assert np.ptp(rows) > 0.6 * WINDOW_PX[1] and np.ptp(cols) > 0.5 * WINDOW_PX[0]
+    assert np.ptp(rows) > 0.6 * PANE_PX[1] and np.ptp(cols) > 0.5 * PANE_PX[0]
+
+
+# ---- the timeline, driven in a real browser -------------------------------------------------
+
+def crank_tip_px(frame: LinkageFrame) -> np.ndarray:
+    """Where the twin's crank tip B is drawn (pixels)."""
+    return to_pixels(drawn_points(frame, LAYOUT.magnification)[0][-1])[0]
+
+
+def is_ink(img: np.ndarray, xy: np.ndarray) -> bool:
+    """Something other than the background is drawn at pixel ``xy``."""
+    return bool(np.abs(pixel(img, xy, 2) - BACKGROUND).max() > 40)
+
+
+def move_slider(page: Page, t_s: float) -> str:
+    """Drag the slider to ``t_s`` as a user does (value set, ``input`` fired); the readout."""
+    page.evaluate(f"(() => {{ const s = document.getElementById('twin-slider'); "
+                  f"s.value = '{t_s}'; s.dispatchEvent(new Event('input')); }})()")
+    return page.evaluate("document.getElementById('twin-time').textContent")
+
+
+def shown_time(page: Page) -> float:
+    """The time of the frame the player shows (after meshcat has rendered it)."""
+    page.wait_for("twinTimeline.shown >= 0")
+    page.settle(0.3)
+    return page.evaluate("twinTimeline.frames[twinTimeline.shown].t")
+
+
+def test_the_slider_shows_the_time_and_the_pose_of_that_instant(tmp_path):
+    times, alphas, frames, rig = ramp_run()
+    out = export_html(frames, tmp_path / "run.html", LAYOUT, rig_frames=rig,
+                      legend=Legend(LAYOUT.magnification, TWIN_LABEL, colour_bar=True),
+                      markers=[Marker(0.3, "C3 shift (stiffness)"), Marker(0.7, "alpha spike")])
+    with Page(out.resolve().as_uri()) as page:
+        assert page.evaluate("document.getElementById('twin-loop').checked") is True
+        options = page.evaluate("[...document.querySelectorAll('#twin-speed option')]"
+                                ".map(o => o.textContent)")
+        assert options == ["\u00d70.1", "\u00d70.25", "\u00d71"]
+        for t_s in (0.2, 0.62):
+            readout = move_slider(page, t_s)
+            assert readout == f"t = {t_s:.3f} s / 1.000 s"
+            assert page.evaluate("twinTimeline.playing") is False
+            frame_t = shown_time(page)
+            assert t_s - 1 / MAX_RATE_HZ < frame_t <= t_s     # the latest frame not after it
+            img = load_rgb(page.shot(tmp_path / f"at_{t_s}.png").png)
+            shown = frames[int(np.argmin(np.abs(times - frame_t)))]
+            other = frames[int(np.argmin(np.abs(times - (0.62 if t_s == 0.2 else 0.2))))]
+            assert is_ink(img, crank_tip_px(shown))           # B where this instant has it
+            assert not is_ink(img, crank_tip_px(other))       # not where the other one has it
+        # a marker on the timeline jumps to its event
+        page.evaluate("document.querySelectorAll('.twin-mark')[0].click()")
+        assert page.evaluate("document.getElementById('twin-time').textContent") == \
+            "t = 0.300 s / 1.000 s"
+        assert page.evaluate("document.querySelectorAll('.twin-mark')[1].title") == \
+            "alpha spike (t = 0.700 s)"
+
+
+def test_speed_and_loop_run_the_clock_as_set(tmp_path):
+    _, _, frames, _ = ramp_run()
+    out = export_html(frames, tmp_path / "run.html", LAYOUT)
+    with Page(out.resolve().as_uri()) as page:
+        move_slider(page, 0.1)
+        page.evaluate("(() => { const s = document.getElementById('twin-speed'); "
+                      "s.value = '0.25'; s.dispatchEvent(new Event('change')); "
+                      "document.getElementById('twin-play').click(); })()")
+        t0, wall0 = page.evaluate("[twinTimeline.t, twinTimeline.lastWallS]")
+        page.settle(1.0)
+        t1, wall1 = page.evaluate("[twinTimeline.t, twinTimeline.lastWallS]")
+        # the run's time advances a quarter of the page's clock (both read at the same tick)
+        assert wall1 > wall0 and (t1 - t0) / (wall1 - wall0) == pytest.approx(0.25, rel=1e-6)
+        # at the end it starts again (loop on by default)
+        move_slider(page, 0.98)
+        page.evaluate("(() => { const s = document.getElementById('twin-speed'); "
+                      "s.value = '1'; s.dispatchEvent(new Event('change')); "
+                      "document.getElementById('twin-play').click(); })()")
+        page.wait_for("twinTimeline.t < 0.5", timeout_s=20.0)
+        assert page.evaluate("twinTimeline.playing") is True
+
+
+def test_the_legend_says_only_what_is_drawn(tmp_path):
+    _, _, frames, rig = ramp_run()
+    plant = export_html(frames, tmp_path / "plant.html", LAYOUT,
+                        legend=Legend(LAYOUT.magnification, PLANT_LABEL))
+    twin = export_html(frames, tmp_path / "twin.html", LAYOUT, rig_frames=rig,
+                       legend=Legend(LAYOUT.magnification, TWIN_LABEL, colour_bar=True))
+    read = ("[document.querySelector('.twin-legend-lines').textContent, "
+            "document.getElementById('twin-colourbar').hidden, "
+            "document.getElementById('twin-colourbar').textContent]")
+    with Page(plant.resolve().as_uri()) as page:
+        text, bar_hidden, _ = page.evaluate(read)
+    assert text == f"deflection \u00d750\nsolid: {PLANT_LABEL}" and bar_hidden
+    assert "rig" not in text and "ghost" not in text
+    with Page(twin.resolve().as_uri()) as page:
+        text, bar_hidden, bar = page.evaluate(read)
+        img = load_rgb(page.shot(tmp_path / "legend.png").png)
+    assert text == f"deflection \u00d750\nsolid: {TWIN_LABEL}\nghost: {GHOST_LABEL}"
+    assert not bar_hidden and "alarm threshold" in bar and "1 (alarm)" in bar
+    # the colour bar runs from the normal blue through amber to the alarm red
+    ramp = np.flatnonzero(np.all(np.abs(img[:140, :400] - np.round(
+        255 * np.array(WARNING_RGB))) <= 12, axis=2))
+    assert ramp.size > 0
 
 
 # ---- the live view, in a real browser -------------------------------------------------------
@@ -327,6 +438,35 @@ def test_live_view_draws_the_newest_frames_and_listens_on_loopback_only(tmp_path
         assert gap.max() > 4 * LAYOUT.tube_radius_m
         r, g, b = pixel(img, to_pixels(along[np.argmax(gap)])[0])
         assert max(r, g, b) - min(r, g, b) < 20 and r < BACKGROUND[0] - 40, (r, g, b)  # ghost
+
+
+def test_the_live_slider_scrubs_the_recent_past_and_returns_to_live(tmp_path):
+    """Frames 1 s of run time apart over 40 s: the server keeps the newest 30 s for a page that
+    opens late; the page follows the run, the slider takes it back to an instant of the recent
+    past (its time and its pose), the live button forward again."""
+    def frame(t_s):
+        return bent_frame(math.radians(40.0) * t_s / 40.0, t_s, 0.0)
+    with LiveView(LAYOUT) as view:
+        for t_s in range(41):
+            view.push(frame(float(t_s)))
+            assert view.flush()
+        with Page(view.url) as page:
+            page.wait_for("twinTimeline.frames.length === 31")
+            assert page.evaluate("[twinTimeline.start, twinTimeline.end]") == [10, 40]
+            assert page.wait_for("document.getElementById('twin-time').textContent"
+                                 ".endsWith('(live)')")
+            assert move_slider(page, 12.0) == "t = 12.000 s / 40.000 s (-28.000 s from live)"
+            assert shown_time(page) == 12.0
+            img = load_rgb(page.shot(tmp_path / "past.png").png)
+            assert is_ink(img, crank_tip_px(frame(12.0)))
+            assert not is_ink(img, crank_tip_px(frame(40.0)))
+            view.push(frame(41.0))
+            assert view.flush()
+            page.wait_for("twinTimeline.end === 41")
+            assert page.evaluate("twinTimeline.t") == 12.0          # scrubbing holds its instant
+            page.evaluate("document.getElementById('twin-live').click()")
+            assert shown_time(page) == 41.0
+            assert page.evaluate("twinTimeline.following") is True
 
 
 @pytest.mark.parametrize("error", [RuntimeError, KeyboardInterrupt])

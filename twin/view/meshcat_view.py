@@ -2,11 +2,14 @@
 
 The scene (built by :func:`build_static_scene` and :func:`build_body` from the poses of
 :mod:`twin.view.scene`): the twin's links as tubes coloured by the residual of an open divergence
-event, bearings at B and C, the ground with pivots A and D, the rig as a translucent ghost, a
-caption with the deflection magnification, and a camera framing the motion face on.
+event, bearings at B and C, the ground with pivots A and D, the rig as a translucent ghost, and
+a camera framing the motion face on.  Under it, on the page, the timeline of
+:mod:`twin.view.timeline` (play / pause, time slider, speed, loop, event markers) with the
+legend and the colour bar: it moves the nodes, so a replay and the live view draw the same way.
 
 :class:`LiveView` takes frames from the 2 ms loop without blocking it: :meth:`LiveView.push`
-only stores the newest frames, a worker thread draws at most :data:`MAX_RATE_HZ` times a second.
+only stores the newest frames, a worker thread sends at most :data:`MAX_RATE_HZ` a second, each
+as one ``twin_frame`` command (the page keeps the recent past for its slider).
 :func:`export_html` writes a self-contained replay of a run (three.js inlined, no network),
 decimated to at most :data:`MAX_RATE_HZ` frames a second.  Both run their meshcat server on
 127.0.0.1 only (:mod:`twin.view.server`).
@@ -14,34 +17,32 @@ decimated to at most :data:`MAX_RATE_HZ` frames a second.  Both run their meshca
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import meshcat.geometry as mg
 import numpy as np
-from meshcat.animation import Animation
-from meshcat.commands import SetAnimation
-from PIL import Image, ImageDraw, ImageFont
 
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import LINK_NAMES
 from twin.view.scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, TWIN, LinkageFrame,
-                            NodePose, SceneLayout, body_poses, colour_keys, decimate,
-                            ghost_matrix, joint_path, residual_rgb, root_matrix, segment_path)
-from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer
+                            NodePose, SceneLayout, decimate, ghost_matrix, joint_path,
+                            root_matrix, segment_path)
+from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer, TimelineCommand
+from twin.view.timeline import (GHOST_LABEL, Legend, Marker, body_nodes, frame_payload,
+                               with_timeline)
 
 MAX_RATE_HZ = 30.0
 _GHOST_RGB = (0.25, 0.25, 0.28)
 _GHOST_OPACITY = 0.35
 _BEARING_RGB = (0.50, 0.52, 0.56)
 _GROUND_RGB = (0.30, 0.30, 0.32)
-_LABEL_PX_PER_M = 2000.0
 _AXIS_Y_TO_Z = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0],
                          [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 _LOG = logging.getLogger(__name__)
@@ -59,21 +60,8 @@ def _translation(x: float, y: float, z: float) -> np.ndarray:
     return m
 
 
-def _label_png(text: str, height_px: int) -> tuple[bytes, float]:
-    """The caption rendered dark on the background colour: PNG bytes and width / height."""
-    font = ImageFont.load_default(size=int(height_px * 0.7))
-    left, top, right, bottom = font.getbbox(text)
-    img = Image.new("RGB", (right - left + height_px, height_px),
-                    tuple(int(round(255 * c)) for c in BACKGROUND_RGB))
-    ImageDraw.Draw(img).text((height_px // 2 - left, (height_px - (bottom - top)) // 2 - top),
-                             text, fill=(20, 20, 20), font=font)
-    buf = io.BytesIO()
-    img.save(buf, format="PNG")
-    return buf.getvalue(), img.width / img.height
-
-
 def build_static_scene(vis, layout: SceneLayout) -> None:
-    """Camera, uniform background, the ground with pivots A and D, and the caption.
+    """Camera, uniform background, the ground with pivots A and D.
 
     ``vis`` is a ``meshcat.Visualizer`` (from :meth:`MeshcatServer.visualizer`).
     """
@@ -98,85 +86,28 @@ def build_static_scene(vis, layout: SceneLayout) -> None:
         vis[f"{ROOT}/ground/{name}"].set_transform(_translation(x, y, mid_z) @ _AXIS_Y_TO_Z)
         vis[f"{ROOT}/ground/{name}_base"].set_object(mg.Box([8.0 * r, 5.0 * r, shaft]), ground)
         vis[f"{ROOT}/ground/{name}_base"].set_transform(_translation(x, y - 4.0 * r, mid_z))
-    height_m = 0.05 * layout.half_height_m
-    png, ratio = _label_png(layout.label_text, int(height_m * _LABEL_PX_PER_M))
-    width_m = height_m * ratio
-    label = vis[f"{ROOT}/label"]
-    label.set_object(mg.Box([width_m, height_m, 1e-4]),
-                     mg.MeshBasicMaterial(map=mg.ImageTexture(image=mg.PngImage(png))))
-    cx, cy = layout.center_m
-    label.set_transform(_translation(cx - layout.half_width_m + width_m / 2 + height_m / 2,
-                                     cy + layout.half_height_m - height_m, 0.0))
 
 
-def build_links(vis, layout: SceneLayout, body: str, n_points: Sequence[int],
-                rgb: Sequence[float] = NORMAL_RGB) -> None:
-    """(Re)create the tubes of a body's links for ``n_points`` per link.
+def build_body(vis, layout: SceneLayout, body: str, n_points: Sequence[int]) -> None:
+    """All nodes of one body (``TWIN`` or ``RIG``): a tube per pair of drawn points, bearings.
 
-    The twin's tubes take colour ``rgb``; the rig's are the ghost.  Re-creating a tube keeps its
-    pose (the pose is on the tube's node, the mesh on its child) and replaces the server's copy,
-    where a ``color`` property would pile up for the life of the server.
-    """
-    mat = _material(_GHOST_RGB, _GHOST_OPACITY) if body == RIG else _material(rgb)
-    for name, k in zip(LINK_NAMES, n_points):
-        for j in range(k - 1):
-            vis[segment_path(body, name, j)].set_object(mg.Cylinder(1.0, layout.tube_radius_m),
-                                                        mat)
-
-
-def build_body(vis, layout: SceneLayout, body: str, n_points: Sequence[int],
-               rgb: Sequence[float] = NORMAL_RGB) -> None:
-    """All nodes of one body (``TWIN`` or ``RIG``): tubes (:func:`build_links`), bearings.
-
-    Deletes what the body had, so it can be rebuilt when the number of points changes.
+    Deletes what the body had, so it can be rebuilt when the number of points changes.  The
+    twin's tubes start in the normal colour; the page's player colours them by the residual.
     """
     vis[f"{ROOT}/{body}"].delete()
     ghost = body == RIG
     vis[f"{ROOT}/{body}"].set_transform(ghost_matrix(layout) if ghost else np.eye(4))
-    build_links(vis, layout, body, n_points, rgb)
+    tube = _material(_GHOST_RGB, _GHOST_OPACITY) if ghost else _material(NORMAL_RGB)
+    for name, k in zip(LINK_NAMES, n_points):
+        for j in range(k - 1):
+            vis[segment_path(body, name, j)].set_object(mg.Cylinder(1.0, layout.tube_radius_m),
+                                                        tube)
     bearing = _material(_GHOST_RGB, _GHOST_OPACITY) if ghost else _material(_BEARING_RGB)
     r = layout.tube_radius_m
     for joint in ("b", "c"):
         housing = vis[f"{joint_path(body, joint)}/housing"]
         housing.set_object(mg.Cylinder(3.0 * r, 2.0 * r), bearing)
         housing.set_transform(_AXIS_Y_TO_Z)
-
-
-def draw_body(vis, layout: SceneLayout, frame: LinkageFrame, body: str) -> None:
-    """Pose every moving node of a body at ``frame``."""
-    for node in body_poses(frame, layout, body):
-        vis[node.path].set_transform(node.matrix())
-
-
-def add_body_tracks(anim: Animation, vis, layout: SceneLayout,
-                    frames: Sequence[LinkageFrame], body: str) -> None:
-    """Key ``frames[n]`` of one body at animation frame n: position / quaternion / scale of
-    every moving node and, for the twin, the tubes' colour where :func:`colour_keys` says."""
-    for n, frame in enumerate(frames):
-        with anim.at_frame(vis, n) as at:
-            for node in body_poses(frame, layout, body):
-                track = at[node.path]
-                track.set_property("position", "vector3", list(node.position_m))
-                track.set_property("quaternion", "quaternion", node.quaternion_xyzw())
-                track.set_property("scale", "vector3", [1.0, node.stretch, 1.0])
-    for n, rgb in colour_keys(frames) if body == TWIN else ():
-        with anim.at_frame(vis, n) as at:
-            for name, k in zip(LINK_NAMES, frames[n].n_points):
-                for j in range(k - 1):
-                    at[f"{segment_path(TWIN, name, j)}/<object>"].set_property(
-                        "material.color", "color", list(rgb))
-
-
-class _SetAnimationAfterScene(SetAnimation):
-    """meshcat's ``set_animation``, filed by the server under a node after the scene.
-
-    The server writes the static HTML in the order of its scene tree and files an animation at
-    the root, i.e. before every object: the page then binds the tracks to placeholders, and the
-    tracks on a mesh's material (the residual colour) are lost.  The viewer ignores the path.
-    """
-
-    def lower(self):
-        return {**super().lower(), "path": f"/meshcat/{ROOT}_animation"}
 
 
 def _check_rate(name: str, rate_hz: float) -> float:
@@ -186,27 +117,36 @@ def _check_rate(name: str, rate_hz: float) -> float:
 
 
 class LiveView:
-    """The live meshcat view of a running loop: the twin solid, the rig as a ghost.
+    """The live meshcat view of a running loop: the solid body (the twin or a simulated plant),
+    the rig as a ghost when there is one, the timeline under them.
 
     Starts a :class:`~twin.view.server.MeshcatServer` on loopback, draws the static scene and
     prints the viewer's URL on stderr.  :meth:`push` only stores the newest frames; a worker
-    thread draws them, starting draws at least 1 / ``max_rate_hz`` apart.  The thread and the
-    server stop on every exit path of the ``with`` block.  When drawing fails (the server gone)
-    the thread stops and keeps the exception in :attr:`failure`; :meth:`push` goes on working.
+    thread sends them, starting sends at least 1 / ``max_rate_hz`` apart, each frame one
+    command (the page keeps the recent past for its slider, :mod:`twin.view.timeline`).  The
+    thread and the server stop on every exit path of the ``with`` block.  When drawing fails
+    (the server gone) the thread stops and keeps the exception in :attr:`failure`; :meth:`push`
+    goes on working.
 
     Parameters
     ----------
     layout : SceneLayout
         Framing and sizes, from :func:`twin.view.scene.layout_for`.
+    legend : Legend, optional
+        What the page says is drawn (default: the twin, no colour bar); its ghost line appears
+        when a rig frame is drawn.
     max_rate_hz : float
         Upper bound on draws per second, at most :data:`MAX_RATE_HZ`.
     reply_timeout_s : float
         How long a draw command may wait for the server before the view gives up (s).
     """
 
-    def __init__(self, layout: SceneLayout, *, max_rate_hz: float = MAX_RATE_HZ,
-                 reply_timeout_s: float = REPLY_TIMEOUT_S) -> None:
+    def __init__(self, layout: SceneLayout, *, legend: Legend | None = None,
+                 max_rate_hz: float = MAX_RATE_HZ, reply_timeout_s: float = REPLY_TIMEOUT_S
+                 ) -> None:
         self._layout = layout
+        self._legend = legend if legend is not None else Legend(layout.magnification)
+        self._markers: list[Marker] = []
         self._period_s = 1.0 / _check_rate("max_rate_hz", max_rate_hz)
         self._join_timeout_s = 2.0 * reply_timeout_s
         self._lock = threading.Lock()
@@ -216,7 +156,7 @@ class LiveView:
         self._pending: tuple[Callable[[], tuple], int] | None = None
         self._seq = self._drawn_seq = self.n_draws = 0
         self._built: dict[str, tuple[int, ...]] = {}
-        self._twin_rgb = NORMAL_RGB
+        self._nodes: dict[str, dict] = {}
         self.failure: BaseException | None = None
         self._server = MeshcatServer(reply_timeout_s=reply_timeout_s)
         try:
@@ -257,6 +197,11 @@ class LiveView:
             self._pending = (make, self._seq)
         self._fresh.set()
 
+    def mark(self, marker: Marker) -> None:
+        """An event for the timeline (sent with the next frame); returns at once."""
+        with self._lock:
+            self._markers.append(marker)
+
     def flush(self, timeout_s: float = 5.0) -> bool:
         """Wait until what was pushed so far is drawn; False on timeout or drawing failure."""
         with self._lock:
@@ -276,9 +221,12 @@ class LiveView:
                     return
                 with self._lock:
                     make, seq = self._pending
+                    markers, self._markers = self._markers, []
                     self._fresh.clear()
                 next_draw_s = time.perf_counter() + self._period_s
                 self._draw(*make())
+                for marker in markers:
+                    self._vis.window.send(TimelineCommand("twin_event", event=marker.as_json()))
                 with self._drawn:
                     self.n_draws += 1
                     self._drawn_seq = seq
@@ -290,19 +238,21 @@ class LiveView:
                 self._drawn.notify_all()
 
     def _draw(self, twin: LinkageFrame, rig: LinkageFrame | None) -> None:
-        """(Re)build a body when its points per link change or the twin's colour changes."""
+        """(Re)build a body when its points per link change (and tell the page its nodes and
+        legend), then send the frame."""
+        rebuilt = False
         for body, frame in ((TWIN, twin), (RIG, rig)):
-            if frame is None:
-                continue
-            rgb = residual_rgb(frame.residual) if body == TWIN else NORMAL_RGB
-            if self._built.get(body) != frame.n_points:
-                build_body(self._vis, self._layout, body, frame.n_points, rgb)
+            if frame is not None and self._built.get(body) != frame.n_points:
+                build_body(self._vis, self._layout, body, frame.n_points)
                 self._built[body] = frame.n_points
-            elif body == TWIN and rgb != self._twin_rgb:
-                build_links(self._vis, self._layout, body, frame.n_points, rgb)
-            if body == TWIN:
-                self._twin_rgb = rgb
-            draw_body(self._vis, self._layout, frame, body)
+                self._nodes[body] = body_nodes(frame, self._layout, body)
+                rebuilt = True
+        if rebuilt:
+            legend = replace(self._legend, ghost=GHOST_LABEL if RIG in self._built else None)
+            self._vis.window.send(TimelineCommand("twin_bodies", bodies=self._nodes,
+                                                  legend=legend.as_json()))
+        self._vis.window.send(TimelineCommand("twin_frame",
+                                              frame=frame_payload(twin, rig, self._layout)))
 
     def close(self) -> None:
         """Stop the drawing thread, then the server (idempotent)."""
@@ -319,15 +269,17 @@ class LiveView:
 
 
 def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneLayout, *,
-                rig_frames: Sequence[LinkageFrame] | None = None,
-                fps: float = MAX_RATE_HZ) -> Path:
-    """Write a self-contained meshcat replay of a run (three.js inlined, no network).
+                rig_frames: Sequence[LinkageFrame] | None = None, fps: float = MAX_RATE_HZ,
+                legend: Legend | None = None, markers: Sequence[Marker] = ()) -> Path:
+    """Write a self-contained meshcat replay of a run (three.js inlined, no network) with the
+    timeline under the scene (:mod:`twin.view.timeline`).
 
     Parameters
     ----------
     frames : sequence of LinkageFrame
-        The twin, in time order, at any rate, all with the same points per link; shown at
-        ``fps`` (:func:`twin.view.scene.decimate`).  The page shows the first frame, then plays.
+        The solid body, in time order, at any rate, all with the same points per link; shown at
+        ``fps`` (:func:`twin.view.scene.decimate`).  The page shows the first frame, then
+        plays, in a loop.
     path : str or Path
         The HTML file to write.
     layout : SceneLayout
@@ -336,6 +288,11 @@ def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneL
         The rig, one per twin frame, all with the same points per link, drawn as the ghost.
     fps : float
         Replay frame rate (Hz), at most :data:`MAX_RATE_HZ`.
+    legend : Legend, optional
+        What the page says is drawn (default: the twin, no colour bar); its ghost line is
+        there exactly when ``rig_frames`` are.
+    markers : sequence of Marker
+        Events on the timeline.
 
     Returns
     -------
@@ -352,19 +309,22 @@ def export_html(frames: Sequence[LinkageFrame], path: str | Path, layout: SceneL
         raise ArgumentError("rig_frames", f"expected {len(frames)} frames (one per twin frame), "
                                           f"all with the same points per link")
     keep = decimate([f.t_s for f in frames], fps)
-    bodies = [(TWIN, [frames[i] for i in keep])]
-    if rig_frames is not None:
-        bodies.append((RIG, [rig_frames[i] for i in keep]))
+    rig = [rig_frames[i] for i in keep] if rig_frames is not None else [None] * len(keep)
+    shown = [frames[i] for i in keep]
+    legend = replace(legend if legend is not None else Legend(layout.magnification),
+                     ghost=GHOST_LABEL if rig_frames is not None else None)
+    bodies = {TWIN: body_nodes(shown[0], layout, TWIN)}
     with MeshcatServer() as server:
         vis = server.visualizer()
         build_static_scene(vis, layout)
-        anim = Animation(default_framerate=fps)
-        for body, shown in bodies:
-            build_body(vis, layout, body, shown[0].n_points, residual_rgb(shown[0].residual))
-            draw_body(vis, layout, shown[0], body)
-            add_body_tracks(anim, vis, layout, shown, body)
-        vis.window.send(_SetAnimationAfterScene(anim, play=True, repetitions=1))
+        build_body(vis, layout, TWIN, shown[0].n_points)
+        if rig_frames is not None:
+            build_body(vis, layout, RIG, rig[0].n_points)
+            bodies[RIG] = body_nodes(rig[0], layout, RIG)
         html = vis.static_html()
+    config = {"mode": "replay", "bodies": bodies, "legend": legend.as_json(),
+              "frames": [frame_payload(t, r, layout) for t, r in zip(shown, rig)],
+              "events": [m.as_json() for m in markers]}
     out = Path(path)
-    out.write_text(html, encoding="utf-8")
+    out.write_text(with_timeline(html, config), encoding="utf-8")
     return out

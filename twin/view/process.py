@@ -1,12 +1,14 @@
 """The live meshcat view, drawn by a process of its own.
 
 A drawing thread in the loop's process takes the interpreter's lock from the loop for
-milliseconds at a time (:mod:`twin.lockstep.side_process`); :class:`ViewProcess` instead sends a copy of
-the twin's ERLS state, the rig's measured angle and the residual colour to a child process, at
-most 30 times a second and dropped rather than queued when the child is behind.  The child keeps
-its own model of the same spec and mesh, turns each state into frames through the element shape
-functions and draws the newest on a :class:`~twin.view.meshcat_view.LiveView` (whose meshcat server and page it
-owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death, stops it.
+milliseconds at a time (:mod:`twin.lockstep.side_process`); :class:`ViewProcess` instead sends a
+copy of the solid body's ERLS state, the rig's measured angle (if there is a rig) and the
+residual colour to a child process, at most 30 times a second and dropped rather than queued
+when the child is behind; events go the same way, never dropped.  The child keeps its own model
+of the same spec and mesh, turns each state into frames through the element shape functions
+and draws the newest on a :class:`~twin.view.meshcat_view.LiveView` (whose meshcat server and
+page it owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death,
+stops it.
 """
 
 from __future__ import annotations
@@ -22,13 +24,19 @@ from model_builder.spec import LinkageSpec
 from twin.lockstep.side_process import SideProcess
 from twin.view.meshcat_view import LiveView
 from twin.view.scene import LinkageFrame, layout_for, rigid_frame
+from twin.view.timeline import Legend, Marker
 
 
 class ViewProcess:
-    """A live view of an ERLS twin of ``spec`` on ``mesh``, drawn by a side process."""
+    """A live view of an ERLS body of ``spec`` on ``mesh``, drawn by a side process.
 
-    def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
-        self._process = SideProcess(_draw, spec, tuple(mesh), name="meshcat-view")
+    ``solid`` and ``colour_bar`` are the page's legend (:class:`~twin.view.timeline.Legend`).
+    """
+
+    def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int], *, solid: str,
+                 colour_bar: bool) -> None:
+        self._process = SideProcess(_draw, spec, tuple(mesh), solid, colour_bar,
+                                    name="meshcat-view")
         self._process.expect_ready()
 
     @property
@@ -42,9 +50,14 @@ class ViewProcess:
         return self._process.dropped
 
     def offer(self, t_s: float, x: np.ndarray, residual: float | None,
-              rig_alpha_rad: float) -> None:
-        """The twin's state ``x`` (a copy) and the rig's angle at ``t_s``; never blocks."""
-        self._process.post((t_s, x, residual, rig_alpha_rad), droppable=True)
+              rig_alpha_rad: float | None) -> None:
+        """The body's state ``x`` (a copy) and the rig's angle (None: no rig) at ``t_s``;
+        never blocks."""
+        self._process.post(("frame", t_s, x, residual, rig_alpha_rad), droppable=True)
+
+    def mark(self, marker: Marker) -> None:
+        """An event for the timeline; never blocks."""
+        self._process.post(("event", marker))
 
     def close(self) -> None:
         """Stop the view (its server and page)."""
@@ -52,15 +65,22 @@ class ViewProcess:
 
 
 def frames(model, x: np.ndarray, geometry, t_s: float, residual: float | None,
-           rig_alpha_rad: float) -> tuple[LinkageFrame, LinkageFrame]:
-    """The twin's frame (its deformed links at the state ``x``) and the rig's rigid one."""
-    return (LinkageFrame(t_s, link_shapes(model, x), residual),
-            rigid_frame(geometry, rig_alpha_rad, t_s))
+           rig_alpha_rad: float | None) -> tuple[LinkageFrame, LinkageFrame | None]:
+    """The body's frame (its deformed links at the state ``x``) and the rig's rigid one."""
+    rig = None if rig_alpha_rad is None else rigid_frame(geometry, rig_alpha_rad, t_s)
+    return LinkageFrame(t_s, link_shapes(model, x), residual), rig
 
 
-def _draw(messages: Iterator[tuple], spec: LinkageSpec, mesh: tuple[int, int, int]) -> None:
-    """The side process: the newest state drawn, until the pipe closes."""
+def _draw(messages: Iterator[tuple], spec: LinkageSpec, mesh: tuple[int, int, int],
+          solid: str, colour_bar: bool) -> None:
+    """The side process: the newest state drawn, the events marked, until the pipe closes."""
     model = build_erls(spec, mesh)
-    with LiveView(layout_for(spec.geometry, spec.alpha_range_rad)) as view:
-        for t_s, x, residual, rig_alpha_rad in messages:
+    layout = layout_for(spec.geometry, spec.alpha_range_rad)
+    legend = Legend(layout.magnification, solid, colour_bar=colour_bar)
+    with LiveView(layout, legend=legend) as view:
+        for message in messages:
+            if message[0] == "event":
+                view.mark(message[1])
+                continue
+            _, t_s, x, residual, rig_alpha_rad = message
             view.offer(partial(frames, model, x, spec.geometry, t_s, residual, rig_alpha_rad))

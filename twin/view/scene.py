@@ -5,11 +5,11 @@ scene node :data:`ROOT` maps that plane onto meshcat's world (z up) face on to t
 camera, with the centre of the motion at the world origin where the orbit controls look
 (:func:`root_matrix`).  Each body (the twin, and the rig as a translucent ghost behind it) is a
 chain of short tubes per link, drawn through ``rigid + magnification * (deformed - rigid)`` so
-that millimetre deflections show; the magnification is written in the scene.
+that millimetre deflections show; the page's legend says by how much.
 
 Every node pose is a translation, a rotation about the plane's normal and a stretch along the
-tube, so one pure function (:func:`body_poses`) feeds both the live view (``set_transform``) and
-the exported animation (position / quaternion / scale tracks).  Nothing here talks to meshcat.
+tube, so one pure function (:func:`body_poses`) feeds the page's player, live and in a replay
+(:mod:`twin.view.timeline`).  Nothing here talks to meshcat.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ RESIDUAL_STEP = 0.1
 FOV_DEG = 30.0
 _TUBE_PER_SPAN = 0.008  # drawn tube radius per largest extent of the motion
 _HARDWARE_PER_RADIUS = 7.0  # bearings, pivots and ground bases reach this far (in radii)
-_CAPTION_PER_SPAN = 0.06  # room above the motion for the caption
+_LEGEND_PER_SPAN = 0.06  # room above the motion for the page's legend
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ class SceneLayout:
     center_m : (float, float)
         Point of the plane at the centre of the view (the world origin of the scene).
     half_width_m, half_height_m : float
-        Half extent of the plane region that must stay in view (motion, ground, label).
+        Half extent of the plane region that must stay in view (motion, ground, legend).
     tube_radius_m : float
         Drawn radius of the links.
     magnification : float
@@ -159,12 +159,6 @@ class SceneLayout:
     camera_distance_m: float
     ghost_depth_m: float
 
-    @property
-    def label_text(self) -> str:
-        """The caption written in the scene."""
-        return (f"deflection x{self.magnification:g}   solid: twin   ghost: rig   "
-                f"colour: residual")
-
 
 def layout_for(geometry: FourBarGeometry, alpha_range_rad: tuple[float, float], *,
                magnification: float = 50.0, deflection_m: float = 1e-3,
@@ -173,7 +167,7 @@ def layout_for(geometry: FourBarGeometry, alpha_range_rad: tuple[float, float], 
 
     The joints' bounding box over the motion, padded for the joint hardware and for an elastic
     deflection up to ``deflection_m`` (m) drawn ``magnification`` times, with room for the
-    caption above, is fitted into a perspective view of :data:`FOV_DEG` vertical field of view
+    page's legend above, is fitted into a perspective view of :data:`FOV_DEG` vertical field of view
     at width / height ``aspect``.
     """
     if not (magnification > 0 and math.isfinite(magnification)):
@@ -190,7 +184,7 @@ def layout_for(geometry: FourBarGeometry, alpha_range_rad: tuple[float, float], 
     radius = _TUBE_PER_SPAN * span
     margin = _HARDWARE_PER_RADIUS * radius + magnification * deflection_m
     lo = lo - margin
-    hi = hi + margin + np.array([0.0, _CAPTION_PER_SPAN * span])
+    hi = hi + margin + np.array([0.0, _LEGEND_PER_SPAN * span])
     half_w, half_h = (hi - lo) / 2.0
     distance = max(half_h, half_w / aspect) / math.tan(math.radians(FOV_DEG) / 2.0)
     return SceneLayout(
@@ -289,19 +283,3 @@ def decimate(times_s: np.ndarray, fps: float) -> np.ndarray:
     n_slots = int(math.floor((times_s[-1] - times_s[0]) * fps + 1e-9)) + 1
     slots = times_s[0] + np.arange(n_slots) / fps
     return np.searchsorted(times_s, slots + 1e-9, side="right") - 1
-
-
-
-def colour_keys(frames: Sequence[LinkageFrame]) -> list[tuple[int, tuple[float, ...]]]:
-    """Where the twin's colour must be keyed in an animation of ``frames``: ``(n, rgb)``.
-
-    Empty when the colour never changes.  Otherwise the first and last frames and, around each
-    change, the frame before it (old colour) and the frame of it (new colour), so that the
-    colour steps from one frame to the next instead of fading between changes.
-    """
-    colours = [residual_rgb(f.residual) for f in frames]
-    changes = [n for n in range(1, len(frames)) if colours[n] != colours[n - 1]]
-    if not changes:
-        return []
-    keyed = sorted({0, len(frames) - 1} | set(changes) | {n - 1 for n in changes})
-    return [(n, colours[n]) for n in keyed]

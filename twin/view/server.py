@@ -6,10 +6,17 @@ web port on every interface (tornado's ``listen(port)`` without an address).
 well (``python -m twin.view.server``), stops it on every exit path, and the server stops by itself
 when its owner dies (its stdin closes).  The clients speak meshcat's zmq protocol on sockets with
 reply timeouts, so a dead server raises :class:`ViewerError` instead of blocking for ever.
+
+The server also serves the timeline's page (:mod:`twin.view.timeline`) at ``/static/`` and
+relays the timeline's own commands (:class:`TimelineCommand`): the bodies' nodes and legend
+(the latest kept), the frames (the newest :data:`~twin.view.timeline.RECENT_S` seconds kept)
+and the events, so that a page opened late still has the recent past to scrub.  meshcat's own
+scene tree would keep every property ever set, for the life of the server.
 """
 
 from __future__ import annotations
 
+import collections
 import functools
 import os
 import selectors
@@ -21,11 +28,14 @@ import weakref
 from collections.abc import Sequence
 
 import meshcat
+import tornado.routing
+import tornado.web
 import umsgpack
 import zmq
-from meshcat.servers.zmqserver import ZMQWebSocketBridge
+from meshcat.servers.zmqserver import VIEWER_ROOT, VIEWER_HTML, ZMQWebSocketBridge
 
 from model_builder.errors import TwinError
+from twin.view.timeline import RECENT_S, with_timeline
 
 LOOPBACK = "127.0.0.1"
 REPLY_TIMEOUT_S = 5.0
@@ -35,13 +45,87 @@ class ViewerError(TwinError):
     """The meshcat server did not start, or stopped answering."""
 
 
+TIMELINE_COMMANDS = ("twin_bodies", "twin_frame", "twin_event")
+
+
+class TimelineCommand:
+    """A command for the timeline's player, sent like meshcat's own (``window.send``)."""
+
+    def __init__(self, kind: str, **fields) -> None:
+        if kind not in TIMELINE_COMMANDS:
+            raise ValueError(f"kind: expected one of {TIMELINE_COMMANDS}, got {kind!r}")
+        self.kind, self.fields = kind, fields
+
+    def lower(self) -> dict:
+        return {"type": self.kind, "path": "", **self.fields}
+
+
+class _TimelinePage(tornado.web.RequestHandler):
+    """meshcat's viewer page with the timeline under the scene, in live mode."""
+
+    def initialize(self, page: str) -> None:
+        self.page = page
+
+    def get(self, _index: str | None = None) -> None:
+        self.set_header("Content-Type", "text/html; charset=utf-8")
+        self.set_header("Cache-Control", "no-store")
+        self.write(self.page)
+
+
 class _LoopbackBridge(ZMQWebSocketBridge):
-    """meshcat's zmq <-> websocket server with its web port bound to 127.0.0.1 only."""
+    """meshcat's zmq <-> websocket server with its web port bound to 127.0.0.1 only, the
+    timeline's page, and its commands relayed and kept for pages that connect later."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.timeline_bodies: bytes | None = None
+        self.timeline_frames: collections.deque[tuple[float, bytes]] = collections.deque()
+        self.timeline_events: collections.deque[tuple[float, bytes]] = collections.deque()
+        super().__init__(*args, **kwargs)
 
     def make_app(self):
+        with open(os.path.join(VIEWER_ROOT, VIEWER_HTML), encoding="utf-8") as f:
+            page = with_timeline(f.read(), {"mode": "live", "recent_s": RECENT_S})
         app = super().make_app()
+        app.wildcard_router.rules.insert(0, tornado.routing.Rule(
+            tornado.routing.PathMatches(r"/static/(index\.html)?"), _TimelinePage,
+            {"page": page}))
         app.listen = functools.partial(app.listen, address=LOOPBACK)
         return app
+
+    def handle_zmq(self, frames):
+        cmd = frames[0].decode("utf-8")
+        if cmd not in TIMELINE_COMMANDS:
+            return super().handle_zmq(frames)
+        if len(frames) != 3:
+            self.zmq_socket.send(b"error: expected 3 frames")
+            return
+        data = frames[2]
+        if cmd == "twin_bodies":
+            self.timeline_bodies = data
+        else:
+            kept = self.timeline_frames if cmd == "twin_frame" else self.timeline_events
+            t_s = _timeline_time(cmd, data)
+            kept.append((t_s, data))
+            newest = self.timeline_frames[-1][0] if self.timeline_frames else t_s
+            for queue in (self.timeline_frames, self.timeline_events):
+                while queue and queue[0][0] < newest - RECENT_S:
+                    queue.popleft()
+        self.forward_to_websockets(frames)
+        self.zmq_socket.send(b"ok")
+
+    def send_scene(self, websocket) -> None:
+        super().send_scene(websocket)
+        if self.timeline_bodies is not None:
+            websocket.write_message(self.timeline_bodies, binary=True)
+        for queue in (self.timeline_frames, self.timeline_events):
+            for _, data in queue:
+                websocket.write_message(data, binary=True)
+
+
+def _timeline_time(kind: str, data: bytes) -> float:
+    """Run time (s) of a timeline frame or event."""
+    message = umsgpack.unpackb(data)
+    return float(message["frame" if kind == "twin_frame" else "event"]["t"])
 
 
 def _serve() -> None:
