@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import foxglove.messages as fm
 import jsonschema
 import numpy as np
 import pytest
@@ -31,9 +32,10 @@ from twin.cli import main
 from twin.logs.reader import read_log
 from twin.logs.replay import LoggedFrame, match_events, rerun
 from twin.view.scene import BACKGROUND_RGB, layout_for
+from twin.view.timeline import BAR_PX
 
 T_S = CONFIG.sampling_time_s
-PER_TICK_STEP_TOPICS = ("/rig/measurement", "/plant/measurement", "/controller/command")
+PER_TICK_STEP_TOPICS = ("/plant/measurement", "/controller/command")
 SPEC = load_spec()
 LAYOUT = layout_for(SPEC.geometry, SPEC.alpha_range_rad)
 BACKGROUND = np.round(255 * np.array(BACKGROUND_RGB))
@@ -83,15 +85,25 @@ def test_step_log_round_trip_every_tick_on_every_topic_and_schema_valid(step_log
         assert [m.data["t_s"] for m in log.on(topic)] == ticks_s, topic
         stamps = [m.log_time_ns for m in log.on(topic)]
         assert stamps == sorted(stamps)
-    assert [m.data["seq"] for m in log.on("/rig/measurement")] == list(range(len(ticks_s)))
+    assert [m.data["k"] for m in log.on("/plant/measurement")] == list(range(len(ticks_s)))
+    # a simulation logs no rig: the plant's topics only, each with messages, one scene entity
+    assert set(log.summaries) == {*PER_TICK_STEP_TOPICS, "/linkage/scene"}
+    assert all(s.n_messages > 0 for s in log.summaries.values())
+    assert {e["id"] for m in log.on("/linkage/scene") for e in m.data["entities"]} == {"plant"}
+    # records valid against their JSON Schemas; the scene's schema Foxglove's own descriptor
     validators = {}
     for m in log.messages:
+        if m.topic == "/linkage/scene":
+            continue
         if m.topic not in validators:
             body = log.schemas[m.topic][1]
             jsonschema.Draft202012Validator.check_schema(body)
             validators[m.topic] = jsonschema.Draft202012Validator(body)
         validators[m.topic].validate(m.data)
-    assert set(validators) >= {*PER_TICK_STEP_TOPICS, "/linkage/scene"}
+    assert set(validators) == set(PER_TICK_STEP_TOPICS)
+    scene_schema = log.schema_records["/linkage/scene"]
+    assert (scene_schema.name, scene_schema.encoding) == ("foxglove.SceneUpdate", "protobuf")
+    assert scene_schema.data == fm.SceneUpdate.get_schema().data
 
     summary, _ = replay(capsys, str(step_log / "run.mcap"))
     assert {"duration_s", "topics", "events", "truncated", "metadata"} <= set(summary)
@@ -110,7 +122,7 @@ def test_step_log_round_trip_every_tick_on_every_topic_and_schema_valid(step_log
 
 def test_a_folder_means_its_run_mcap_and_bad_files_are_clear_errors(step_log, capsys, tmp_path):
     by_folder, _ = replay(capsys, str(step_log))
-    assert by_folder["topics"]["/rig/measurement"]["count"] > 0
+    assert by_folder["topics"]["/plant/measurement"]["count"] > 0
     text = tmp_path / "notes.mcap"
     text.write_text("this is not a log\n")
     for path, message in ((text, "not an MCAP file"), (tmp_path / "absent.mcap", "no such file"),
@@ -127,8 +139,8 @@ def test_a_log_cut_in_the_middle_replays_what_it_holds_with_a_warning(step_log, 
     cut.write_bytes(whole[:len(whole) * 3 // 5])
     summary, err = replay(capsys, str(cut), "--rerun", "--plot", str(tmp_path / "cut.png"))
     assert summary["truncated"] is True and "warning" in err and "cut off" in err
-    n = summary["topics"]["/rig/measurement"]["count"]
-    assert 0 < n < len(read_log(step_log / "run.mcap").on("/rig/measurement"))
+    n = summary["topics"]["/plant/measurement"]["count"]
+    assert 0 < n < len(read_log(step_log / "run.mcap").on("/plant/measurement"))
     assert summary["rerun"]["frames"] == n
     assert Image.open(tmp_path / "cut.png").size[0] > 0
 
@@ -208,7 +220,7 @@ def test_a_killed_run_loses_at_most_its_last_100_ms(killed_simulate):
 def _pixels(points_m: np.ndarray) -> np.ndarray:
     """Where plane points (m) land in the window: a pinhole on the plane's normal through the
     layout's centre at its camera distance, with its vertical field of view."""
-    w, h = WINDOW_PX
+    w, h = WINDOW_PX[0], WINDOW_PX[1] - BAR_PX      # the scene's pane, above the timeline
     focal_px = (h / 2) / math.tan(math.radians(LAYOUT.fov_deg) / 2)
     rel = (np.atleast_2d(points_m) - LAYOUT.center_m) / LAYOUT.camera_distance_m
     return np.column_stack([w / 2 + focal_px * rel[:, 0], h / 2 - focal_px * rel[:, 1]])
@@ -245,7 +257,7 @@ def test_plot_and_animation_of_a_step_log(step_log, capsys, tmp_path):
     width, height = Image.open(tmp_path / "step.png").size
     assert width > 800 and height > 600
     alphas = np.array([m.data["alpha_rad"] for m in read_log(step_log / "run.mcap")
-                       .on("/rig/measurement")])
+                       .on("/plant/measurement")])
     assert_self_contained_and_drawn(tmp_path / "step.html", tmp_path / "step_shot.png", alphas)
 
 
@@ -303,3 +315,40 @@ def test_plot_and_animation_of_a_lockstep_log(lockstep_log, capsys, tmp_path):
     alphas = np.array([m.data["alpha_rad"] for m in read_log(lockstep_log / "run.mcap")
                        .on("/rig/measurement")])
     assert_self_contained_and_drawn(tmp_path / "run.html", tmp_path / "run_shot.png", alphas)
+
+
+# --- logs written by earlier versions -------------------------------------------------------
+
+OLD_LOGS = Path(__file__).parent / "logs"
+"""Logs written by version 7cedc72 (JSON scene and events, a twin step log with a simulated
+/rig/measurement and empty channels registered), cut to a few hundred messages by rewriting
+their records unchanged: ``step_7cedc72.mcap`` the first 0.4 s of ``twin step --out``,
+``run_7cedc72.mcap`` 1.5-1.8 s of ``twin run --fault follower-stiffness=-10%@1.5 --out`` (one
+event)."""
+
+
+def test_a_step_log_of_the_previous_format_replays_and_calibrates(capsys, tmp_path):
+    from twin.calibration.logs import load_log
+    path = OLD_LOGS / "step_7cedc72.mcap"
+    log = read_log(path)
+    for m in log.messages:          # still valid against the JSON Schemas the file holds
+        jsonschema.Draft202012Validator(log.schemas[m.topic][1]).validate(m.data)
+    summary, _ = replay(capsys, str(path), "--plot", str(tmp_path / "old.png"), "--html",
+                        str(tmp_path / "old.html"))
+    assert summary["topics"]["/rig/measurement"]["count"] == 201
+    assert summary["rig_frames"]["missing"] == 0 and summary["events"] == []
+    assert Image.open(tmp_path / "old.png").size[0] > 800
+    alphas = np.array([m.data["alpha_rad"] for m in log.on("/plant/measurement")])
+    assert_self_contained_and_drawn(tmp_path / "old.html", tmp_path / "old_shot.png", alphas)
+    loaded = load_log(path)
+    assert len(loaded.frames) == 201 and loaded.torque_lag == 0     # a simulated loop's log
+
+
+def test_a_lockstep_log_of_the_previous_format_reads_its_events(capsys, tmp_path):
+    summary, _ = replay(capsys, str(OLD_LOGS / "run_7cedc72.mcap"), "--plot",
+                        str(tmp_path / "old.png"))
+    (event,) = summary["events"]
+    assert (event["channel"], event["kind"], event["cause"]) == ("C3", "shift", "stiffness")
+    assert event["t"] == pytest.approx(1.678, abs=1e-3)
+    assert summary["topics"]["/twin/prediction"]["count"] == 151
+    assert Image.open(tmp_path / "old.png").size[1] > 1000

@@ -16,6 +16,7 @@ from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_confi
                          residual_differences, sampling_time_s)
 from twin.view.meshcat_view import MAX_RATE_HZ, export_html
 from twin.view.scene import layout_for
+from twin.view.timeline import PLANT_LABEL, TWIN_LABEL, Legend, Marker
 from validation.run_figures import EventMark, write_run_figure
 
 # Topics read back (the scene only to draw a log without a twin).
@@ -92,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
                   for e in summary.get("rerun_events", [])]
         summary["plot"] = str(write_run_figure(log, marks, args.plot, _title(log, path)))
     if args.html is not None:
-        summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep))
+        events = summary.get("rerun_events", summary["events"])
+        summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep,
+                                          events))
     if args.json:
         console.emit_json(summary)
     else:
@@ -161,18 +164,23 @@ def _title(log: RunLog, path: Path) -> str:
     return f"{path} -- twin {words[1]}" if len(words) > 1 else str(path)
 
 
-def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool) -> Path:
-    """The animation: the rerun twin and the rig's ghost, or the simulated plant (see
-    :func:`twin.logs.replay.plant_frames`)."""
+def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool,
+                events: list[dict]) -> Path:
+    """The animation: the rerun twin, the rig's ghost and the ``events`` on the timeline, or
+    the simulated plant (see :func:`twin.logs.replay.plant_frames`)."""
     if lockstep:
         solid, ghost = list(result.twin_frames), list(result.rig_frames)
     else:
-        solid, ghost = plant_frames(log, configuration.linkage.geometry, MAX_RATE_HZ)
+        solid, ghost = plant_frames(log, configuration.linkage.geometry, MAX_RATE_HZ), None
     if not solid:
         raise ArgumentError("--html", f"{log.path}: no frame was drawn")
     spec = configuration.linkage
-    return export_html(solid, target, layout_for(spec.geometry, spec.alpha_range_rad),
-                       rig_frames=ghost or None, fps=MAX_RATE_HZ)
+    layout = layout_for(spec.geometry, spec.alpha_range_rad)
+    legend = Legend(layout.magnification, TWIN_LABEL if lockstep else PLANT_LABEL,
+                    colour_bar=lockstep)
+    markers = [Marker(e["rig_t_s"], _label(e)) for e in events if math.isfinite(e["rig_t_s"])]
+    return export_html(solid, target, layout, rig_frames=ghost or None, fps=MAX_RATE_HZ,
+                       legend=legend, markers=markers)
 
 
 def _fmt(value, spec: str, unit: str = "") -> str:

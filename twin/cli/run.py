@@ -18,9 +18,11 @@ from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
+from twin.cli.live import add_foxglove_option, live_endpoint
 from twin.loop.configuration import Configuration
 from twin.lockstep.emulator_process import EmulatorProcess
 from twin.logs.process import LockstepLog
+from twin.logs.sinks import Endpoint
 from twin.loop.outputs import OutputDir, write_dict_rows
 from twin.lockstep.rig_run import FRAME_COLUMNS, RigRun, run_lockstep
 from twin.view.feed import ViewFeed
@@ -64,6 +66,7 @@ def add_parser(sub) -> None:
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
                    help="shared key (32 bytes or 64 hex) authenticating every datagram; "
                         "required off loopback")
+    add_foxglove_option(p)
     p.set_defaults(func=run)
 
 
@@ -81,20 +84,24 @@ class Session:
     key_file: Path | None = None
     view: bool = False
     html: Path | None = None
+    foxglove: Endpoint | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Session:
+        """The session of ``twin run``'s options (``--foxglove``'s port checked free)."""
         return cls(args.spec, args.rig, args.mode, args.duration, tuple(args.fault),
-                   args.profile, args.seed, args.key_file, args.view, args.html)
+                   args.profile, args.seed, args.key_file, args.view, args.html,
+                   live_endpoint(args))
 
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
+    session = Session.from_args(args)
     out = OutputDir(args.out) if args.out is not None else None
     try:
         with stop_on_sigint() as stop:
-            summary = lockstep_session(configuration, Session.from_args(args), console, stop,
+            summary = lockstep_session(configuration, session, console, stop,
                                        out.path if out is not None else None)
         if out is not None:
             summary["out"] = str(out.finish(summary))
@@ -113,7 +120,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                      out_dir: Path | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
-    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there;
+    with ``session.foxglove`` the log's messages are streamed live (from the log's process).
     """
     key = load_key(session.key_file) if session.key_file is not None else None
     if session.rig is not None:
@@ -132,9 +140,10 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 profile=session.profile, seed=session.seed, key_file=session.key_file))
             rig = parse_rig_url(emulator.url)
         link = stack.enter_context(RigLink(rig, key=key))
-        logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,
-                                                  profile_text=_profile_text(session)))
-                  if out_dir is not None else None)
+        logger = (stack.enter_context(LockstepLog(
+            out_dir / "run.mcap" if out_dir is not None else None, configuration,
+            profile_text=_profile_text(session), live=session.foxglove))
+            if out_dir is not None or session.foxglove is not None else None)
         feed = (stack.enter_context(ViewFeed(configuration.linkage, configuration.observer.mesh,
                                              live=session.view, html=session.html))
                 if session.view or session.html else None)
@@ -150,7 +159,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             if logger is not None:
                 logger.event(event)
             if feed is not None:
-                feed.event(event.t)
+                feed.event(event.t, event.summary)
 
         adapter = RigAdapter(link, configuration.signals, mode=session.mode,
                              tick_s=configuration.sampling_time_s)

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import argparse
 import math
+from functools import partial
 from pathlib import Path
 
 from model_builder.engines import make_plant
+from model_builder.erls import ErlsPlant
 from model_builder.errors import ArgumentError
 from model_builder.rigid import gravity_torque_nm
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              stop_on_sigint)
+from twin.cli.live import RealTime, add_foxglove_option, live_endpoint
 from twin.loop.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
 from twin.loop.outputs import CsvStream, OutputDir
-from twin.logs.run_log import RunLogger
+from twin.logs.run_log import RunLogger, link_points
 from twin.loop.torque_file import read_torque_file
 
 DEFAULT_DURATION_S = 0.5
@@ -48,6 +51,7 @@ def add_parser(sub) -> None:
                    default=None, metavar="S",
                    help=f"simulated time, s (default: the torque file's length, else "
                         f"{DEFAULT_DURATION_S:g} s)")
+    add_foxglove_option(p)
     p.set_defaults(func=run)
 
 
@@ -75,16 +79,17 @@ def run(args: argparse.Namespace) -> int:
         raise ArgumentError("--torque-file" if args.torque_file else "--torque",
                             f"holding torque {hold:.3f} N m plus {peak_extra:g} N m exceeds the "
                             f"motor's {limit:g} N m ([controller].torque_limit_nm)")
+    live = live_endpoint(args)
     out = OutputDir(args.out) if args.out is not None else None
     try:
-        return _simulate(args, console, configuration, programme, duration, alpha0, out)
+        return _simulate(args, console, configuration, programme, duration, alpha0, out, live)
     except BaseException:
         if out is not None and not out.finished:
             out.discard()
         raise
 
 
-def _simulate(args, console, configuration, programme, duration, alpha0, out) -> int:
+def _simulate(args, console, configuration, programme, duration, alpha0, out, live) -> int:
     spec = configuration.linkage
     tick = configuration.sampling_time_s
     plant = make_plant(args.model, spec, args.mesh)
@@ -93,20 +98,33 @@ def _simulate(args, console, configuration, programme, duration, alpha0, out) ->
     console.note(f"{args.model}: {n_ticks} ticks of {tick * 1e3:g} ms from alpha0 = "
                  f"{args.alpha0:g} deg")
     csv_stream = CsvStream(out.path / "simulate.csv", OPEN_LOOP_COLUMNS) if out else None
-    logger = RunLogger(out.path / "run.mcap", configuration) if out else None
+    logger = (RunLogger(out.path / "run.mcap" if out else None, configuration, live=live)
+              if out or live else None)
+    pace = RealTime() if live is not None else None
+
+    def links():
+        """The ERLS plant's deformed links now (a copy of its state; Exudyn: the rigid pose)."""
+        if not isinstance(plant, ErlsPlant):
+            return None
+        return partial(link_points, plant.model, plant.state[0])
 
     def sink(row: tuple[float, ...]) -> None:
-        csv_stream.write(row)
-        logger.open_loop_row(row)
+        if csv_stream is not None:
+            csv_stream.write(row)
+        if logger is not None:
+            logger.open_loop_row(row, links())
+        if pace is not None:
+            pace.wait(row[0])
 
     try:
         with stop_on_sigint() as stop, console.bar(n_ticks, "tick", "simulate") as bar:
             result = open_loop(plant, programme, duration, tick, alpha0_rad=alpha0,
-                               sink=sink if out else None, keep=False, stop=stop,
+                               sink=sink if logger else None, keep=False, stop=stop,
                                progress=lambda done, total: bar.update(done - bar.n))
     finally:
-        if out is not None:
+        if csv_stream is not None:
             csv_stream.close()
+        if logger is not None:
             logger.close()
     last = result.rows[-1]
     report = {"status": result.status, "message": result.message, "model": args.model,

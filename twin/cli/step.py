@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from model_builder.engines import make_plant
 from model_builder.errors import ArgumentError
 from twin.cli.checks import load_checked
 from twin.cli.common import Console, HelpFormatter, add_common, exit_code, stop_on_sigint
+from twin.cli.live import RealTime, add_foxglove_option, live_endpoint
 from twin.loop.experiments import StepRun, run_step, warm_up
 from twin.loop.outputs import OutputDir, write_dict_rows
 from twin.logs.run_log import RunLogger
@@ -33,7 +33,8 @@ def add_parser(sub) -> None:
                     "vibration control) and writes DIR/step_with_vibration_control.csv, "
                     "DIR/step_without_vibration_control.csv (every tick and every torque term), "
                     "DIR/fig5_alpha.png .. fig8_torque.png, DIR/run.mcap (every tick of the "
-                    "main case: frame, plant, every control term, scene) and DIR/summary.json. "
+                    "main case: the plant and its simulated sensors, every control term, the "
+                    "scene) and DIR/summary.json. "
                     "Without --out it writes nothing.")
     add_common(p, out="directory for the CSVs, figures and summary.json (default: write "
                       "nothing)")
@@ -46,6 +47,7 @@ def add_parser(sub) -> None:
                         "on 127.0.0.1); the run then goes at real time")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run (ERLS model)")
+    add_foxglove_option(p)
     p.set_defaults(func=run)
 
 
@@ -55,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     if args.controller is not None:
         configuration = replace(configuration,
                                 controller=load_controller_config(args.controller))
+    live = live_endpoint(args)
     out = OutputDir(args.out) if args.out is not None else None
     vib = not args.no_vibration_control
     compile_s = warm_up(configuration)
@@ -63,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
             console.note(f"{args.model}: +45 deg step at 0.1 s, "
                          f"{'with' if vib else 'without'} vibration control "
                          f"(gains from {configuration.controller.source})")
-            main_run = _main_run(args, configuration, out, console, vib, stop)
+            main_run = _main_run(args, configuration, out, console, vib, stop, live)
             runs = [main_run]
             if out is not None and main_run.status == "completed":
                 console.note(f"{args.model}: the {'without' if vib else 'with'} case for the "
@@ -90,26 +93,27 @@ def run(args: argparse.Namespace) -> int:
     return exit_code(main_run.status)
 
 
-def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
-    """The main case, logged into ``out/run.mcap`` and drawn when asked."""
+def _main_run(args, configuration, out, console, vib: bool, stop, live) -> StepRun:
+    """The main case, logged into ``out/run.mcap`` and/or streamed live, drawn when asked."""
     drawing = args.view or args.html is not None
     if drawing and args.model != "erls":
         raise ArgumentError("--view/--html", f"draw the ERLS model's shapes: use --model erls, "
                             f"got {args.model}")
     plant = make_plant(args.model, configuration.linkage, args.mesh)
     with contextlib.ExitStack() as stack:
-        logger = (stack.enter_context(RunLogger(out.path / "run.mcap", configuration))
-                  if out is not None else None)
+        logger = (stack.enter_context(RunLogger(out.path / "run.mcap" if out else None,
+                                                configuration, live=live))
+                  if out is not None or live is not None else None)
         feed = (stack.enter_context(ViewFeed(configuration.linkage, plant.model.mesh,
-                                             live=args.view, html=args.html))
+                                             live=args.view, html=args.html, solid="plant"))
                 if drawing else None)
-        pace = RealTime() if args.view else None
+        pace = RealTime() if args.view or live is not None else None
 
         def sink(rec) -> None:
             if logger is not None:
                 logger.tick_record(rec)
             if feed is not None:
-                feed.update(rec.t_s, plant, rec.plant.alpha_rad)
+                feed.update(rec.t_s, plant)
             if pace is not None:
                 pace.wait(rec.t_s)
 
@@ -118,18 +122,6 @@ def _main_run(args, configuration, out, console, vib: bool, stop) -> StepRun:
         if feed is not None and args.html is not None:
             console.note(f"wrote {feed.close()}")
     return run
-
-
-class RealTime:
-    """Hold a simulation to the wall clock (for watching it live): deadline pacing."""
-
-    def __init__(self) -> None:
-        self.start = time.perf_counter()
-
-    def wait(self, t_s: float) -> None:
-        delay = self.start + t_s - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
 
 
 def step_summary(run: StepRun) -> dict:
