@@ -165,3 +165,45 @@ def test_a_taken_port_is_refused_before_anything_runs(tmp_path):
                             str(tmp_path / "out"), "--json")
     assert done.returncode == 2 and "--foxglove" in done.stderr and "not free" in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def _load_layout_module():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("foxglove_layout",
+                                                  REPO / "docs" / "foxglove_layout.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _panels(node: dict):
+    if node.get("type") == "panel":
+        yield node
+    for item in node.get("items", []):
+        yield from _panels(item["content"])
+
+
+def test_the_shipped_layout_is_the_generated_one_and_names_only_what_the_log_holds():
+    """docs/foxglove-layout.json: the 3D panel on /linkage/scene, plots of alpha, C1, C3 rig vs
+    twin and the residuals, the event log; every plotted path a field of a logged topic."""
+    shipped = (REPO / "docs" / "foxglove-layout.json").read_text(encoding="utf-8")
+    assert shipped == _load_layout_module().layout_text()
+    from twin.logs.run_log import TOPICS
+    fields = {t.name: set(t.schema["properties"]) for t in TOPICS if isinstance(t.schema, dict)}
+    panels = list(_panels(json.loads(shipped)["content"]))
+    kinds = [p["panelType"] for p in panels]
+    assert kinds.count("ThreeDee") == 1 and kinds.count("Log") == 1 and kinds.count("Plot") == 5
+    three_d = next(p for p in panels if p["panelType"] == "ThreeDee")
+    assert set(three_d["config"]["topics"]) == {"/linkage/scene"}
+    log = next(p for p in panels if p["panelType"] == "Log")
+    assert log["config"]["topicToRender"] == "/twin/events"
+    plotted = [s["value"] for p in panels if p["panelType"] == "Plot"
+               for s in p["config"]["paths"]]
+    for value in plotted:
+        topic, field = value.split(".", 1)
+        assert field in fields[topic], value
+    for rig, twin in (("alpha_rad", "twin_alpha_rad"), ("c1_per_m", "twin_c1_per_m"),
+                      ("c3_per_m", "twin_c3_per_m")):
+        assert {f"/rig/measurement.{rig}", f"/twin/prediction.{twin}"} <= set(plotted)
+    assert {"/twin/residual.residual_alpha_sectors", "/twin/residual.residual_c1_per_m",
+            "/twin/residual.residual_c3_per_m"} <= set(plotted)
