@@ -28,11 +28,13 @@ N_MODES = 3
 
 @dataclass(frozen=True)
 class ModeComparison:
-    """First elastic frequencies (Hz) of every engine at one pose and crank case."""
+    """First elastic frequencies (Hz) of every engine at one pose and crank case: ERLS on the
+    paper's mesh, on the spec's default mesh (the twin's) and on a converged mesh; Exudyn."""
 
     alpha_deg: float
     crank: str
     erls_paper: ModalResult
+    erls_default: ModalResult
     erls: ModalResult
     exudyn: ModalResult
 
@@ -45,9 +47,11 @@ class ModeComparison:
 
     def as_json(self) -> dict:
         return {"alpha_deg": self.alpha_deg, "crank": self.crank,
-                "erls_paper_mesh_hz": _hz(self.erls_paper), "erls_hz": _hz(self.erls),
+                "erls_paper_mesh_hz": _hz(self.erls_paper),
+                "erls_default_mesh_hz": _hz(self.erls_default), "erls_hz": _hz(self.erls),
                 "exudyn_hz": _hz(self.exudyn), "rel_diff": [float(x) for x in self.rel_diff],
                 "links": {"erls_paper_mesh": self.erls_paper.link_frequencies(),
+                          "erls_default_mesh": self.erls_default.link_frequencies(),
                           "erls": self.erls.link_frequencies(),
                           "exudyn": self.exudyn.link_frequencies()},
                 "rigid_rate_1_per_s": {"erls": _finite(self.erls.rigid_rate_1_per_s),
@@ -65,14 +69,17 @@ def _finite(x: float) -> float | None:
 def compare_modes(spec: LinkageSpec, angles_deg: tuple[float, ...],
                   erls_paper_mesh: tuple[int, int, int], erls_mesh: tuple[int, int, int],
                   exudyn_mesh: tuple[int, int, int]) -> list[ModeComparison]:
-    """Modes of both engines at every angle and both crank cases."""
+    """Modes of both engines at every angle and both crank cases (ERLS also on the spec's
+    default mesh, ``spec.erls_mesh``)."""
     paper = erls.build_erls(spec, erls_paper_mesh)
+    default = erls.build_erls(spec, spec.erls_mesh)
     converged = erls.build_erls(spec, erls_mesh)
     rows = []
     for alpha_deg in angles_deg:
         alpha = math.radians(alpha_deg)
         for crank in CRANK_CASES:
             rows.append(ModeComparison(alpha_deg, crank, erls.modes(paper, alpha, crank),
+                                       erls.modes(default, alpha, crank),
                                        erls.modes(converged, alpha, crank),
                                        exudyn_modes(spec, alpha, crank, exudyn_mesh)))
     return rows

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
 
 from model_builder.kinematics import LINK_NAMES
 from model_builder.modal import CRANK_CASES
@@ -56,29 +57,35 @@ def _pct(x: float, digits: int = 2, sign: bool = True) -> str:
 
 def modes_table(v: Validation) -> str:
     c = v.config
-    header = ["alpha (deg)", "crank", "mode", f"ERLS {_m(c.erls_paper_mesh)} (Hz)",
-              f"ERLS {_m(c.erls_mesh)} (Hz)", f"Exudyn {_m(c.exudyn_mesh)} (Hz)",
-              f"ERLS {_fine(v)} vs Exudyn", "ERLS paper mesh vs Exudyn"]
+    paper, default = _m(c.erls_paper_mesh), _m(v.spec.erls_mesh)
+    header = ["alpha (deg)", "crank", "mode", f"ERLS {paper} (paper) (Hz)",
+              f"ERLS {default} (default) (Hz)", f"ERLS {_m(c.erls_mesh)} (Hz)",
+              f"Exudyn {_m(c.exudyn_mesh)} (Hz)", f"ERLS {_fine(v)} vs Exudyn",
+              f"ERLS {default} vs Exudyn", f"ERLS {paper} vs Exudyn"]
     rows = []
     for r in v.modes:
         fx = r.exudyn.frequencies_hz
         for k in range(N_MODES):
             rows.append([f"{r.alpha_deg:g}", r.crank, str(k + 1),
-                         f"{r.erls_paper.frequencies_hz[k]:.3f}", f"{r.erls.frequencies_hz[k]:.3f}",
-                         f"{fx[k]:.3f}", _pct(r.rel_diff[k]),
+                         f"{r.erls_paper.frequencies_hz[k]:.3f}",
+                         f"{r.erls_default.frequencies_hz[k]:.3f}",
+                         f"{r.erls.frequencies_hz[k]:.3f}", f"{fx[k]:.3f}", _pct(r.rel_diff[k]),
+                         _pct((r.erls_default.frequencies_hz[k] - fx[k]) / fx[k]),
                          _pct((r.erls_paper.frequencies_hz[k] - fx[k]) / fx[k])])
     return _table(header, rows)
 
 
 def table2_table(v: Validation) -> str:
-    header = ["alpha (deg)", "link", "Table 2 num. (Hz)", "Table 2 exp. (Hz)", "ERLS paper mesh",
-              f"ERLS {_fine(v)}", "Exudyn"]
+    header = ["alpha (deg)", "link", "Table 2 num. (Hz)", "Table 2 exp. (Hz)",
+              f"ERLS {_m(v.config.erls_paper_mesh)} (paper)",
+              f"ERLS {_m(v.spec.erls_mesh)} (default)", f"ERLS {_fine(v)}", "Exudyn"]
     rows = []
     for r in (r for r in v.modes if r.crank == "free"):
-        diffs = [table2_rel_diff(m) for m in (r.erls_paper, r.erls, r.exudyn)]
+        engines = (r.erls_paper, r.erls_default, r.erls, r.exudyn)
+        diffs = [table2_rel_diff(m) for m in engines]
         for name in TABLE2_NUMERICAL_HZ:
             cells = [f"{m.link_frequencies()[name]:.2f} ({_pct(d[name], 1)})"
-                     for m, d in zip((r.erls_paper, r.erls, r.exudyn), diffs)]
+                     for m, d in zip(engines, diffs)]
             rows.append([f"{r.alpha_deg:g}", name, f"{TABLE2_NUMERICAL_HZ[name]:.2f}",
                          f"{TABLE2_EXPERIMENTAL_HZ[name]:.2f}", *cells])
     return _table(header, rows)
@@ -206,52 +213,67 @@ def markdown(v: Validation) -> str:
 
 # --- figures ----------------------------------------------------------------------------------
 
-def plot_modes(v: Validation, path: Path) -> Path:
-    """Each of the first three modes against alpha, both crank cases, with Table 2; and the
-    relative differences from Exudyn."""
-    fig = Figure(figsize=(12, 13))
-    axes = fig.subplots(N_MODES + 1, 2, sharex=True)
+def _mesh_labels(v: Validation) -> dict[str, str]:
+    """What each ERLS mesh of the figures is."""
     c = v.config
+    return {"exudyn": f"Exudyn {_m(c.exudyn_mesh)} (ANCF)",
+            "erls": f"ERLS {_m(c.erls_mesh)} ({_fine(v)})",
+            "erls_default": f"ERLS {_m(v.spec.erls_mesh)} (the spec's default, the twin's)",
+            "erls_paper": f"ERLS {_m(c.erls_paper_mesh)} (the paper's {sum(c.erls_paper_mesh)} "
+                          f"elements)"}
+
+
+_MESH_STYLES = {"exudyn": {"color": "black", "marker": "x", "ls": "-"},
+                "erls": {"color": "tab:red", "marker": "o", "ls": "--", "mfc": "none"},
+                "erls_default": {"color": "tab:purple", "marker": "D", "ls": "-.", "mfc": "none",
+                                 "ms": 5},
+                "erls_paper": {"color": "tab:blue", "marker": "s", "ls": ":", "mfc": "none"}}
+
+
+def plot_modes(v: Validation, path: Path) -> Path:
+    """Each of the first three modes against alpha, both crank cases, every mesh, with Table 2;
+    and the relative differences from Exudyn.  The legends sit outside the axes, so no point
+    hides under one."""
+    fig = Figure(figsize=(13, 14), layout="constrained")
+    axes = fig.subplots(N_MODES + 1, 2, sharex=True)
+    labels = _mesh_labels(v)
     table2 = {0: "follower", 2: "crank"}
     for col, crank in enumerate(CRANK_CASES):
         rows = [r for r in v.modes if r.crank == crank]
         alpha = [r.alpha_deg for r in rows]
         dax = axes[N_MODES, col]
         for k in range(N_MODES):
-            ax, colour = axes[k, col], _MODE_COLOURS[k]
+            ax = axes[k, col]
             fx = np.array([r.exudyn.frequencies_hz[k] for r in rows])
-            fe = np.array([r.erls.frequencies_hz[k] for r in rows])
-            fp = np.array([r.erls_paper.frequencies_hz[k] for r in rows])
-            ax.plot(alpha, fx, "-x", color="black", label=f"Exudyn {_m(c.exudyn_mesh)}")
-            ax.plot(alpha, fe, "--o", color="tab:red", mfc="none",
-                    label=f"ERLS {_m(c.erls_mesh)}")
-            ax.plot(alpha, fp, ":s", color="tab:blue", mfc="none",
-                    label=f"ERLS paper mesh {_m(c.erls_paper_mesh)}")
+            for key in ("exudyn", "erls", "erls_default", "erls_paper"):
+                f = np.array([getattr(r, key).frequencies_hz[k] for r in rows])
+                ax.plot(alpha, f, label=labels[key], **_MESH_STYLES[key])
+                if key != "exudyn":
+                    dax.plot(alpha, 100 * (f - fx) / fx, color=_MODE_COLOURS[k],
+                             marker=_MESH_STYLES[key]["marker"], mfc="none",
+                             ls=_MESH_STYLES[key]["ls"],
+                             label=f"mode {k + 1}, {labels[key].split(' (')[0]}")
             if crank == "free" and k in table2:
                 name = table2[k]
                 ax.axhline(TABLE2_NUMERICAL_HZ[name], color="grey", lw=1.0,
-                           label=f"Table 2 {name}, numerical ({TABLE2_NUMERICAL_HZ[name]} Hz)")
+                           label=f"Table 2 {name}, numerical")
                 ax.axhline(TABLE2_EXPERIMENTAL_HZ[name], color="grey", lw=1.0, ls="--",
-                           label=f"Table 2 {name}, experimental "
-                                 f"({TABLE2_EXPERIMENTAL_HZ[name]} Hz)")
+                           label=f"Table 2 {name}, experimental")
             link = LINK_NAMES[int(np.argmax(rows[0].exudyn.link_shares[k]))]
             ax.set_title(f"mode {k + 1} ({link}-dominated), crank {crank}", fontsize=10)
             ax.set_ylabel("frequency (Hz)")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
-            dax.plot(alpha, 100 * (fe - fx) / fx, "--o", color=colour, mfc="none",
-                     label=f"mode {k + 1}, ERLS {_m(c.erls_mesh)}")
-            dax.plot(alpha, 100 * (fp - fx) / fx, ":s", color=colour, mfc="none", alpha=0.7,
-                     label=f"mode {k + 1}, ERLS paper mesh")
-        dax.axhspan(-1.0, 1.0, color="green", alpha=0.07, label="+/-1 % (acceptance)")
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                      borderaxespad=0.0, frameon=False)
+        dax.axhspan(-1.0, 1.0, color="green", alpha=0.07, label="\u00b11 % (acceptance)")
         dax.axhline(0.0, color="black", lw=0.6)
         dax.set_title(f"ERLS relative to Exudyn, crank {crank}", fontsize=10)
         dax.set_xlabel("crank angle alpha (deg)")
-        dax.set_ylabel("(f_ERLS - f_Exudyn) / f_Exudyn (%)")
+        dax.set_ylabel("(f ERLS - f Exudyn) / f Exudyn (%)")
         dax.grid(alpha=0.3)
-        dax.legend(fontsize=7, ncol=2)
+        dax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                   borderaxespad=0.0, frameon=False)
     fig.suptitle("First three elastic modes about the static equilibrium: ERLS vs Exudyn")
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     return path
 
@@ -288,32 +310,39 @@ def plot_open_loop(v: Validation, path: Path) -> Path:
 
 
 def plot_mesh_convergence(v: Validation, path: Path) -> Path:
-    """First three frequencies of both engines against the number of elements."""
-    fig = Figure(figsize=(14, 4.5))
+    """First three frequencies of both engines against the number of elements (log axis,
+    ticked at the meshes themselves), Table 2 where it applies; one legend under the panels."""
+    fig = Figure(figsize=(14, 5.2), layout="constrained")
     axes = fig.subplots(1, N_MODES)
     table2 = {0: "follower", 2: "crank"}
+    meshes = v.config.convergence_meshes
+    counts = [sum(m) for m in meshes]
     for k, ax in enumerate(axes):
-        for engine, style in (("erls", dict(color="tab:red", marker="o", ls="--", mfc="none")),
-                              ("exudyn", dict(color="black", marker="x", ls="-"))):
+        for engine, style in (("erls", _MESH_STYLES["erls"]),
+                              ("exudyn", _MESH_STYLES["exudyn"])):
             pts = [p for p in v.convergence if p.engine == engine]
             ax.plot([sum(p.mesh) for p in pts], [p.frequencies_hz[k] for p in pts],
                     label="ERLS" if engine == "erls" else "Exudyn (ANCF)", **style)
         if k in table2:
             name = table2[k]
             ax.axhline(TABLE2_NUMERICAL_HZ[name], color="grey", lw=0.8,
-                       label=f"Table 2 {name}, numerical {TABLE2_NUMERICAL_HZ[name]} Hz")
+                       label=f"Table 2, numerical ({TABLE2_NUMERICAL_HZ[name]} Hz)")
             ax.axhline(TABLE2_EXPERIMENTAL_HZ[name], color="grey", lw=0.8, ls="--",
-                       label=f"Table 2 {name}, experimental {TABLE2_EXPERIMENTAL_HZ[name]} Hz")
+                       label=f"Table 2, experimental ({TABLE2_EXPERIMENTAL_HZ[name]} Hz)")
         ax.set_xscale("log")
-        ax.set_xlabel("elements in the linkage (crank + coupler + follower)")
+        ax.xaxis.set_major_locator(FixedLocator(counts))
+        ax.xaxis.set_major_formatter(FixedFormatter(
+            [f"{n}\n({_m(m)})" for n, m in zip(counts, meshes)]))
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.tick_params(axis="x", labelsize=7.5)
+        ax.set_xlabel("elements in the linkage (crank, coupler, follower)")
         ax.set_ylabel(f"mode {k + 1} frequency (Hz)")
         finest = [p for p in v.convergence if p.engine == "exudyn"][-1]
         link = min(finest.links, key=lambda n: abs(finest.links[n] - finest.frequencies_hz[k]))
         ax.set_title(f"mode {k + 1} ({link}), alpha = 0, crank free")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-    fig.suptitle("Mesh convergence of both engines (meshes: "
-                 + "; ".join(_m(m) for m in v.config.convergence_meshes) + ")", fontsize=9)
-    fig.tight_layout()
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2,
+                  frameon=False)
+    fig.suptitle("Mesh convergence of both engines", fontsize=10)
     fig.savefig(path, dpi=110)
     return path

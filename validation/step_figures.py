@@ -24,8 +24,12 @@ WITHOUT = {"color": "tab:orange", "ls": "--", "lw": 1.1}
 PAPER = {"color": "black", "lw": 0.9}
 
 
+ENGINE_NAMES = {"erls": "ERLS", "exudyn": "Exudyn"}
+
+
 def _label(run: StepRun) -> str:
-    return f"{run.engine}, {'with' if run.vibration_control else 'without'} vibration control"
+    engine = ENGINE_NAMES.get(run.engine, run.engine)
+    return f"{engine}, {'with' if run.vibration_control else 'without'} vibration control"
 
 
 def _feature_text(run: StepRun) -> str:
@@ -103,7 +107,8 @@ def curvature_figure(runs: list[StepRun], channel: int, path: Path) -> Path:
 
 
 def torque_figure(runs: list[StepRun], path: Path) -> Path:
-    """Fig. 8: motor torque; the 11 N m limit marked."""
+    """Fig. 8: motor torque; both motor limits (+-11 N m) drawn, the legend where neither the
+    limits nor the torque are (below zero, late in the run)."""
     fig = Figure(figsize=(9, 4.5))
     ax = fig.subplots()
     for run in runs:
@@ -112,14 +117,15 @@ def torque_figure(runs: list[StepRun], path: Path) -> Path:
                 label=f"{_label(run)} (peak {step_run_features(run).peak_torque_nm:.2f} N m)")
     for sign in (1, -1):
         ax.axhline(sign * MOTOR_TORQUE_LIMIT_NM, **PAPER, ls="--",
-                   label="motor limit +-11 N m (section 5)" if sign > 0 else None)
+                   label=f"motor limits \u00b1{MOTOR_TORQUE_LIMIT_NM:g} N m (section 5)"
+                   if sign > 0 else None)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("motor torque M (N m)")
     ax.set_title("Driving torque (cf. Fig. 8)")
     ax.set_xlim(0.0, runs[0].columns()["t_s"][-1])
-    ax.set_ylim(-MOTOR_TORQUE_LIMIT_NM * 0.5, MOTOR_TORQUE_LIMIT_NM * 1.15)
+    ax.set_ylim(-MOTOR_TORQUE_LIMIT_NM * 1.15, MOTOR_TORQUE_LIMIT_NM * 1.15)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="center right", bbox_to_anchor=(1.0, 0.3), fontsize=8)
     return _save(fig, path)
 
 
