@@ -348,9 +348,11 @@ def test_twin_sweep_writes_results_and_figures_and_resumes(tmp_path, capsys):
     assert summary["status"] == "completed" and summary["statuses"]["ok"] == 6
     assert summary["n_run_now"] == 6 and summary["n_skipped"] == 0
     assert summary["elasticities"][EJ]["mode_1_hz"] == pytest.approx(0.5, abs=0.005)
-    for name in ("results.parquet", "figures/histograms.png", "summary.json",
-                 f"figures/scatter_{EJ.replace('.', '-').replace('_', '-')}.png"):
+    # a grid over one parameter: the features against it, no histogram of a grid
+    for name in ("results.parquet", "summary.json",
+                 f"figures/against_{EJ.replace('.', '-').replace('_', '-')}.png"):
         assert (out / name).is_file()
+    assert not (out / "figures" / "histograms.png").exists()
     assert main(["sweep", str(path), "--out", str(out), "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert again["n_run_now"] == 0 and again["n_skipped"] == 6 and again["n_rows"] == 6
@@ -416,3 +418,51 @@ def test_a_failed_heartbeat_while_the_cluster_closes_is_one_line_not_a_traceback
     assert record.exc_info is None
     assert "Traceback" not in logging.Formatter().format(record)
     assert "OSError: Stream is closed" in record.getMessage()
+
+
+# --- figures by the study's shape ---------------------------------------------------------------
+
+@pytest.mark.parametrize("path, words", [
+    (EJ, "follower flexural stiffness EJ (N m\u00b2)"),
+    ("links.crank.mass_kg", "crank mass (kg)"),
+    ("joints.mass_c_kg", "bearing mass at C (kg)"),
+    ("controller.kd_nm_s_per_sector", "Kd (N m s/sector)"),
+    ("damping.mass_proportional_1_per_s", "mass-proportional damping \u03b2 (1/s)"),
+])
+def test_parameters_are_labelled_in_words_with_units(path, words):
+    from twin.studies.figures import parameter_label
+    assert parameter_label(path) == words
+
+
+def _modes_table(study, f1_hz):
+    """A results table of a modes study: mode 1 the follower's, as given per run."""
+    import pyarrow as pa
+    from twin.studies.task import FEATURES
+    runs = study.runs()
+    columns = {p: [dict(r.parameters)[p] for r in runs] for p in study.parameter_paths}
+    columns.update({f: [math.nan] * len(runs) for f in FEATURES})     # what a step would fill
+    columns.update({"status": ["ok"] * len(runs), "mode_1_hz": list(f1_hz),
+                    "mode_1_link": ["follower"] * len(runs)})
+    return pa.table(columns)
+
+
+@pytest.mark.parametrize("sampling, expected", [
+    ('method = "grid"\n[parameters."{EJ}"]\nrelative = [-0.1, 0.1]\nn = 5\n',
+     {"against_links-follower-flexural-stiffness-nm2.png"}),
+    ('method = "grid"\n[parameters."{EJ}"]\nrelative = [-0.1, 0.1]\nn = 3\n'
+     '[parameters."joints.mass_c_kg"]\nrelative = [-0.1, 0.1]\nn = 2\n', {"heat_maps.png"}),
+    ('method = "monte_carlo"\nn_runs = 8\n[parameters."{EJ}"]\ndistribution = "uniform"\n'
+     'relative = [-0.1, 0.1]\n', {"histograms.png",
+                                  "scatter_links-follower-flexural-stiffness-nm2.png"}),
+])
+def test_figures_follow_the_study_shape_histograms_only_for_random_draws(tmp_path, sampling,
+                                                                         expected):
+    from twin.studies.figures import study_figures
+    path = write(tmp_path, "s.toml", 'name = "s"\n[experiment]\nkind = "modes"\n[sampling]\n'
+                 + sampling.replace("{EJ}", EJ))
+    study = load_study(path)
+    ej = np.array([dict(r.parameters)[EJ] for r in study.runs()])
+    table = _modes_table(study, 35.7 * np.sqrt(ej / 21.6))
+    files = study_figures(study, table, {"mode_1_hz": 35.7}, tmp_path)
+    assert {p.name for p in files} == expected
+    assert all(p.stat().st_size > 10_000 for p in files)

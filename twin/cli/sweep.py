@@ -52,8 +52,10 @@ def add_parser(sub) -> None:
                     "first three modes, status -- to DIR/parts/*.parquet as it finishes. "
                     "Run it again with the same --out to resume: only the missing runs run. "
                     "At the end it writes DIR/results.parquet, DIR/figures/*.png "
-                    "(histograms, each feature against each parameter) and "
-                    "DIR/summary.json.\n\n--spec replaces the study's base spec.")
+                    "(by the study's shape: each feature against a grid's one parameter, "
+                    "with the nominal and the sqrt(EJ) law of a link's mode; heat maps over "
+                    "two; histograms of Monte Carlo draws) and DIR/summary.json.\n\n"
+                    "--spec replaces the study's base spec.")
     p.add_argument("study", type=Path, metavar="STUDY.toml", help="the study file")
     add_common(p, model=False, out="the study's folder, kept between runs for resume "
                                    "(default: ./NAME.sweep, NAME from the study file)")

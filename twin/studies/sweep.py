@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.loop.experiments import Stop, never
-from twin.studies.figures import histograms, scatters
+from twin.studies.figures import study_figures
 from twin.studies.plan import Study
 from twin.studies.runner import (Execution, Rows, auto_runs_per_task, execute, n_workers_of)
 from twin.studies.store import StudyFolder
@@ -66,8 +66,7 @@ def finish_sweep(study: Study, folder: StudyFolder, execution: Execution, n_skip
     figures_dir.mkdir(exist_ok=True)
     figures: list[Path] = [folder.write_results()]
     if table.num_rows:
-        figures.append(histograms(table, figures_dir / "histograms.png", study.name))
-        figures += scatters(table, study.parameter_paths, figures_dir, study.name)
+        figures += study_figures(study, table, nominal, figures_dir)
     statuses = status_counts(table)
     failed = [m for s, m in zip(table.column("status").to_pylist(),
                                 table.column("message").to_pylist()) if s != "ok"]
