@@ -352,3 +352,37 @@ def test_a_lockstep_log_of_the_previous_format_reads_its_events(capsys, tmp_path
     assert event["t"] == pytest.approx(1.678, abs=1e-3)
     assert summary["topics"]["/twin/prediction"]["count"] == 151
     assert Image.open(tmp_path / "old.png").size[1] > 1000
+
+
+# --- what replay.png marks ------------------------------------------------------------------
+
+def test_an_event_the_rerun_raised_again_is_marked_once():
+    from validation.run_figures import EventMark, merge_events
+    marks = [EventMark(1.680, "C3 shift (stiffness)"), EventMark(1.681, "C3 shift (stiffness)",
+                                                                 True),
+             EventMark(2.5, "alpha spike (sensor)"), EventMark(3.0, "torque (actuator)", True)]
+    merged = merge_events(marks)
+    assert [(m.t_s, m.by) for m in merged] == [(1.680, "logged and rerun"), (2.5, "logged"),
+                                               (3.0, "rerun")]
+
+
+def test_the_fault_comes_from_the_command_line_and_stops_from_the_drive_bits():
+    from validation.run_figures import injected_faults, stopped_spans
+    log = read_log(OLD_LOGS / "run_7cedc72.mcap")
+    assert injected_faults(log) == [(1.5, "follower-stiffness=-10%@1.5")]
+    t = np.arange(10) * T_S
+    enabled = np.array([0, 0, 1, 1, 1, 0, 1, 1, 0, 0])
+    spans = stopped_spans({"t_s": t, "drive_enabled": enabled})
+    np.testing.assert_allclose(spans, [(-0.5 * T_S, 1.5 * T_S), (4.5 * T_S, 5.5 * T_S),
+                                       (7.5 * T_S, 9.5 * T_S)], atol=1e-12)
+
+
+def test_the_rolling_rms_of_whole_sector_flicker_is_its_level():
+    """+-1 sector alternating: raw a barcode, RMS exactly 1; a step to 3: RMS 3 a window on."""
+    from validation.run_figures import rolling_rms
+    t = np.arange(1000) * T_S
+    flicker = np.where(np.arange(1000) % 2, 1.0, -1.0)
+    np.testing.assert_allclose(rolling_rms(t, flicker, 0.1), 1.0, rtol=1e-12)
+    step = np.where(t < 1.0, 0.0, 3.0)
+    rms = rolling_rms(t, step, 0.1)
+    assert rms[t < 1.0].max() == 0.0 and np.allclose(rms[t >= 1.1], 3.0)

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 from urllib.parse import urlparse
 
 import numpy as np
@@ -43,7 +44,6 @@ PANE_PX = (WINDOW_PX[0], WINDOW_PX[1] - BAR_PX)
 GUI_ROWS, GUI_COLS = slice(0, 24), slice(WINDOW_PX[0] - 250, WINDOW_PX[0])
 LEGEND_ROWS, LEGEND_COLS = slice(0, 140), slice(0, 400)
 BACKGROUND = np.round(255 * np.array(BACKGROUND_RGB))
-SKY = np.array([[135, 206, 250], [25, 25, 112]])      # meshcat's default background
 
 
 def bent_frame(alpha_rad: float, t_s: float, amp_m: float, residual: float | None = None,
@@ -99,8 +99,6 @@ def assert_background_is_empty_colour(img: np.ndarray) -> None:
     values, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
     mode = values[np.argmax(counts)]
     assert np.all(np.abs(mode - BACKGROUND) <= 3), mode
-    sky = np.abs(img[:PANE_PX[1], :, None, :] - SKY[None, None]).max(axis=3) <= 8
-    assert not sky.any(), "meshcat's default blue sky on the page"
 
 
 def assert_dead(pid: int, timeout_s: float = 10.0) -> None:
@@ -279,7 +277,9 @@ def test_export_is_self_contained_decimated_and_draws_the_linkage(tmp_path):
         n_nodes = len(config["bodies"][body]["paths"])
         assert all(len(f["bodies"][body]) == 4 * n_nodes for f in shown)
 
-    shot = screenshot(out.resolve().as_uri(), tmp_path / "run.png")
+    with Page(out.resolve().as_uri()) as page:
+        page.settle(1.5)
+        shot = page.shot(tmp_path / "run.png")
     assert {urlparse(u).scheme for u in shot.requested_urls} <= {"file", "data"}
     img = load_rgb(shot.png)
     assert_background_is_empty_colour(img)
@@ -375,6 +375,24 @@ def test_speed_and_loop_run_the_clock_as_set(tmp_path):
                       "document.getElementById('twin-play').click(); })()")
         page.wait_for("twinTimeline.t < 0.5", timeout_s=20.0)
         assert page.evaluate("twinTimeline.playing") is True
+
+
+def test_no_blue_sky_before_the_scene_arrives(tmp_path):
+    """The live page with no server behind it (nothing ever arrives): meshcat's own page shows
+    its default blue sky; the timeline's page its own background, set before the first render."""
+    from meshcat.servers.zmqserver import VIEWER_HTML, VIEWER_ROOT
+    from twin.view.timeline import with_timeline
+    index = (Path(VIEWER_ROOT) / VIEWER_HTML).read_text(encoding="utf-8")
+    (tmp_path / "main.min.js").symlink_to(Path(VIEWER_ROOT) / "main.min.js")
+    pages = {"meshcat": index, "timeline": with_timeline(index, {"mode": "live"})}
+    sky = {}
+    for name, text in pages.items():
+        (tmp_path / f"{name}.html").write_text(text, encoding="utf-8")
+        with Page((tmp_path / f"{name}.html").as_uri()) as page:
+            page.settle(0.5)
+            img = load_rgb(page.shot(tmp_path / f"{name}.png").png)[:PANE_PX[1]]
+        sky[name] = np.mean(img[:, :, 2] - img[:, :, 0] > 40)        # blue well above red
+    assert sky["meshcat"] > 0.9 and sky["timeline"] == 0.0
 
 
 def test_the_legend_says_only_what_is_drawn(tmp_path):
