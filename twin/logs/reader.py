@@ -3,8 +3,9 @@
 ``mcap.reader.make_reader`` refuses a file without its summary (a run killed with SIGKILL), so
 :func:`read_log` first walks the file's top-level records (opcode, length) to find where the last
 whole record ends, then reads up to there with the mcap stream reader and decodes the messages
-(JSON records; Foxglove's protobuf scene and log messages, :mod:`twin.logs.decoding`).  A cut-off file is not an error: the result says ``truncated`` and what was read.  A
-file that is not MCAP, or a whole record that does not decode, raises :class:`LogFormatError`.
+(JSON records; Foxglove's protobuf scene and log messages, :mod:`twin.logs.decoding`).  A cut-off
+file is not an error: the result says ``truncated`` and what was read.  A file that is not MCAP,
+or a whole record that does not decode, raises :class:`LogFormatError`.
 
 The per-topic summaries (counts, rates, gaps, messages missing) cover every topic even when only
 some topics' messages are kept, so a long run can be summarised without holding its messages in

@@ -1,4 +1,4 @@
-"""What the run log's messages look like: epoch stamps, JSON record schemas, scene and event messages.
+"""What the run log's messages look like: epoch stamps, record schemas, scene and event messages.
 
 Foxglove recognises its well-known messages by schema name; the scene (``foxglove.SceneUpdate``,
 the 3D panel) and the divergence events (``foxglove.Log``, the Log panel) are built here as the

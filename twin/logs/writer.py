@@ -14,10 +14,10 @@ waiting, the oldest queued scene messages are dropped first, and a new scene mes
 measurements queued is dropped itself.  Measurements are still accepted beyond the capacity (the
 disk may catch up) up to ``measurement_cap``; past that hard cap the disk has not kept up for
 tens of seconds, and new measurements are refused: counted per topic in :attr:`McapLog.dropped`
-and totalled in the ``log_stats`` metadata record written at the end (the file's sequence numbers
-are the SDK's, counting what was written).  The loop keeps its real time either way.  If writing fails
-(a full disk), the file keeps what was flushed, and every later :meth:`~McapLog.write` raises
-:class:`LogError` naming the cause.
+and totalled in the ``log_stats`` metadata record written at the end (the file's sequence
+numbers are the SDK's, counting what was written).  The loop keeps its real time either way.  If
+writing fails (a full disk), the file keeps what was flushed, and every later
+:meth:`~McapLog.write` raises :class:`LogError` naming the cause.
 
 Crash safety.  The writer wakes every ``flush_interval_s`` (default 50 ms), writes what is
 queued, closes the chunk in progress and flushes the file to the OS, so a process killed with
@@ -38,7 +38,7 @@ import heapq
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from typing import Any, BinaryIO

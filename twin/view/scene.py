@@ -15,7 +15,6 @@ tube, so one pure function (:func:`body_poses`) feeds the page's player, live an
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
