@@ -11,9 +11,10 @@ channel is created with its first message, so neither the file nor the stream ho
 one.
 
 Why the SDK writes the file too (``benchmarks/log_encoding.py``): the lockstep log's frame --
-four records and a scene 30 times a second -- costs 3.9e5 instructions through the SDK against
-6.2e5 through the ``mcap`` package's Python writer with hand-written JSON schemas (-38 %,
-callgrind, so independent of the machine's load).
+four records and a scene 30 times a second -- costs 5.9e5 instructions through the SDK against
+7.9e5 through the ``mcap`` package's Python writer with the JSON scene and hand-written schemas
+of the previous version (-25 %, callgrind, independent of the machine's load; CPU time 109
+against 128 us per frame, -15 %, measured beside it on a 2-core machine at load 15-19).
 
 What the SDK changes in the file: its sequence numbers count the messages written to each
 channel from 1, so a message the log's queue dropped leaves no jump in them; the drops are in
