@@ -98,8 +98,8 @@ def _simulate(args, console, configuration, programme, duration, alpha0, out, li
     console.note(f"{args.model}: {n_ticks} ticks of {tick * 1e3:g} ms from alpha0 = "
                  f"{args.alpha0:g} deg")
     csv_stream = CsvStream(out.path / "simulate.csv", OPEN_LOOP_COLUMNS) if out else None
-    logger = (RunLogger(out.path / "run.mcap" if out else None, configuration, live=live)
-              if out or live else None)
+    logger = (RunLogger(out.path / "run.mcap" if out else None, configuration, live=live,
+                        kind="open_loop") if out or live else None)
     pace = RealTime() if live is not None else None
 
     def links():

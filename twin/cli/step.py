@@ -102,7 +102,7 @@ def _main_run(args, configuration, out, console, vib: bool, stop, live) -> StepR
     plant = make_plant(args.model, configuration.linkage, args.mesh)
     with contextlib.ExitStack() as stack:
         logger = (stack.enter_context(RunLogger(out.path / "run.mcap" if out else None,
-                                                configuration, live=live))
+                                                configuration, live=live, kind="step"))
                   if out is not None or live is not None else None)
         feed = (stack.enter_context(ViewFeed(configuration.linkage, plant.model.mesh,
                                              live=args.view, html=args.html, solid="plant"))

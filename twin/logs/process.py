@@ -97,7 +97,7 @@ def _write_log(messages: Iterator[tuple], path: str | None, configuration: Confi
     model = build_erls(configuration.linkage, configuration.observer.mesh)
     with RunLogger(None if path is None else Path(path), configuration,
                    profile_text=profile_text, clock=RunClock(start_ns), real_time=True,
-                   live=live) as log:
+                   live=live, kind="lockstep") as log:
         for message in messages:
             if message[0] == "event":
                 log.event(message[1])

@@ -98,6 +98,20 @@ TOPICS = (
     Topic("/twin/events", "foxglove.Log", fm.Log),
     Topic("/linkage/scene", "foxglove.SceneUpdate", fm.SceneUpdate, priority=SCENE),
 )
+_KINDS = {"lockstep": ("/rig/measurement", "/twin/prediction", "/twin/residual",
+                       "/controller/command", "/twin/events", "/linkage/scene"),
+          "step": ("/plant/measurement", "/controller/command", "/linkage/scene"),
+          "open_loop": ("/plant/measurement", "/linkage/scene")}
+
+
+def topics_of(kind: str | None) -> tuple[Topic, ...]:
+    """The topics a run of ``kind`` writes (``"lockstep"``, ``"step"``, ``"open_loop"``), or
+    all of them (None): what the live stream advertises."""
+    if kind is None:
+        return TOPICS
+    if kind not in _KINDS:
+        raise ValueError(f"kind: expected one of {sorted(_KINDS)} or None, got {kind!r}")
+    return tuple(t for t in TOPICS if t.name in _KINDS[kind])
 
 
 class RunLogger:
@@ -121,15 +135,19 @@ class RunLogger:
     live : Endpoint, optional
         Stream every message live to Foxglove there too (a free loopback port:
         :func:`twin.logs.sinks.claim`).
+    kind : str, optional
+        What the run is (:func:`topics_of`): only its topics are declared, so that the live
+        stream advertises no topic the run never writes (default: all).
     """
 
     def __init__(self, path: Path | None, configuration: Configuration, *,
                  profile_text: str = "", clock: RunClock | None = None, real_time: bool = False,
-                 live: Endpoint | None = None) -> None:
+                 live: Endpoint | None = None, kind: str | None = None) -> None:
         self.clock = clock if clock is not None else RunClock()
         self.spec: LinkageSpec = configuration.linkage
-        self.log = (McapLog(path, TOPICS, live=live) if real_time else
-                    McapLog(path, TOPICS, max_backlog=SIMULATION_BACKLOG, flush_interval_s=0.02,
+        topics = topics_of(kind)
+        self.log = (McapLog(path, topics, live=live) if real_time else
+                    McapLog(path, topics, max_backlog=SIMULATION_BACKLOG, flush_interval_s=0.02,
                             live=live))
         self._next_scene_s = 0.0
         self.log.add_metadata("run", {"command_line": " ".join(sys.argv),

@@ -6,9 +6,12 @@ Foxglove app opens with "Open connection").  A message logged on a channel of th
 to both, encoded once: the project's flat records as JSON with their JSON Schemas
 (:func:`twin.logs.schemas.record_schema`), the scene and the events as Foxglove's own
 well-known ``foxglove.SceneUpdate`` and ``foxglove.Log`` (protobuf, with the descriptors the SDK
-ships, so the file and the stream carry Foxglove's published schemas, not copies of them).  A
-channel is created with its first message, so neither the file nor the stream holds an empty
-one.
+ships, so the file and the stream carry Foxglove's published schemas, not copies of them).  The
+channels are declared before the server starts: the SDK writes a channel into the file with its
+first message, so a file holds no empty channel, and a client sees every channel from its first
+connection.  (A channel the SDK 0.30 advertises while a client is connected can refuse that
+client's immediate subscription -- "Unknown channel ID", seen in 2 of 3 lockstep runs whose
+client connected before the first frame -- so none is created later.)
 
 Why the SDK writes the file too (``benchmarks/log_encoding.py``): the lockstep log's frame --
 four records and a scene 30 times a second -- costs 5.9e5 instructions through the SDK against
@@ -169,7 +172,8 @@ class FoxgloveSinks:
         The MCAP file (created, or overwritten), a seekable binary stream (left open), or None
         for no file.
     channels : sequence of ChannelSpec
-        Every topic that may be written; channel ``i`` of :meth:`write` is ``channels[i]``.
+        Every topic that may be written (the live stream advertises them all); channel ``i`` of
+        :meth:`write` is ``channels[i]``.
     chunk_size_bytes : int
         Uncompressed size at which the writer closes a chunk by itself.
     profile : str
@@ -196,8 +200,9 @@ class FoxgloveSinks:
             self._file = foxglove.open_mcap(target if hasattr(target, "write") else str(target),
                                             allow_overwrite=True, context=self.context,
                                             writer_options=options)
-        self._specs = tuple(channels)
-        self._channels: list[foxglove.Channel | None] = [None] * len(self._specs)
+        self._channels = [foxglove.Channel(c.topic, schema=c.schema,
+                                           message_encoding=c.message_encoding,
+                                           context=self.context) for c in channels]
         self.server = None
         self.live: Endpoint | None = None
         if live is not None:
@@ -211,15 +216,8 @@ class FoxgloveSinks:
             self.live = Endpoint(live.host, self.server.port)
 
     def write(self, channel: int, data: bytes, log_time_ns: int) -> None:
-        """One encoded message to every sink; its channel is created (written to the file,
-        advertised to the live clients) with its first message."""
-        sdk_channel = self._channels[channel]
-        if sdk_channel is None:
-            spec = self._specs[channel]
-            sdk_channel = self._channels[channel] = foxglove.Channel(
-                spec.topic, schema=spec.schema, message_encoding=spec.message_encoding,
-                context=self.context)
-        sdk_channel.log(data, log_time=log_time_ns)
+        """One encoded message to every sink."""
+        self._channels[channel].log(data, log_time=log_time_ns)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """A metadata record in the file (the live stream has none)."""
