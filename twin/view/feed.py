@@ -19,7 +19,7 @@ from pathlib import Path
 
 from model_builder.erls import ErlsPlant
 from model_builder.spec import LinkageSpec
-from twin.view.meshcat_view import export_html
+from twin.view.export import export_html
 from twin.view.process import ViewProcess, frames
 from twin.view.scene import layout_for
 from twin.view.timeline import PLANT_LABEL, TWIN_LABEL, Legend, Marker

@@ -6,7 +6,7 @@ copy of the solid body's ERLS state, the rig's measured angle (if there is a rig
 residual colour to a child process, at most 30 times a second and dropped rather than queued
 when the child is behind; events go the same way, never dropped.  The child keeps its own model
 of the same spec and mesh, turns each state into frames through the element shape functions
-and draws the newest on a :class:`~twin.view.meshcat_view.LiveView` (whose meshcat server and
+and draws the newest on a :class:`~twin.view.live.LiveView` (whose meshcat server and
 page it owns; the page's URL is printed on stderr).  Closing the pipe, or the parent's death,
 stops it.
 """
@@ -22,7 +22,7 @@ from model_builder.erls.mesh import build_erls
 from model_builder.erls.shapes import link_shapes
 from model_builder.spec import LinkageSpec
 from twin.lockstep.side_process import SideProcess
-from twin.view.meshcat_view import LiveView
+from twin.view.live import LiveView
 from twin.view.scene import LinkageFrame, layout_for, rigid_frame
 from twin.view.timeline import Legend, Marker
 
