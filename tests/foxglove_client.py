@@ -99,4 +99,11 @@ def capture_live(url: str, topics: tuple[str, ...], *, at_least: int = 3,
     """Connect to the live server at ``url`` (ws://127.0.0.1:PORT), subscribe to ``topics`` and
     collect messages until each has ``at_least`` of them, the server closes, or the timeout."""
     assert url.startswith("ws://127."), url
-    return asyncio.run(_capture(url, tuple(topics), {t: at_least for t in topics}, timeout_s))
+    # a loop of its own, not asyncio.run: that leaves the thread's event loop unset, and a later
+    # asyncio.get_event_loop() in the same thread (tornado's, meshcat's) then raises
+    loop = asyncio.new_event_loop()
+    try:
+        return loop.run_until_complete(
+            _capture(url, tuple(topics), {t: at_least for t in topics}, timeout_s))
+    finally:
+        loop.close()
