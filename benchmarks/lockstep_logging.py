@@ -11,7 +11,8 @@ frame-to-command time; the ratios of the p99s to the plain run's, and of ``out+f
 ``out``'s, are the costs (goal: under 5 %).  Interleaving the configurations spreads the
 machine's drift over all of them.
 
-Run: ``.venv/bin/python benchmarks/lockstep_logging.py [--duration S] [--repeats N] [--json]``
+Run: ``.venv/bin/python benchmarks/lockstep_logging.py [--duration S] [--repeats N]
+[--configurations plain,out,out+foxglove,...] [--json]``
 """
 
 from __future__ import annotations
@@ -65,14 +66,24 @@ def lockstep_run(duration_s: float, options: tuple[str, ...], seed: int) -> dict
             client = (threading.Thread(target=_subscribe_all,
                                        args=(stderr_path, proc, duration_s, received))
                       if "--foxglove" in options else None)
-            if client is not None:
-                client.start()
-            out, _ = proc.communicate(timeout=duration_s + 300)
-            if client is not None:
-                client.join()
-        if proc.returncode != 0:
-            raise SystemExit(f"twin run {' '.join(options)} failed:\n{stderr_path.read_text()}")
-    summary = json.loads(out)
+            try:
+                if client is not None:
+                    client.start()
+                out, _ = proc.communicate(timeout=duration_s + 300)
+            finally:
+                if proc.poll() is None:         # timed out or interrupted: not left running
+                    proc.kill()
+                    proc.communicate()
+                if client is not None:
+                    client.join()
+        try:
+            summary = json.loads(out)
+        except json.JSONDecodeError:
+            raise SystemExit(f"twin run {' '.join(options)} failed (exit {proc.returncode}):\n"
+                             f"{stderr_path.read_text()}") from None
+    if summary["status"] != "completed":      # kept: a run the load broke is a figure too
+        print(f"twin run {' '.join(options)}: {summary['status']}: {summary['message']}",
+              file=sys.stderr, flush=True)
     summary["live_received"] = received
     return summary
 
@@ -81,11 +92,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0, help="rig time per run, s")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--configurations", default=",".join(CONFIGURATIONS),
+                        help="which, comma-separated (default: all); out+foxglove needs out, "
+                             "the others plain")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    measured: dict[str, list[dict]] = {name: [] for name in CONFIGURATIONS}
+    names = args.configurations.split(",")
+    unknown = sorted(set(names) - set(CONFIGURATIONS))
+    if unknown or "plain" not in names or ("out+foxglove" in names and "out" not in names):
+        parser.error(f"--configurations: expected plain and any of {sorted(CONFIGURATIONS)} "
+                     f"(out with out+foxglove), got {args.configurations!r}")
+    measured: dict[str, list[dict]] = {name: [] for name in CONFIGURATIONS if name in names}
     for k in range(args.repeats):
-        for name, options in CONFIGURATIONS.items():
+        for name in measured:
+            options = CONFIGURATIONS[name]
             print(f"run {k + 1}/{args.repeats}: {name}", file=sys.stderr, flush=True)
             s = lockstep_run(args.duration, options, seed=k)
             measured[name].append({"tick_p50_ms": s["tick_compute_ms"]["p50"],
@@ -93,14 +113,16 @@ def main() -> None:
                                    "command_p99_ms": s["tick_compute_ms"]["host_command_p99"],
                                    "late_commands": s["late_commands"],
                                    "frames": s["frames"]["received"],
-                                   "live_frames": s["live_received"].get("/rig/measurement", 0)})
+                                   "live_frames": s["live_received"].get("/rig/measurement", 0),
+                                   "completed": s["status"] == "completed"})
     summary = {"duration_s": args.duration, "repeats": args.repeats, "configurations": {}}
-    medians = {name: {key: float(np.median([m[key] for m in runs])) for key in runs[0]}
-               for name, runs in measured.items()}
+    medians = {name: {key: float(np.median([m[key] for m in runs])) for key in runs[0]
+                      if key != "completed"} for name, runs in measured.items()}
     for name, runs in measured.items():
         med = medians[name]
         base = medians["out" if name == "out+foxglove" else "plain"]
         med["against"] = "out" if name == "out+foxglove" else "plain"
+        med["not_completed"] = sum(not m["completed"] for m in runs)
         med["tick_p99_ratio"] = med["tick_p99_ms"] / base["tick_p99_ms"]
         med["command_p99_ratio"] = med["command_p99_ms"] / base["command_p99_ms"]
         summary["configurations"][name] = {"median": med, "runs": runs}
@@ -109,13 +131,13 @@ def main() -> None:
         return
     print(f"lockstep runs of {args.duration:g} s, {args.repeats} of each, medians:")
     print(f"{'':<14}{'tick p50':>10}{'tick p99':>10}{'ratio':>8}{'cmd p99':>10}{'ratio':>8}"
-          f"{'against':>9}{'late':>6}{'live frames':>12}")
+          f"{'against':>9}{'late':>6}{'live frames':>12}{'broken':>7}")
     for name, c in summary["configurations"].items():
         m = c["median"]
         print(f"{name:<14}{m['tick_p50_ms']:>8.3f}ms{m['tick_p99_ms']:>8.3f}ms"
               f"{m['tick_p99_ratio']:>8.3f}{m['command_p99_ms']:>8.3f}ms"
               f"{m['command_p99_ratio']:>8.3f}{m['against']:>9}{m['late_commands']:>6.0f}"
-              f"{m['live_frames']:>12.0f}")
+              f"{m['live_frames']:>12.0f}{m['not_completed']:>7d}")
 
 
 if __name__ == "__main__":
