@@ -41,19 +41,20 @@ TOPICS = ("/rig/measurement", "/twin/prediction", "/twin/residual", "/controller
 
 
 def _subscribe_all(stderr_path: Path, proc: subprocess.Popen, duration_s: float,
-                   received: dict) -> None:
+                   received: dict, decode: bool) -> None:
     """Connect a Foxglove client once the run prints its address; take every topic."""
     while proc.poll() is None:
         found = re.search(r"(ws://127\.0\.0\.1:\d+)", stderr_path.read_text())
         if found:
             cap = capture_live(found.group(1), TOPICS, at_least=10**9,
-                               timeout_s=duration_s + 120)
+                               timeout_s=duration_s + 120, decode=decode)
             received.update({t: len(m) for t, m in cap.messages.items()})
             return
         time.sleep(0.05)
 
 
-def lockstep_run(duration_s: float, options: tuple[str, ...], seed: int) -> dict:
+def lockstep_run(duration_s: float, options: tuple[str, ...], seed: int, decode: bool = True
+                 ) -> dict:
     """One ``twin run --json``: its summary (and, streaming live, what the client got)."""
     with tempfile.TemporaryDirectory() as tmp:
         argv = [a.format(out=str(Path(tmp) / "run")) for a in options]
@@ -64,7 +65,7 @@ def lockstep_run(duration_s: float, options: tuple[str, ...], seed: int) -> dict
                                     stdout=subprocess.PIPE, stderr=stderr, text=True)
             received: dict = {}
             client = (threading.Thread(target=_subscribe_all,
-                                       args=(stderr_path, proc, duration_s, received))
+                                       args=(stderr_path, proc, duration_s, received, decode))
                       if "--foxglove" in options else None)
             try:
                 if client is not None:
@@ -95,6 +96,8 @@ def main() -> None:
     parser.add_argument("--configurations", default=",".join(CONFIGURATIONS),
                         help="which, comma-separated (default: all); out+foxglove needs out, "
                              "the others plain")
+    parser.add_argument("--raw-client", action="store_true",
+                        help="the Foxglove client only counts what it receives (no decoding)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     names = args.configurations.split(",")
@@ -107,7 +110,7 @@ def main() -> None:
         for name in measured:
             options = CONFIGURATIONS[name]
             print(f"run {k + 1}/{args.repeats}: {name}", file=sys.stderr, flush=True)
-            s = lockstep_run(args.duration, options, seed=k)
+            s = lockstep_run(args.duration, options, seed=k, decode=not args.raw_client)
             measured[name].append({"tick_p50_ms": s["tick_compute_ms"]["p50"],
                                    "tick_p99_ms": s["tick_compute_ms"]["p99"],
                                    "command_p99_ms": s["tick_compute_ms"]["host_command_p99"],

@@ -37,7 +37,7 @@ class LiveCapture:
 
 
 async def _capture(url: str, topics: tuple[str, ...], want: dict[str, int],
-                   timeout_s: float) -> LiveCapture:
+                   timeout_s: float, decode: bool) -> LiveCapture:
     deadline = time.monotonic() + timeout_s
     while True:       # the server may still be starting (it binds in the logging process)
         try:
@@ -86,7 +86,7 @@ async def _capture(url: str, topics: tuple[str, ...], want: dict[str, int],
                 continue
             topic = by_subscription[sub_id]
             capture.messages.setdefault(topic, []).append(
-                (log_time_ns, decoders[sub_id](raw[_HEAD.size:])))
+                (log_time_ns, decoders[sub_id](raw[_HEAD.size:]) if decode else None))
             if all(len(capture.messages.get(t, ())) >= n for t, n in want.items()):
                 break
     finally:
@@ -95,15 +95,16 @@ async def _capture(url: str, topics: tuple[str, ...], want: dict[str, int],
 
 
 def capture_live(url: str, topics: tuple[str, ...], *, at_least: int = 3,
-                 timeout_s: float = 60.0) -> LiveCapture:
+                 timeout_s: float = 60.0, decode: bool = True) -> LiveCapture:
     """Connect to the live server at ``url`` (ws://127.0.0.1:PORT), subscribe to ``topics`` and
-    collect messages until each has ``at_least`` of them, the server closes, or the timeout."""
+    collect messages until each has ``at_least`` of them, the server closes, or the timeout
+    (``decode=False``: each message kept as None, only counted)."""
     assert url.startswith("ws://127."), url
     # a loop of its own, not asyncio.run: that leaves the thread's event loop unset, and a later
     # asyncio.get_event_loop() in the same thread (tornado's, meshcat's) then raises
     loop = asyncio.new_event_loop()
     try:
         return loop.run_until_complete(
-            _capture(url, tuple(topics), {t: at_least for t in topics}, timeout_s))
+            _capture(url, tuple(topics), {t: at_least for t in topics}, timeout_s, decode))
     finally:
         loop.close()
