@@ -23,10 +23,12 @@ from twin.cli.checks import load_checked
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
                              compile_estimate, exit_code, number_type, output_dir,
                              stop_on_sigint)
+from twin.cli.live import add_foxglove_option, live_endpoint
 from twin.lockstep.emulator_process import EmulatorProcess
 from twin.lockstep.rig_run import (FRAME_COLUMNS, FrameRecord, LockstepWatch, RigRun,
                                    run_lockstep)
 from twin.logs.process import LockstepLog
+from twin.logs.sinks import Endpoint
 from twin.loop.configuration import OBSERVER_MODELS, Configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, warm_up
 from twin.loop.outputs import check_output_file, write_dict_rows
@@ -87,6 +89,7 @@ def add_parser(sub) -> None:
                    help="shared key (a regular file of 32 bytes or 64 hex, mode 0600): every "
                         "session's datagrams authenticated with keys derived from it; required "
                         "off loopback")
+    add_foxglove_option(p)
     p.add_argument("--allow-log-loss", action="store_true",
                    help="exit 0 even if the log lost frames (they are still counted in "
                         "summary.json and reported)")
@@ -108,11 +111,14 @@ class Session:
     view: bool = False
     html: Path | None = None
     reference: Callable[[float], float] = LOCKSTEP_REFERENCE
+    foxglove: Endpoint | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Session:
+        """The session of ``twin run``'s options (``--foxglove``'s port checked free)."""
         return cls(args.rig, args.mode, args.duration, tuple(args.fault), args.profile,
-                   args.seed, args.key_file, args.view, args.html)
+                   args.seed, args.key_file, args.view, args.html,
+                   foxglove=live_endpoint(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -190,7 +196,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
     With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there;
-    ``on_frame`` gets every frame's record as it is made (it must not block).  What
+    ``on_frame`` gets every frame's record as it is made (it must not block); with
+    ``session.foxglove`` the log's messages are streamed live (from the log's process).  What
     happened to the run (the rig's silences and resumptions, the drive's trips, the rig lost, a
     machine too busy for real time) is said on stderr, one warning line each, logged on
     ``/twin/events`` and listed in the summary's ``warnings``.  A file that cannot be written at
@@ -213,9 +220,10 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         else:
             rig = parse_rig_url(session.rig)
         link = stack.enter_context(RigLink(rig, key=key, tick_s=configuration.sampling_time_s))
-        logger = (stack.enter_context(LockstepLog(out_dir / "run.mcap", configuration,
-                                                  profile_text=_profile_text(session)))
-                  if out_dir is not None else None)
+        logger = (stack.enter_context(LockstepLog(
+            out_dir / "run.mcap" if out_dir is not None else None, configuration,
+            profile_text=_profile_text(session), live=session.foxglove))
+            if out_dir is not None or session.foxglove is not None else None)
         feed = (stack.enter_context(ViewFeed(configuration.linkage, configuration.observer.mesh,
                                              live=session.view, html=session.html))
                 if session.view or session.html else None)
@@ -240,7 +248,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
             if logger is not None:
                 logger.event(event)
             if feed is not None:
-                feed.event(event.t)
+                feed.event(event.t, event.summary)
 
         adapter = RigAdapter(link, configuration.signals, mode=session.mode,
                              tick_s=configuration.sampling_time_s,
@@ -268,7 +276,10 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 console.note(f"wrote {feed.close()}")
             except OSError as exc:
                 failures.append(f"--html {session.html}: {exc.strerror or exc}")
-        if logger is not None:
+        if logger is not None and out_dir is None:      # the live stream alone: no file
+            logger.close()
+            summary["live"] = {"dropped": logger.dropped, "failure": logger.failure}
+        elif logger is not None:
             closing = time.monotonic()
             account = logger.close(progress=lambda fraction, elapsed_s: console.note(
                 f"  writing the log: {fraction:.0%} read after {elapsed_s:.0f} s"))
