@@ -2,9 +2,11 @@
 
 import csv
 import json
+import math
 
 import pytest
 
+from model_builder.erls.plant import DEFAULT_STEP_S
 from model_builder.spec import load_spec
 from twin.cli import main
 
@@ -68,11 +70,14 @@ def test_modes_json_at_45_degrees_locked(capsys):
 
 def test_main_job_response_frequencies_agree_with_the_modes(capsys, tmp_path):
     # Small rocking about the rest position: the elastic frequencies seen in the response are the
-    # linearised modes (up to the integrator's period error, 0.11 % at 0.25 ms steps).
+    # linearised modes lowered by the integrator's period error, (omega h)^2 / 12 to leading
+    # order (0.47 % for the crank mode at the plant's 0.5 ms step), to within the spectral
+    # resolution (~0.1 %).
     summary = run_json(capsys, ["job", "--json", "--out", str(tmp_path)])
     assert summary["status"] == "completed" and summary["passed"]
     links = summary["modes"]["free"]["links"]
     for link, f in summary["open_loop"]["response_frequencies_hz"].items():
-        assert f == pytest.approx(links[link], rel=5e-3)
+        omega_h = 2.0 * math.pi * links[link] * DEFAULT_STEP_S
+        assert f == pytest.approx(links[link] * (1.0 - omega_h ** 2 / 12.0), rel=1.5e-3)
     assert max(abs(a) for a in summary["open_loop"]["alpha_range_deg"]) < 5
     assert (tmp_path / "summary.json").exists() and (tmp_path / "step" / "fig5_alpha.png").exists()

@@ -107,15 +107,15 @@ def test_open_loop_is_twin_simulate_on_the_same_torque_file(sensors_fmu, tmp_pat
 
 
 def test_a_step_of_any_size_is_integrated_at_the_plant_s_own_step(sensors_fmu):
-    """Communication steps of 0.5, 2 and 7 ms are cut into intervals of at most T = 2 ms and
-    integrated at the plant's 0.25 ms: the same steps under the same held torque, so the
-    trajectories agree to round-off at the common instants (every 14 ms)."""
+    """Communication steps of 0.5, 2 and 3 ms are cut into intervals of at most T = 2 ms (3 ms:
+    two of 1.5 ms) and integrated at the plant's 0.5 ms: the same steps under the same held
+    torque, so the trajectories agree to round-off at the common instants (every 6 ms)."""
     trajectories = []
-    for step in (0.5e-3, 2e-3, 7e-3):
+    for step in (0.5e-3, 2e-3, 3e-3):
         with FmuPlant(sensors_fmu) as plant:
             plant.reset(0.0)
-            n = round(0.14 / step)
-            every = round(14e-3 / step)
+            n = round(0.144 / step)
+            every = round(6e-3 / step)
             alphas = [plant.advance(plant.holding_torque_nm + 0.3, step).alpha_rad
                       for _ in range(n)]
             trajectories.append(np.array(alphas[every - 1::every]))

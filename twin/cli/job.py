@@ -32,10 +32,11 @@ from validation.step_figures import step_figures
 OPEN_LOOP_S = 1.5
 LOCKSTEP_S = 6.0
 # The linearised modes at one pose against Table 2's means over the motion (DESIGN.md: "only to
-# about a percent"), and the response frequencies against the modes (the integrator's period
-# error at 0.25 ms is 0.11 % on the crank mode; spectral resolution ~0.1 %).
+# about a percent"), and the response frequencies against the modes: the generalized-alpha
+# period error (omega h)^2 / 12 at the plant's 0.5 ms step is 0.47 % on the crank mode (76 Hz;
+# twin bench measures 0.48 %), 0.10 % on the follower's, plus a spectral resolution of ~0.1 %.
 TABLE2_TOLERANCE = 1.5e-2
-RESPONSE_TOLERANCE = 5e-3
+RESPONSE_TOLERANCE = 7e-3
 
 
 def add_parser(sub) -> None:
