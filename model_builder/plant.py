@@ -183,3 +183,75 @@ class SteppedPlant:
     def _advance_impl(self, torque_nm: float, dt_s: float
                       ) -> tuple[Measurement | None, int, float, str]:
         raise NotImplementedError
+
+
+class CompiledPlant(SteppedPlant):
+    """A :class:`SteppedPlant` advanced by one compiled tick writing into an output array: the
+    doors every such plant (the ERLS, the modal ERLS) has, written once.
+
+    Subclasses set ``_out`` (the tick's output) and ``_signal_slots`` (the slice of ``_out``
+    holding alpha (rad), C1, C2, C3 (1/m)), and implement ``_integrate(torque_nm, dt_s) ->
+    (success, steps done)``, ``step_size(dt_s)`` (s), ``_failure(steps done, step size) ->
+    message`` and ``_link_points()`` (the link points of the state, or ``()``).
+    """
+
+    _out: np.ndarray
+    _signal_slots: slice
+
+    def _advance_impl(self, torque_nm: float, dt_s: float
+                      ) -> tuple[Measurement | None, int, float, str]:
+        ok, n_done = self._integrate(torque_nm, dt_s)
+        if not ok:
+            h = self.step_size(dt_s)
+            return None, n_done, n_done * h, self._failure(n_done, h)
+        alpha, c1, c2, c3 = (float(v) for v in self.signals)
+        return (Measurement(self.t_s + dt_s, alpha, c1, c2, c3, self._link_points()), n_done,
+                dt_s, "")
+
+    def advance_signals(self, torque_nm: float, dt_s: float) -> np.ndarray:
+        """:meth:`advance` without building a :class:`Measurement`: the fast path of an observer.
+
+        Returns a read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` at the end of the
+        interval, overwritten by the next tick.  Same checks, status and counters as
+        :meth:`advance`.
+
+        Raises
+        ------
+        PlantStateError, ArgumentError, SolverError
+            As :meth:`advance`.
+        """
+        self._check_step(torque_nm, dt_s)
+        ok, n_done = self._integrate(torque_nm, dt_s)
+        if not ok:
+            self.fail(n_done, dt_s)
+            raise SolverError(self.message)
+        self._record(n_done, dt_s)
+        return self.signals
+
+    @property
+    def signals(self) -> np.ndarray:
+        """Read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` after the last tick."""
+        view = self._out[self._signal_slots]
+        view.flags.writeable = False
+        return view
+
+    def fail(self, n_done: int, dt_s: float) -> str:
+        """Record a tick of ``dt_s`` that failed after ``n_done`` steps (here or in a compiled
+        loop); returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
+        self._check_running()
+        h = self.step_size(dt_s)
+        message = self._failure(n_done, h)
+        self._record(n_done, n_done * h, failure=message)
+        return message
+
+    def step_size(self, dt_s: float) -> float:
+        raise NotImplementedError
+
+    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[bool, int]:
+        raise NotImplementedError
+
+    def _failure(self, n_done: int, h: float) -> str:
+        raise NotImplementedError
+
+    def _link_points(self) -> tuple:
+        raise NotImplementedError

@@ -21,11 +21,11 @@ from model_builder.erls.packed import pack, unpack, work_arrays
 from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
                                         A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick)
-from model_builder.errors import ArgumentError, AssemblyError, SolverError
+from model_builder.errors import ArgumentError, AssemblyError
 from model_builder.friction import friction_torque_k, sampling_divisions
 from model_builder.jit import njit
 from model_builder.kinematics import dx_c_dq
-from model_builder.plant import Measurement, SteppedPlant
+from model_builder.plant import CompiledPlant, Measurement
 from model_builder.spec import LinkageSpec
 
 # The step every command runs at, and `twin bench` measures: the largest of its candidate steps
@@ -77,7 +77,7 @@ def driven(p, st, w, JL, out, torque, dt, max_step, friction):
     return total / n_div
 
 
-class ErlsPlant(SteppedPlant):
+class ErlsPlant(CompiledPlant):
     """The ERLS model of a :class:`LinkageSpec` (eqs. (21)-(23) of [Trevisani 2003]).
 
     Parameters
@@ -130,6 +130,7 @@ class ErlsPlant(SteppedPlant):
         self._st = np.zeros((4, self.model.n_dof))
         self._work, self._jl = work_arrays(self.model)
         self._out = np.zeros(N_OUT)
+        self._signal_slots = slice(A_ALPHA, A_C3 + 1)
         self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
         friction = spec.motor_friction
         self._friction = np.array([friction.coulomb_nm, friction.viscous_nm_s_per_rad,
@@ -153,52 +154,21 @@ class ErlsPlant(SteppedPlant):
         return Measurement(0.0, alpha, float(c[0]), float(c[1]), float(c[2]), points), \
             st.torque_nm
 
-    def _advance_impl(self, torque_nm: float, dt_s: float
-                      ) -> tuple[Measurement | None, int, float, str]:
-        n_done, h, ok = self._integrate(torque_nm, dt_s)
-        if not ok:
-            return None, n_done, n_done * h, self._failure(n_done, h)
-        out = self._out
-        points = (tuple(measure(self.model, self._st[0])[2]) if self.link_points else ())
-        return (Measurement(self.t_s + dt_s, float(out[A_ALPHA]), float(out[A_ALPHA + 1]),
-                            float(out[A_ALPHA + 2]), float(out[A_C3]), points), n_done, dt_s, "")
+    def _link_points(self) -> tuple:
+        return tuple(measure(self.model, self._st[0])[2]) if self.link_points else ()
 
-    def advance_signals(self, torque_nm: float, dt_s: float) -> np.ndarray:
-        """:meth:`advance` without building a :class:`Measurement`: the fast path of an observer.
-
-        Returns a read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` at the end of the
-        interval, overwritten by the next tick.  Same checks, status and counters as
-        :meth:`advance`.
-
-        Raises
-        ------
-        PlantStateError, ArgumentError, SolverError
-            As :meth:`advance`.
-        """
-        self._check_step(torque_nm, dt_s)
-        n_done, h, ok = self._integrate(torque_nm, dt_s)
-        self._record(n_done, dt_s if ok else n_done * h,
-                     failure="" if ok else self._failure(n_done, h))
-        if not ok:
-            raise SolverError(self.message)
-        return self.signals
-
-    @property
-    def signals(self) -> np.ndarray:
-        """Read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` after the last tick."""
-        view = self._out[A_ALPHA:A_C3 + 1]
-        view.flags.writeable = False
-        return view
-
-    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[int, float, bool]:
-        """The compiled tick: ``(steps done, step size, success)``."""
+    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[bool, int]:
+        """The compiled tick: ``(success, steps done)``."""
         out = self._out
         self.friction_torque_nm = driven_tick(
             self.packed[0], self.packed[1], self._st, self._work, self._jl, out, torque_nm,
             dt_s, self.max_step_s, self.friction_parameters(dt_s))
         self.n_iterations += int(out[A_ITER])
-        n_sub = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
-        return int(out[A_DONE]), dt_s / n_sub, out[A_OK] == 1.0
+        return out[A_OK] == 1.0, int(out[A_DONE])
+
+    def step_size(self, dt_s: float) -> float:
+        """The generalized-alpha step (s) an interval of ``dt_s`` is cut into."""
+        return dt_s / max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
 
     def friction_parameters(self, dt_s: float) -> np.ndarray:
         """The friction array :func:`driven` takes for intervals of ``dt_s`` (FR_* slots:
@@ -229,15 +199,6 @@ class ErlsPlant(SteppedPlant):
         self._check_running()
         self._record(n_steps, dt_s, n_intervals=n_ticks)
         self.n_iterations += n_iterations
-
-    def fail(self, n_done: int, dt_s: float) -> str:
-        """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
-        returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
-        self._check_running()
-        h = dt_s / max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
-        message = self._failure(n_done, h)
-        self._record(n_done, n_done * h, failure=message)
-        return message
 
     def _failure(self, n_done: int, h: float) -> str:
         t_fail = self.t_s + n_done * h

@@ -19,13 +19,13 @@ from model_builder.erls_modal.kernels import (FAIL_OFF_GRID, M_ALPHA, M_C3, M_DO
                                               measure, modal_tick, pose_index)
 from model_builder.erls_modal.model import DEFAULT_STEP_S, ModalModel, build_modal
 from model_builder.erls_modal.statics import off_grid, static_equilibrium, work_array
-from model_builder.errors import ArgumentError, SolverError
+from model_builder.errors import ArgumentError
 from model_builder.friction import sampling_divisions
-from model_builder.plant import Measurement, SteppedPlant
+from model_builder.plant import CompiledPlant, Measurement
 from model_builder.spec import LinkageSpec
 
 
-class ModalErlsPlant(SteppedPlant):
+class ModalErlsPlant(CompiledPlant):
     """The modal ERLS twin of a :class:`LinkageSpec` (eqs. (M1)-(M9) of
     ``docs/architecture.md``: eq. (23) of [Trevisani 2003] on a pose-scheduled basis).
 
@@ -75,6 +75,7 @@ class ModalErlsPlant(SteppedPlant):
         self._st = np.zeros((2, n))
         self._work = work_array(self._settings)
         self._out = np.zeros(N_MODAL_OUT)
+        self._signal_slots = slice(M_ALPHA, M_C3 + 1)
         self._torque = 0.0
         self.friction_torque_nm = 0.0
 
@@ -104,48 +105,16 @@ class ModalErlsPlant(SteppedPlant):
         self.friction_torque_nm = 0.0
         return self.measure(0.0), st.torque_nm
 
-    def _advance_impl(self, torque_nm: float, dt_s: float
-                      ) -> tuple[Measurement | None, int, float, str]:
-        ok, n_done, h = self._integrate(torque_nm, dt_s)
-        if not ok:
-            return None, n_done, n_done * h, self._failure(n_done, h)
-        out = self._out
-        points = self._points(self._full()) if self.link_points else ()
-        return (Measurement(self.t_s + dt_s, float(out[M_ALPHA]), float(out[M_ALPHA + 1]),
-                            float(out[M_ALPHA + 2]), float(out[M_C3]), points), n_done, dt_s, "")
+    def _link_points(self) -> tuple:
+        return self._points(self._full()) if self.link_points else ()
 
-    def advance_signals(self, torque_nm: float, dt_s: float) -> np.ndarray:
-        """:meth:`advance` without building a :class:`Measurement`: a read-only view of
-        ``[alpha (rad), C1, C2, C3 (1/m)]`` at the end of the interval, overwritten by the
-        next tick.  Same checks, status and counters as :meth:`advance`.
-
-        Raises
-        ------
-        PlantStateError, ArgumentError, SolverError
-            As :meth:`advance`.
-        """
-        self._check_step(torque_nm, dt_s)
-        ok, n_done, h = self._integrate(torque_nm, dt_s)
-        self._record(n_done, dt_s if ok else n_done * h,
-                     failure="" if ok else self._failure(n_done, h))
-        if not ok:
-            raise SolverError(self.message)
-        return self.signals
-
-    @property
-    def signals(self) -> np.ndarray:
-        """Read-only view of ``[alpha (rad), C1, C2, C3 (1/m)]`` after the last tick."""
-        view = self._out[M_ALPHA:M_C3 + 1]
-        view.flags.writeable = False
-        return view
-
-    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[bool, int, float]:
-        """The compiled tick: ``(success, steps done, step size)``."""
+    def _integrate(self, torque_nm: float, dt_s: float) -> tuple[bool, int]:
+        """The compiled tick: ``(success, steps done)``."""
         settings = self.settings(dt_s)
         self.friction_torque_nm = modal_tick(self.model.rows, settings, self._st, self._work,
                                        self._out, torque_nm, dt_s)
         self._torque = torque_nm + self.friction_torque_nm
-        return self._out[M_OK] == 1.0, int(self._out[M_DONE]), self.step_size(dt_s)
+        return self._out[M_OK] == 1.0, int(self._out[M_DONE])
 
     def step_size(self, dt_s: float) -> float:
         """The Runge-Kutta step (s) an interval of ``dt_s`` is cut into."""
@@ -165,15 +134,6 @@ class ModalErlsPlant(SteppedPlant):
         self._check_running()
         self._record(n_steps, dt_s, n_intervals=n_ticks)
         self._torque = torque_nm
-
-    def fail(self, n_done: int, dt_s: float) -> str:
-        """Record a tick of ``dt_s`` that a compiled loop saw fail after ``n_done`` steps;
-        returns the message (the plant is then ``failed``, as after :meth:`advance`)."""
-        self._check_running()
-        h = self.step_size(dt_s)
-        message = self._failure(n_done, h)
-        self._record(n_done, n_done * h, failure=message)
-        return message
 
     def _failure(self, n_done: int, h: float) -> str:
         t_fail = self.t_s + n_done * h
