@@ -25,11 +25,12 @@ import zlib
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol, Union
+from typing import TYPE_CHECKING, Protocol, Union
 
 from model_builder.errors import SpecError, TwinError
 
-from hil.signals import SignalConfig
+if TYPE_CHECKING:
+    from hil.signals import SignalConfig
 
 MAGIC = b"FB"
 VERSION = 2

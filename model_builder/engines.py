@@ -1,13 +1,26 @@
-"""Pick an engine by name: the one place that knows which plants and modal solvers exist."""
+"""Pick an engine by name: the one place that knows which plants and modal solvers exist.
+
+The names are cheap to import (a command line's parser shows them): the engines themselves are
+imported only when one is built.
+"""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from model_builder.errors import ArgumentError
-from model_builder.modal import ModalResult
-from model_builder.plant import Plant
-from model_builder.spec import LinkageSpec
+
+if TYPE_CHECKING:
+    from model_builder.modal import ModalResult
+    from model_builder.plant import Plant
+    from model_builder.spec import LinkageSpec
 
 ENGINES = ("erls", "erls-modal", "exudyn")
+OBSERVER_MODELS = ("erls", "erls-modal")
+"""The engines a lockstep twin can run on (a compiled tick the observer steps)."""
+CRANK_CASES = ("free", "locked")
+"""The crank's condition in a modal analysis: ``free`` (motor torque held constant) or
+``locked``."""
 
 
 def _check(engine: str) -> None:

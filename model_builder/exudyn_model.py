@@ -13,12 +13,13 @@ import exudyn as exu
 import numpy as np
 
 from model_builder.beam import hermite
+from model_builder.engines import CRANK_CASES
 from model_builder.errors import ArgumentError, PlantStateError
 from model_builder.exudyn_system import (ExudynLinkage, build_exudyn, linearize,
                                          node_coordinates, quiet, read_sensors, release_crank,
                                          simulation_settings, solve_static)
 from model_builder.link_mesh import check_mesh
-from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
+from model_builder.modal import ModalResult, solve_modes
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 

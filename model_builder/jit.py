@@ -13,6 +13,11 @@ alone or with other names) *before* it defines a
 function, so the cache directory is set before the first compile.  The root of the caches is
 ``$NUMBA_CACHE_ROOT`` if set, else ``$XDG_CACHE_HOME/flexible-four-bar-twin/numba`` (default
 ``~/.cache/...``); the newest few directories are kept.
+
+Importing this module does not import numba: the key takes the toolchain's versions from the
+installed packages' metadata, and numba reads the cache directory from the environment when it
+is first imported -- by the first use of :data:`njit`.  So a command line can ask
+:func:`cache_is_cold` (to announce a long first compile) at the cost of reading the sources.
 """
 
 from __future__ import annotations
@@ -23,11 +28,8 @@ import os
 import re
 import shutil
 import sys
+from importlib.metadata import version
 from pathlib import Path
-
-import llvmlite
-import numba
-import numpy as np
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 ROOT_DIR = PACKAGE_DIR.parent
@@ -48,7 +50,7 @@ def compiled_sources() -> list[Path]:
 def source_hash() -> str:
     """Hash of every compiled source's bytes and of the toolchain's versions (16 hex digits)."""
     h = hashlib.sha256()
-    for part in (sys.version, numba.__version__, llvmlite.__version__, np.__version__):
+    for part in (sys.version, version("numba"), version("llvmlite"), version("numpy")):
         h.update(part.encode())
     for path in compiled_sources():
         h.update(str(path.relative_to(ROOT_DIR)).encode())
@@ -72,9 +74,11 @@ def _select_cache_dir() -> Path:
                     key=lambda p: p.stat().st_mtime, reverse=True)
     for old in others[_KEEP - 1:]:
         shutil.rmtree(old, ignore_errors=True)
-    # numba re-reads NUMBA_CACHE_DIR from the environment when it compiles; set both.
+    # numba reads NUMBA_CACHE_DIR from the environment when it is imported and again when it
+    # compiles; a numba imported before this module has its configuration set too.
     os.environ["NUMBA_CACHE_DIR"] = str(directory)
-    numba.config.CACHE_DIR = str(directory)
+    if "numba" in sys.modules:
+        sys.modules["numba"].config.CACHE_DIR = str(directory)
     return directory
 
 
@@ -86,5 +90,15 @@ def cache_is_cold() -> bool:
     return not any(CACHE_DIR.rglob("*.nbi"))
 
 
-njit = functools.partial(numba.njit, cache=True)
-"""``numba.njit(cache=True)``, with the cache in :data:`CACHE_DIR`."""
+@functools.cache
+def _njit():
+    import numba
+    return functools.partial(numba.njit, cache=True)
+
+
+def __getattr__(name: str):
+    """:data:`njit` -- ``numba.njit(cache=True)``, with the cache in :data:`CACHE_DIR` --
+    imports numba when a compiled module first asks for it."""
+    if name == "njit":
+        return _njit()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,7 +11,6 @@ import scipy.linalg
 from model_builder.kinematics import LINK_NAMES
 
 RIGID_CUTOFF_HZ = 1.0
-CRANK_CASES = ("free", "locked")
 
 
 @dataclass(frozen=True)

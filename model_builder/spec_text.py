@@ -19,9 +19,15 @@ import hashlib
 import re
 import tomllib
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from model_builder.errors import SpecError
+
+LINKAGES_DIR = Path(__file__).parent / "linkages"
+"""The built-in specs (TOML texts)."""
+DEFAULT_SPEC_PATH = LINKAGES_DIR / "trevisani2003.toml"
+"""The paper's prototype: every command's default ``--spec``."""
 
 _HEADER = re.compile(r"^\s*\[(?P<name>[^\[\]]+)\]\s*(#.*)?$")
 _NUMBER = r"[+-]?(?:\d[\d_]*)(?:\.[\d_]*)?(?:[eE][+-]?\d+)?|[+-]?\.\d+(?:[eE][+-]?\d+)?"

@@ -22,7 +22,7 @@ from foxglove_client import SUBPROTOCOL, capture_live
 from model_builder.kinematics import pose
 from model_builder.spec import load_spec
 from twin.logs.schemas import RunClock, SceneBody, record_schema, scene_update
-from twin.logs.sinks import Endpoint, claim
+from twin.logs.endpoint import Endpoint, claim
 from twin.logs.writer import SCENE, McapLog, Topic
 
 SPEC = load_spec()

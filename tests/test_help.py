@@ -2,6 +2,9 @@
 
 import argparse
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -28,6 +31,28 @@ def test_every_help_text_is_plain_text():
         found = MARKUP.search(text)
         context = found and text[max(0, found.start() - 40):found.end() + 40]
         assert found is None, f"twin {name} --help shows {context!r}"
+
+
+HELP_IN_A_FRESH_PROCESS = """
+import sys
+from tests.test_help import _subparsers
+from twin.cli import build_parser
+parser = build_parser()
+texts = [parser.format_help()] + [p.format_help() for p in _subparsers(parser).values()]
+print(len(texts), *sorted(m for m in sys.modules if m.split(".")[0] in sys.argv[1:]))
+"""
+
+
+def test_the_parser_and_every_help_import_no_engine():
+    """Issue 20: ``twin --help``, every command's ``--help`` and every argument check before a
+    command runs cost no engine: numba, Exudyn, scipy, the MCAP reader, Foxglove's SDK and
+    meshcat (3 s of CPU together) are imported by the commands themselves when they run."""
+    engines = ["numba", "exudyn", "scipy", "mcap", "foxglove", "meshcat"]
+    child = subprocess.run([sys.executable, "-c", HELP_IN_A_FRESH_PROCESS, *engines],
+                           cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                           text=True, timeout=120, check=True)
+    n_texts, *imported = child.stdout.split()
+    assert int(n_texts) >= 15 and imported == []
 
 
 @pytest.mark.parametrize("rest, plain", [

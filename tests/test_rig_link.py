@@ -128,17 +128,29 @@ def test_a_replayed_keyed_session_changes_nothing(mode, tmp_path):
     assert restarted["commands"]["accepted"] == 0
 
 
+ENGINE_MODULES = {"numba", "exudyn", "scipy", "mcap", "foxglove", "meshcat"}
+
+
 @pytest.mark.parametrize("command", ["rig-emulator", "run"])
 def test_a_fifo_key_file_is_refused_at_once(command, tmp_path):
     """``twin run`` and ``twin rig-emulator`` with a FIFO as --key-file: exit 2 and the reason,
-    nothing started (the timeout only guards against the hang of issue 20)."""
+    nothing started (the timeout only guards against the hang of issue 20).
+
+    "At once" (issue 20: < 1 s) is asserted as the fact that makes it hold on any machine: the
+    refusal comes before any engine is imported (numba, Exudyn and scipy cost 2.9-3.5 s of CPU
+    before the command line imported them lazily), read from the child's ``-X importtime``."""
     fifo = tmp_path / "rig.key"
     os.mkfifo(fifo, 0o600)
-    argv = [sys.executable, "-m", "twin.cli", command, "--key-file", str(fifo), "--duration", "1"]
+    argv = [sys.executable, "-X", "importtime", "-m", "twin.cli", command, "--key-file",
+            str(fifo), "--duration", "1"]
     child = subprocess.run(argv, capture_output=True, text=True, timeout=START_TIMEOUT_S)
     assert child.returncode == 2, child.stderr
     assert f"--key-file {fifo}: expected a regular file, got a FIFO (named pipe)" in child.stderr
     assert "Traceback" not in child.stderr and "ready" not in child.stdout
+    imported = {line.rsplit("|", 1)[1].strip() for line in child.stderr.splitlines()
+                if line.startswith("import time:")}
+    assert "twin.cli" in imported and imported.isdisjoint(ENGINE_MODULES), \
+        sorted(imported & ENGINE_MODULES)
 
 
 def test_the_emulator_asks_the_hosts_receive_buffer_and_holds_a_burst_of_500():

@@ -28,7 +28,7 @@ from model_builder.kinematics import FourBarGeometry, pose
 from model_builder.spec import load_spec
 from twin.view.export import export_html
 from twin.view.live import LiveView
-from twin.view.meshcat_view import MAX_RATE_HZ
+from twin.view import MAX_RATE_HZ
 from twin.view.scene import (ALARM_RGB, BACKGROUND_RGB, NORMAL_RGB, WARNING_RGB, LinkageFrame,
                             NodePose, body_poses, decimate, drawn_points, ghost_matrix,
                             layout_for, residual_rgb, rigid_frame)

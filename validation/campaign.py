@@ -32,13 +32,8 @@ from validation.engine_modes import (PAPER_MESH, ConvergencePoint, HoldingTorque
                                      ModeComparison, compare_modes, holding_torques,
                                      max_mode_rel_diff, mesh_convergence)
 from validation.engine_response import MassDampingEffect, mass_damping_effect, nrmse
-from validation.paper import TABLE2_EXPERIMENTAL_HZ, TABLE2_NUMERICAL_HZ
-
-# Acceptance of the engine comparison (issue 3): modes within 1 %, alpha NRMSE within 1 %,
-# C1 and C3 within 5 % (the gauges see the discretisation of each engine directly).
-MODE_TOLERANCE = 1e-2
-ALPHA_NRMSE_TOLERANCE = 1e-2
-GAUGE_NRMSE_TOLERANCE = 5e-2
+from validation.paper import (ALPHA_NRMSE_TOLERANCE, GAUGE_NRMSE_TOLERANCE, MODE_TOLERANCE,
+                              TABLE2_EXPERIMENTAL_HZ, TABLE2_NUMERICAL_HZ)
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from model_builder import erls
+from model_builder.engines import CRANK_CASES
 from model_builder.exudyn_model import exudyn_modes
 from model_builder.exudyn_system import build_exudyn, solve_static
 from model_builder.kinematics import LINK_NAMES
-from model_builder.modal import CRANK_CASES, ModalResult
+from model_builder.modal import ModalResult
 from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import LinkageSpec
 from validation.paper import TABLE2_NUMERICAL_HZ

@@ -1,4 +1,5 @@
-"""Reference values published in [Trevisani 2003] (Tables 2 and 4), for comparisons and plots."""
+"""Reference values published in [Trevisani 2003] (Tables 2 and 4), for comparisons and plots, and
+the tolerances the comparison of the two engines is held to."""
 
 from __future__ import annotations
 
@@ -15,6 +16,12 @@ class StepFeatures:
     rise_time_s: float          # 10-90 %
     response_time_s: float      # 50 %
 
+
+# Acceptance of the engine comparison (issue 3): modes within 1 %, alpha NRMSE within 1 %,
+# C1 and C3 within 5 % (the gauges see the discretisation of each engine directly).
+MODE_TOLERANCE = 1e-2
+ALPHA_NRMSE_TOLERANCE = 1e-2
+GAUGE_NRMSE_TOLERANCE = 5e-2
 
 # Table 2: first natural frequencies of links 1 (crank) and 3 (follower), Hz.
 TABLE2_NUMERICAL_HZ = {"crank": 76.17, "follower": 36.13}

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
 
 from model_builder.kinematics import LINK_NAMES
-from model_builder.modal import CRANK_CASES
+from model_builder.engines import CRANK_CASES
 from twin.loop.jsonio import dumps
 from validation.campaign import Validation
 from validation.engine_modes import N_MODES, max_mode_rel_diff, table2_rel_diff

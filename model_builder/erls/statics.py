@@ -12,12 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from model_builder import beam
+from model_builder.engines import CRANK_CASES
 from model_builder.erls.kernels import assemble, assemble_dq, system
 from model_builder.erls.kernels import measure as measure_kernel
 from model_builder.erls.mesh import ErlsModel, pack_state, split_state
 from model_builder.errors import ArgumentError, SolverError
 from model_builder.kinematics import link_angles
-from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
+from model_builder.modal import ModalResult, solve_modes
 from model_builder.rigid import gravity_potential_j
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from model_builder.engines import CRANK_CASES
 from model_builder.erls.mesh import ErlsModel, build_erls
 from model_builder.erls.statics import link_strain_shares
 from model_builder.erls_modal.basis import STATIC_LOADS, pose_bases, pose_grid
@@ -23,7 +24,7 @@ from model_builder.erls_modal.kernels import (N_SETTINGS, S_BETA, S_DQ, S_GAMMA,
 from model_builder.erls_modal.reduction import reduce_model
 from model_builder.erls_modal.statics import linearized, sensors_at, static_equilibrium
 from model_builder.errors import ArgumentError
-from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
+from model_builder.modal import ModalResult, solve_modes
 from model_builder.spec import LinkageSpec
 
 DEFAULT_STEP_S = 1e-3

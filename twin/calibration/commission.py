@@ -21,9 +21,12 @@ calibrated twin is at least as close to the rig on every gauge and raised no eve
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from controller.references import Staircase
-from model_builder.spec import LinkageSpec
+
+if TYPE_CHECKING:
+    from model_builder.spec import LinkageSpec
 
 HOLD_S = 1.5
 """Rest at each pose of the staircase (s): the step settles in 0.7 s (Table 4), the next

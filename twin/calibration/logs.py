@@ -28,12 +28,12 @@ import numpy as np
 
 from hil.signals import SignalConfig
 from model_builder.errors import ArgumentError
+from twin.calibration.parameters import DEFAULT_HORIZON_S
 from twin.loop.configuration import Configuration
 from twin.logs.reader import read_log
 from twin.logs.replay import (FRAME_TOPIC, PLANT_TOPIC, LoggedFrame, logged_configuration,
                               logged_frames, sampling_time_s)
 
-DEFAULT_HORIZON_S = 0.5
 LEAD_S = 0.02              # a segment starts this long before the reference changes
 REST_S = 0.05              # ... after the encoder held within REST_SECTORS for this long
 REST_SECTORS = 3

@@ -21,8 +21,10 @@ from typing import Any
 import numpy as np
 
 from model_builder.errors import ArgumentError
-from model_builder.spec import builtin_table
-from twin.studies.document import number_at
+
+DEFAULT_HORIZON_S = 0.5
+"""How long a segment of a log lasts from its move (s): the move, its vibrations and their
+decay (:mod:`twin.calibration.logs`)."""
 
 ALIASES = {
     "crank_ej": "links.crank.flexural_stiffness_nm2",
@@ -114,6 +116,7 @@ def fit_parameters(document: Mapping[str, Any], paths: tuple[str, ...]) -> tuple
     ArgumentError
         A number that starts at zero and has no physical scale (nothing to scale it by).
     """
+    from twin.studies.document import number_at
     names = {path: alias for alias, path in ALIASES.items()}
     out = []
     for path in paths:
@@ -136,6 +139,7 @@ def with_motor_paths(document: dict, paths: tuple[str, ...]) -> dict:
     """``document`` (parsed TOML, changed in place) with every ``motor.*`` path of ``paths``
     present: the built-in spec's value where the spec has none (its ``[motor]`` fields are
     optional, no friction where left out)."""
+    from model_builder.spec import builtin_table
     defaults = builtin_table("motor")
     for path in paths:
         if path.startswith("motor."):

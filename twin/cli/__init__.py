@@ -1,6 +1,12 @@
 """The ``twin`` command line: one module per command, each thin over the experiment layer.
 
-Nothing imports this package; it sits on top of every other layer.
+Nothing imports this package; it sits on top of every other layer.  Building the parser, every
+``--help`` and the argument checks a command makes before it runs import no engine (numba,
+Exudyn, scipy, the MCAP reader, Foxglove's SDK, meshcat: 3 s of CPU together): the names and
+defaults a parser shows live in modules that import none, and a command imports its engines
+inside the functions that run it, once its arguments are known good -- a bad argument, a key
+file that is a FIFO, ``--help`` answer in a fraction of a second
+(``tests/test_help.py``, ``tests/test_rig_link.py``).
 """
 
 from __future__ import annotations

@@ -35,20 +35,12 @@ import tracemalloc
 
 import numpy as np
 
-from controller.scheme import PaperController
 from hil.realtime import frozen_heap
 from model_builder import engines
-from model_builder.erls import ErlsPlant, build_erls, modes
-from model_builder.exudyn_model import ExudynPlant
 from twin.cli import bench_campaign
 from twin.cli.bench_modal import modal_bench, modal_lines
 from twin.cli.checks import load_checked
 from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
-from twin.lockstep.divergence import DivergenceMonitor
-from twin.loop.experiments import RockingTorque, open_loop, run_step, warm_up
-from twin.lockstep.observer import LockstepTwin
-from twin.loop.metrics import step_run_features
-from validation.spectra import response_frequencies
 
 MESHES = ((1, 2, 2), (2, 3, 3))
 CANDIDATE_STEPS_S = (1e-3, 2e-3 / 3, 5e-4, 4e-4, 2e-3 / 6, 2.5e-4)
@@ -74,6 +66,8 @@ def add_parser(sub) -> None:
 def make_plant(engine: str, spec, mesh, step_s: float | None = None):
     """The commands' plant of ``engine`` (:func:`model_builder.engines.make_plant`), at
     ``step_s`` instead of its default step when one is given."""
+    from model_builder.erls import ErlsPlant
+    from model_builder.exudyn_model import ExudynPlant
     if step_s is None:
         return engines.make_plant(engine, spec, mesh)
     if engine == "erls":
@@ -83,6 +77,8 @@ def make_plant(engine: str, spec, mesh, step_s: float | None = None):
 
 def frequencies(engine, configuration, mesh, step_s, torque, linear) -> np.ndarray | None:
     """First three response frequencies (Hz) of the rocking run, None if it failed."""
+    from twin.loop.experiments import open_loop
+    from validation.spectra import response_frequencies
     plant = make_plant(engine, configuration.linkage, mesh, step_s)
     r = open_loop(plant, torque, 1.5, configuration.sampling_time_s)
     if r.status != "completed":
@@ -93,6 +89,8 @@ def frequencies(engine, configuration, mesh, step_s, torque, linear) -> np.ndarr
 def step_accuracy(engine, configuration, mesh, candidates, console) -> dict:
     """Frequency error of each candidate step against the converged one, and the largest
     candidate step within :data:`FREQUENCY_TOLERANCE`."""
+    from model_builder.erls import build_erls, modes
+    from twin.loop.experiments import RockingTorque
     linear = modes(build_erls(configuration.linkage, mesh), 0.0)
     torque = RockingTorque(0.2, 2.0, linear.rigid_rate_1_per_s)
     ref = frequencies(engine, configuration, mesh, CONVERGED_STEP_S, torque, linear)
@@ -110,11 +108,13 @@ def step_accuracy(engine, configuration, mesh, candidates, console) -> dict:
 
 def step_run(engine, configuration, mesh, step_s=None):
     """The paper's closed-loop step on ``engine``'s plant (the commands' one by default)."""
+    from twin.loop.experiments import run_step
     return run_step(configuration, plant=make_plant(engine, configuration.linkage, mesh, step_s))
 
 
 def features_change(engine, configuration, mesh) -> dict:
     """Relative change of the Table 4 features from the reference step to the commands' step."""
+    from twin.loop.metrics import step_run_features
     at = vars(step_run_features(step_run(engine, configuration, mesh)))
     ref = vars(step_run_features(step_run(engine, configuration, mesh,
                                           REFERENCE_STEP_S[engine])))
@@ -135,6 +135,10 @@ def best_wall_s(engine, configuration, mesh, repeats, step_s=None) -> float:
 def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
     """Compute time (us) of controller + lockstep twin + monitor per frame of a step run, over
     ``passes`` passes through its frames, each with a fresh twin, monitor and controller."""
+    from controller.scheme import PaperController
+    from twin.lockstep.divergence import DivergenceMonitor
+    from twin.lockstep.observer import LockstepTwin
+    from twin.loop.experiments import run_step
     frames = run_step(configuration, engine="erls", compiled=False).records[:n_frames]
     T = configuration.sampling_time_s
     schedule = None
@@ -163,6 +167,7 @@ def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.loop.experiments import warm_up
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     console = Console(args)

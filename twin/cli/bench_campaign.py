@@ -8,10 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.rig_profile import load_rig_profile
 from twin.cli.common import EXIT_INTERRUPTED, EXIT_OK, Console, stop_on_sigint
-from twin.studies.runner import study_client
-from validation.fault_campaign import markdown, profile_campaign, stored_campaign, summarise
 
 FOLDER = Path("runs/campaign")
 PROFILES, QUICK_PROFILES = 20, 2
@@ -27,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, configuration, console: Console) -> int:
+    from hil.rig_profile import load_rig_profile
+    from twin.studies.runner import study_client
+    from validation.fault_campaign import markdown, profile_campaign, stored_campaign, summarise
     FOLDER.mkdir(parents=True, exist_ok=True)
     n = QUICK_PROFILES if args.quick else PROFILES
     nominal_s = 20.0 if args.quick else 60.0

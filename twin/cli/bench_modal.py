@@ -18,17 +18,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from model_builder.erls import ErlsPlant, build_erls, modes
-from model_builder.erls_modal import ModalErlsPlant, build_modal, modal_modes
-from twin.calibration.table4 import FEATURES
-from twin.loop.configuration import Configuration
-from twin.loop.experiments import open_loop, run_step, warm_up
-from twin.loop.metrics import step_run_features
-from validation.campaign import OpenLoopCase
-from validation.engine_response import nrmse
+if TYPE_CHECKING:
+    from twin.loop.configuration import Configuration
+
 
 REFERENCE_STEP_S = 6.25e-5
 ANGLES_DEG = (0.0, 22.5, 45.0)
@@ -36,6 +32,13 @@ ANGLES_DEG = (0.0, 22.5, 45.0)
 
 def modal_error(configuration: Configuration) -> dict:
     """The modal twin of the spec's mesh against the full ERLS on it (see the module)."""
+    from model_builder.erls import build_erls, ErlsPlant, modes
+    from model_builder.erls_modal import build_modal, modal_modes, ModalErlsPlant
+    from twin.calibration.table4 import FEATURES
+    from twin.loop.experiments import open_loop, run_step
+    from twin.loop.metrics import step_run_features
+    from validation.campaign import OpenLoopCase
+    from validation.engine_response import nrmse
     spec = configuration.linkage
     full, twin = build_erls(spec), build_modal(spec, None, spec.erls_modal_modes)
     worst = max(float(np.max(np.abs(modal_modes(twin, math.radians(a), crank).frequencies_hz[:3]
@@ -62,6 +65,9 @@ def modal_bench(configuration: Configuration, erls_step_s: float, repeats: int,
                 lockstep_ticks_us: Callable[[Configuration], np.ndarray]) -> dict:
     """The keys of the module docstring; the full ERLS runs at ``erls_step_s``, the lockstep
     ticks are timed by ``lockstep_ticks_us`` (``twin bench``'s, for either twin)."""
+    from model_builder.erls import ErlsPlant
+    from model_builder.erls_modal import build_modal, ModalErlsPlant
+    from twin.loop.experiments import run_step, warm_up
     spec = configuration.linkage
     compile_s = warm_up(configuration, "erls-modal")
     twin = build_modal(spec, None, spec.erls_modal_modes)

@@ -8,22 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
+from model_builder.engines import OBSERVER_MODELS
 from model_builder.errors import ArgumentError
-from twin.calibration.evaluate import residual_vector
-from twin.calibration.fit import dask_evaluator, fit, serial_evaluator
-from twin.calibration.logs import DEFAULT_HORIZON_S
-from twin.calibration.parameters import ALIASES, parse_names
-from twin.calibration.report import report_table
-from twin.calibration.session import compare_lockstep, finish, prepare, write_outputs
-from twin.calibration.table4 import table4_fit, table4_table
+from twin.calibration.parameters import ALIASES, DEFAULT_HORIZON_S, parse_names
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, number_type,
                              stop_on_sigint)
 from twin.cli.sweep import add_cluster_options, warn_cluster_options
-from twin.loop.configuration import OBSERVER_MODELS, load_configuration
-from twin.loop.experiments import warm_up
 from twin.loop.outputs import OutputDir, check_output_dir
-from twin.studies.runner import study_client
 from validation.paper import TABLE4_EXPERIMENTAL
 
 TABLE4_TARGETS = {k: getattr(TABLE4_EXPERIMENTAL, k) for k in
@@ -74,6 +66,10 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.calibration.evaluate import residual_vector
+    from twin.calibration.fit import fit
+    from twin.calibration.report import report_table
+    from twin.calibration.session import compare_lockstep, finish, prepare, write_outputs
     console = Console(args)
     if not args.serial:
         warn_cluster_options(args, console)
@@ -122,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
 @contextlib.contextmanager
 def _evaluator(args, prepared, stop, console):
     """The twin's evaluations: on Dask (embedded cluster or --scheduler), or in-process."""
+    from twin.calibration.fit import dask_evaluator, serial_evaluator
+    from twin.studies.runner import study_client
     if args.serial:
         yield serial_evaluator()
         return
@@ -140,6 +138,10 @@ def _lockstep_lines(lockstep: dict) -> str:
 
 
 def _table4(args, console) -> int:
+    from twin.calibration.table4 import table4_fit, table4_table
+    from twin.loop.configuration import load_configuration
+    from twin.loop.experiments import warm_up
+    from twin.studies.runner import study_client
     names = parse_names(args.params or "coulomb,viscous")
     configuration = load_configuration(args.spec)
     engine = args.model or configuration.observer.model

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from model_builder.errors import ArgumentError
-from model_builder.kinematics import can_assemble, dx_c_dq
-from model_builder.spec import LinkageSpec
 from twin.cli.common import Console
+
+if TYPE_CHECKING:
+    from model_builder.spec import LinkageSpec
 
 
 def check_crank_angle(spec: LinkageSpec, alpha_rad: float, argument: str, console: Console
                       ) -> None:
     """Refuse an angle where the linkage cannot close or the ERLS is singular; warn outside the
     spec's operating range (where the ERLS was not checked regular)."""
+    from model_builder.kinematics import can_assemble, dx_c_dq
     deg = math.degrees(alpha_rad)
     if not can_assemble(spec.geometry, alpha_rad):
         raise ArgumentError(argument, f"the linkage cannot assemble at {deg:g} deg")

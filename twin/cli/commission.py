@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,25 +15,20 @@ from hil.protocol import FrameStatus
 from model_builder.errors import ArgumentError
 from twin.calibration.commission import (CHECK_DURATION_S, DEFAULT_DURATION_S, RESIDUAL_KEYS,
                                          commissioning_reference, verdict)
-from twin.calibration.evaluate import residual_vector
-from twin.calibration.fit import dask_evaluator, fit, serial_evaluator
-from twin.calibration.logs import LoadedLog
 from twin.calibration.parameters import DEFAULT_PARAMETERS
-from twin.calibration.report import report_table
-from twin.calibration.session import (finish, lockstep_residuals, prepare_loaded,
-                                      write_outputs)
 from twin.cli.checks import load_checked
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, number_type,
                              stop_on_sigint)
 from twin.cli.run import Session, lockstep_session
 from twin.cli.sweep import add_cluster_options, warn_cluster_options
-from twin.lockstep.rig_run import FrameRecord
-from twin.logs.replay import LoggedFrame
 from twin.loop.jsonio import dumps
 from twin.loop.outputs import OutputDir
-from twin.studies.document import configuration_from_text
-from twin.studies.runner import study_client
+
+if TYPE_CHECKING:
+    from twin.calibration.logs import LoadedLog
+    from twin.lockstep.rig_run import FrameRecord
+    from twin.logs.replay import LoggedFrame
 
 DESCRIPTION = """\
 Commissioning in one command, against a rig (--rig udp://HOST:PORT, control mode) or the built-in
@@ -108,6 +104,10 @@ def commission(args: argparse.Namespace, configuration, folder: Path, console: C
                stop) -> dict:
     """The three steps (see the description) into ``folder``; the report (with ``status``:
     where it stopped, everything computed kept)."""
+    from twin.calibration.evaluate import residual_vector
+    from twin.calibration.fit import fit
+    from twin.calibration.session import finish, prepare_loaded, write_outputs
+    from twin.studies.document import configuration_from_text
     def session(duration_s: float, reference=None) -> Session:
         extra = {"reference": reference} if reference is not None else {}
         return Session(rig=args.rig, duration_s=duration_s, profile=args.profile,
@@ -155,6 +155,7 @@ def commission(args: argparse.Namespace, configuration, folder: Path, console: C
 def _keep(frames: list[LoggedFrame]):
     """A run's ``on_frame`` that keeps each frame as its log holds it (the calibration and the
     check work on these, not on the log file, which a loaded machine's writer may cut short)."""
+    from twin.logs.replay import LoggedFrame
     def keep(rec: FrameRecord) -> None:
         frames.append(LoggedFrame(rec.t_s, rec.frame.sequence, rec.sensed,
                                   rec.applied_torque_nm,
@@ -166,6 +167,7 @@ def _keep(frames: list[LoggedFrame]):
 def _log(name: str, frames: list[LoggedFrame], configuration) -> LoadedLog:
     """A run's kept frames as a calibration's log (a rig's frame: the torque of the tick that
     ended at it)."""
+    from twin.calibration.logs import LoadedLog
     return LoadedLog(f"{name}/run.mcap", tuple(frames), configuration,
                      configuration.sampling_time_s, 1)
 
@@ -173,6 +175,7 @@ def _log(name: str, frames: list[LoggedFrame], configuration) -> LoadedLog:
 def check_summary(checked: dict, base, calibrated, log: LoadedLog) -> dict:
     """The check run's residuals on the base and the calibrated spec (the same frames, rerun),
     its events and the verdict."""
+    from twin.calibration.session import lockstep_residuals
     before = lockstep_residuals([log], base)
     after = lockstep_residuals([log], calibrated)
     events = checked["divergence_events"]
@@ -190,6 +193,8 @@ def check_summary(checked: dict, base, calibrated, log: LoadedLog) -> dict:
 
 @contextlib.contextmanager
 def _evaluator(args, console: Console, stop):
+    from twin.calibration.fit import dask_evaluator, serial_evaluator
+    from twin.studies.runner import study_client
     if args.serial:
         yield serial_evaluator()
         return
@@ -200,6 +205,7 @@ def _evaluator(args, console: Console, stop):
 
 def format_summary(s: dict) -> str:
     """The human report: the calibration's table, the check's residuals, the verdict."""
+    from twin.calibration.report import report_table
     lines = []
     if "parameters" in s:
         lines.append(report_table(s))

@@ -20,13 +20,16 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from model_builder.engines import ENGINES
 from model_builder.errors import ArgumentError
 from model_builder.link_mesh import MAX_ELEMENTS_PER_LINK, check_mesh
-from model_builder.spec import DEFAULT_SPEC_PATH
-from twin.loop.configuration import Configuration, load_configuration
+from model_builder.spec_text import DEFAULT_SPEC_PATH
 from twin.loop.jsonio import dumps
+
+if TYPE_CHECKING:
+    from twin.loop.configuration import Configuration
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_CODES_HELP = ("exit status: 0 done and every check passed; 1 ran but a check failed or the "
@@ -178,6 +181,7 @@ def add_common(p: argparse.ArgumentParser, *, model: bool = True, out: str | Non
 
 def load(args: argparse.Namespace) -> Configuration:
     """The configuration named by ``--spec``, every table checked."""
+    from twin.loop.configuration import load_configuration
     return load_configuration(args.spec)
 
 

@@ -14,20 +14,15 @@ import argparse
 import math
 from pathlib import Path
 
-from model_builder.erls import ErlsPlant, build_erls, modes
 from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, output_dir,
                              stop_on_sigint)
 from twin.cli.run import Session, lockstep_session
 from twin.cli.run import format_summary as format_lockstep
 from twin.cli.step import step_summary
-from twin.loop.experiments import OPEN_LOOP_COLUMNS, RockingTorque, open_loop, run_step, warm_up
 from twin.loop.outputs import CsvStream, OutputDir, write_dict_rows
-from twin.loop.metrics import step_run_features
 from validation.paper import (TABLE2_NUMERICAL_HZ, TABLE4_EXPERIMENTAL, TABLE4_NUMERICAL,
                               table4_verdict)
-from validation.spectra import response_frequencies
-from validation.step_figures import step_figures
 
 OPEN_LOOP_S = 1.5
 LOCKSTEP_S = 6.0
@@ -73,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _stages(configuration, out: OutputDir, console: Console, stop) -> dict:
+    from model_builder.erls import build_erls, ErlsPlant, modes
+    from twin.loop.experiments import (OPEN_LOOP_COLUMNS, open_loop, RockingTorque, run_step,
+                                       warm_up)
+    from twin.loop.metrics import step_run_features
+    from validation.spectra import response_frequencies
+    from validation.step_figures import step_figures
     spec = configuration.linkage
     summary = {"status": "completed", "spec": spec.source, "erls_mesh": list(spec.erls_mesh)}
     summary["compile_time_s"] = warm_up(configuration)

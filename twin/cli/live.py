@@ -13,7 +13,7 @@ import sys
 import time
 
 from model_builder.errors import ArgumentError
-from twin.logs.sinks import DEFAULT_HOST, DEFAULT_PORT, Endpoint, claim, parse_endpoint
+from twin.logs.endpoint import DEFAULT_HOST, DEFAULT_PORT, Endpoint, claim, parse_endpoint
 
 LAYOUT_FILE = "docs/foxglove-layout.json"
 

@@ -6,7 +6,7 @@ import argparse
 import math
 
 from model_builder.engines import compute_modes, default_mesh
-from model_builder.modal import CRANK_CASES
+from model_builder.engines import CRANK_CASES
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (EXIT_OK, Console, HelpFormatter, add_common, count_type,
                              number_type)

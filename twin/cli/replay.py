@@ -6,21 +6,18 @@ import argparse
 import math
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from model_builder.errors import ArgumentError
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, exit_code,
                              stop_on_sigint)
 from twin.logs.account import ACCOUNT_METADATA, FrameAccount
-from twin.logs.reader import RunLog, read_log
 from twin.loop.outputs import check_output_file, partial_folders
-from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_configuration,
-                         logged_events, logged_frames, match_events, plant_frames, rerun,
-                         residual_differences, sampling_time_s)
-from twin.view.export import export_html
-from twin.view.meshcat_view import MAX_RATE_HZ
-from twin.view.scene import layout_for
-from twin.view.timeline import PLANT_LABEL, TWIN_LABEL, Legend, Marker
-from validation.run_figures import EventMark, write_run_figure
+from twin.logs.topics import EVENT_TOPIC, FRAME_TOPIC
+from twin.view import MAX_RATE_HZ
+
+if TYPE_CHECKING:
+    from twin.logs.reader import RunLog
 
 # Topics read back (the scene only to draw a log without a twin).
 _TOPICS = (FRAME_TOPIC, "/plant/measurement", "/twin/prediction", "/twin/residual",
@@ -67,6 +64,9 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.logs.reader import read_log
+    from twin.logs.replay import logged_configuration, logged_frames, sampling_time_s
+    from validation.run_figures import EventMark, write_run_figure
     console = Console(args)
     path = log_path(args.log, console)
     for option, target in (("--plot", args.plot), ("--html", args.html)):
@@ -156,6 +156,7 @@ def _rerun(args: argparse.Namespace, console: Console, log: RunLog, frames, conf
     """Rerun the twin over the frames; its report goes into ``summary``.  A rerun with the
     logged configuration that does not reproduce a lockstep log's events is warned about (and
     the command exits 1); with ``--spec`` or ``--monitor`` a difference is the finding."""
+    from twin.logs.replay import match_events, rerun, residual_differences
     console.compiling_notice()
     with stop_on_sigint() as stop, console.bar(len(frames), "frame", "rerun") as bar:
         result = rerun(frames, configuration, animate_fps=MAX_RATE_HZ if animate else None,
@@ -180,6 +181,7 @@ def _rerun(args: argparse.Namespace, console: Console, log: RunLog, frames, conf
 
 def log_summary(log: RunLog, frames, tick_s: float) -> dict:
     """The ``twin replay --json`` object without the rerun: what the log holds."""
+    from twin.logs.replay import frame_gaps, logged_events
     stamped = [s for s in log.summaries.values() if s.n_messages]
     duration = ((max(s.last_ns for s in stamped) - min(s.first_ns for s in stamped)) / 1e9
                 if stamped else 0.0)
@@ -212,6 +214,10 @@ def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool
                 events: list[dict]) -> Path:
     """The animation: the rerun twin, the rig's ghost and the ``events`` on the timeline, or
     the simulated plant (see :func:`twin.logs.replay.plant_frames`)."""
+    from twin.logs.replay import plant_frames
+    from twin.view.export import export_html
+    from twin.view.scene import layout_for
+    from twin.view.timeline import PLANT_LABEL, TWIN_LABEL, Legend, Marker
     if lockstep:
         solid, ghost = list(result.twin_frames), list(result.rig_frames)
     else:

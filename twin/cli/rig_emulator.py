@@ -15,19 +15,18 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
-from hil.emulated_rig import EmulatedRig, OnboardController
-from hil.emulator import EmulatorSummary, RigEmulator
 from hil.endpoints import check_endpoint, load_key, parse_rig_url
 from hil.faults import parse_faults
-from hil.rig_profile import DEFAULT_PROFILE_PATH, RigProfile, load_rig_profile, rig_spec_text
 from model_builder.errors import ArgumentError
 from model_builder.spec_text import text_sha256
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
                              count_type, number_type)
-from twin.loop.configuration import load_configuration
-from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP
+
+if TYPE_CHECKING:
+    from hil.emulator import EmulatorSummary
+    from hil.rig_profile import RigProfile
 
 PARENT_POLL_S = 0.1
 """How often the emulator checks that its parent process is still there (s)."""
@@ -75,8 +74,9 @@ def add_parser(sub) -> None:
                        help="another address to listen on; outside loopback needs --key-file")
     p.add_argument("--mode", choices=("control", "observe"), default="control",
                    help="control: obey the host's codes; observe: run the paper's controller")
-    p.add_argument("--profile", type=Path, default=DEFAULT_PROFILE_PATH, metavar="FILE.toml",
-                   help="rig profile: its base spec, its differences from it, mesh, step")
+    p.add_argument("--profile", type=Path, default=None, metavar="FILE.toml",
+                   help="rig profile: its base spec, its differences from it, mesh, step "
+                        "(default: hil/profiles/default.toml)")
     p.add_argument("--fault", action="append", default=[], metavar="TEXT",
                    help="a fault to inject, e.g. follower-stiffness=-10%%@1.5, packet-loss=5%%, "
                         "delay=3ms, silence=0.3s@2 (repeatable)")
@@ -133,15 +133,21 @@ def run(args: argparse.Namespace) -> NoReturn:
         raise ArgumentError("--spec", "the emulated rig is described by its profile (its "
                             "base_spec and its differences), not by a host's spec: give "
                             "--profile FILE (a profile's base_spec names its linkage spec)")
+    faults = parse_faults(args.fault)
+    key = load_key(args.key_file) if args.key_file is not None else None
+    argument = "--bind" if args.bind is not None else "--port"
+    bind = parse_rig_url(args.bind or f"udp://127.0.0.1:{args.port}", argument=argument)
+    check_endpoint(bind, key, purpose="bind", argument=argument)
+    # The engines, once the arguments are known good (a refusal costs no engine's import).
+    from hil.emulated_rig import EmulatedRig, OnboardController
+    from hil.emulator import RigEmulator
+    from hil.rig_profile import load_rig_profile
+    from twin.loop.configuration import load_configuration
+    from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP
     with ProcessLife() as life:
         profile = load_rig_profile(args.profile)
         configuration = load_configuration(profile.base_spec)
         identity = rig_identity(profile)
-        faults = parse_faults(args.fault)
-        key = load_key(args.key_file) if args.key_file is not None else None
-        argument = "--bind" if args.bind is not None else "--port"
-        bind = parse_rig_url(args.bind or f"udp://127.0.0.1:{args.port}", argument=argument)
-        check_endpoint(bind, key, purpose="bind", argument=argument)
         step = PAPER_STEP.reference()
         onboard = (OnboardController(configuration.linkage, configuration.controller,
                                      configuration.signals,
@@ -182,6 +188,7 @@ def _leave(code: int) -> NoReturn:
 def rig_identity(profile: RigProfile) -> dict:
     """Which rig this is: the profile (name, file), its base spec, and the SHA-256 of the rig's
     spec text (:func:`hil.rig_profile.rig_spec_text`)."""
+    from hil.rig_profile import rig_spec_text
     return {"profile": profile.name, "profile_file": str(profile.source),
             "base_spec": str(profile.base_spec),
             "rig_spec_sha256": text_sha256(rig_spec_text(profile))}

@@ -11,12 +11,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hil.adapter import RigAdapter, RigEvent
 from hil.endpoints import load_key, parse_rig_url
 from hil.faults import FaultPlan, parse_faults
 from hil.link import RigLink
-from hil.rig_profile import DEFAULT_PROFILE_PATH
+from model_builder.engines import OBSERVER_MODELS
 from model_builder.errors import ArgumentError
 from model_builder.spec_text import text_sha256
 from twin.cli.checks import load_checked
@@ -25,16 +25,13 @@ from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter,
                              stop_on_sigint)
 from twin.cli.live import add_foxglove_option, live_endpoint
 from twin.lockstep.emulator_process import EmulatorProcess
-from twin.lockstep.rig_run import (FRAME_COLUMNS, FrameRecord, LockstepWatch, RigRun,
-                                   run_lockstep)
-from twin.logs.process import LockstepLog
-from twin.logs.sinks import Endpoint
-from twin.loop.configuration import OBSERVER_MODELS, Configuration
-from twin.loop.experiments import LOCKSTEP_REFERENCE, warm_up
+from twin.logs.endpoint import Endpoint
 from twin.loop.outputs import check_output_file, write_dict_rows
-from twin.view.feed import ViewFeed
-from validation.lockstep_report import (compute_ms, real_time_report, residual_rms,
-                                        step_features_of, step_table)
+
+if TYPE_CHECKING:
+    from hil.adapter import RigEvent
+    from twin.lockstep.rig_run import FrameRecord, RigRun
+    from twin.loop.configuration import Configuration
 
 DEFAULT_DURATION_S = 10.0
 PREPARE_NOTICE_S = 5.0
@@ -99,7 +96,8 @@ def add_parser(sub) -> None:
 @dataclass(frozen=True)
 class Session:
     """What a lockstep session runs against, for how long and on which reference (the options of
-    ``twin run``; the twin's spec is the configuration's)."""
+    ``twin run``; the twin's spec is the configuration's; ``reference`` None: the paper's
+    lockstep reference, :data:`twin.loop.experiments.LOCKSTEP_REFERENCE`)."""
 
     rig: str | None = None
     mode: str = "control"
@@ -110,7 +108,7 @@ class Session:
     key_file: Path | None = None
     view: bool = False
     html: Path | None = None
-    reference: Callable[[float], float] = LOCKSTEP_REFERENCE
+    reference: Callable[[float], float] | None = None
     foxglove: Endpoint | None = None
 
     @classmethod
@@ -123,12 +121,12 @@ class Session:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
+    session = Session.from_args(args)
+    check_session(session)
     configuration = load_checked(args, console)
     if args.model is not None:
         configuration = replace(configuration,
                                 observer=replace(configuration.observer, model=args.model))
-    session = Session.from_args(args)
-    check_session(session)
     out = output_dir(args.out, console) if args.out is not None else None
     try:
         with stop_on_sigint() as stop:
@@ -161,8 +159,11 @@ def _finish(out, summary: dict, console: Console) -> None:
 
 
 def check_session(session: Session) -> FaultPlan:
-    """Refuse, before anything runs, options that do not go together: the emulator's options
-    with ``--rig``, a fault after the run's end, an ``--html`` file that cannot be written."""
+    """Refuse, before anything runs (or is imported: nothing here loads an engine), a key file
+    that is not one, options that do not go together -- the emulator's options with ``--rig``,
+    a fault after the run's end -- and an ``--html`` file that cannot be written."""
+    if session.key_file is not None:
+        load_key(session.key_file)
     if session.rig is not None:
         parse_rig_url(session.rig)
         if session.faults or session.profile or session.seed is not None:
@@ -181,6 +182,8 @@ def check_session(session: Session) -> FaultPlan:
 def prepare(configuration: Configuration, console: Console) -> None:
     """Compile (or load) the host's machine code before any process or clock starts: the
     product path and the lockstep twin; a wait of more than a few seconds is announced."""
+    from twin.lockstep.rig_run import LockstepWatch
+    from twin.loop.experiments import warm_up
     started = time.monotonic()
     warm_up(configuration)
     LockstepWatch(configuration)
@@ -203,6 +206,11 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
     ``/twin/events`` and listed in the summary's ``warnings``.  A file that cannot be written at
     the end is named in ``failures`` (status ``failed``); everything else is kept.
     """
+    from hil.adapter import RigAdapter
+    from twin.lockstep.rig_run import FRAME_COLUMNS, run_lockstep
+    from twin.logs.process import LockstepLog
+    from twin.loop.experiments import LOCKSTEP_REFERENCE
+    from twin.view.feed import ViewFeed
     check_session(session)
     key = load_key(session.key_file) if session.key_file is not None else None
     prepare(configuration, console)
@@ -255,7 +263,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                              on_event=lambda e: say(e.t_s, "rig link", rig_event_text(e)))
         console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
         result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
-                              reference=session.reference,
+                              reference=session.reference or LOCKSTEP_REFERENCE,
                               sink=sink if logger or feed or on_frame else None,
                               on_event=on_event,
                               stop=stop, progress=lambda t: console.note(f"  t = {t:.0f} s"))
@@ -307,6 +315,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
 def real_time(summary: dict, commands_sent: int, say) -> dict:
     """Whether the run kept real time (:func:`~validation.lockstep_report.real_time_report`
     and the load average); each share beyond its bound, and a machine too busy, ``say``-d."""
+    from validation.lockstep_report import real_time_report
     report = real_time_report(summary["frames"], commands_sent, summary["emulator"])
     report["load_average"] = list(os.getloadavg())
     for finding in report["findings"]:
@@ -332,6 +341,7 @@ def rig_event_text(event: RigEvent) -> str:
 
 def _profile_text(session: Session) -> str:
     """The rig profile the emulator runs on (its text, for the log's metadata)."""
+    from hil.rig_profile import DEFAULT_PROFILE_PATH
     if session.rig is not None:
         return ""
     return Path(session.profile or DEFAULT_PROFILE_PATH).read_text(encoding="utf-8")
@@ -341,6 +351,7 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
                      emulator: dict, first_sequence: int = 0) -> dict:
     """The ``twin run --json`` object; ``first_sequence`` is the rig's number of the frame the
     run's time starts at."""
+    from validation.lockstep_report import compute_ms, residual_rms, step_features_of
     n_detrend = configuration.controller.n_detrend_samples
     learn_s = result.monitor.settings.learn_s if result.monitor else 1.0
     frames = {"received": counters.received, "dropped": dict(counters.dropped),
@@ -382,6 +393,7 @@ def _learned(result: RigRun) -> dict:
 
 def format_summary(s: dict) -> str:
     """The human report of a lockstep run."""
+    from validation.lockstep_report import step_table
     lines = [f"lockstep run ({s['mode']} mode): {s['status']} after {s['duration_s']:.2f} s"
              + (f" -- {s['message']}" if s["message"] else ""), _identity_lines(s)]
     lines.append(step_table(s["rig_step"], s["twin_step"]))

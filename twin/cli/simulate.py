@@ -8,16 +8,12 @@ from functools import partial
 from pathlib import Path
 
 from model_builder.engines import make_plant
-from model_builder.erls import ErlsPlant
 from model_builder.errors import ArgumentError
-from model_builder.rigid import gravity_torque_nm
 from twin.cli.checks import check_crank_angle, load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, number_type,
                              output_dir, stop_on_sigint)
 from twin.cli.live import RealTime, add_foxglove_option, live_endpoint
-from twin.loop.experiments import OPEN_LOOP_COLUMNS, TorqueStep, open_loop, warm_up
 from twin.loop.outputs import CsvStream
-from twin.logs.run_log import RunLogger, link_points
 from twin.loop.torque_file import read_torque_file
 
 DEFAULT_DURATION_S = 0.5
@@ -56,6 +52,8 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model_builder.rigid import gravity_torque_nm
+    from twin.loop.experiments import TorqueStep
     console = Console(args)
     configuration = load_checked(args, console)
     spec = configuration.linkage
@@ -90,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _simulate(args, console, configuration, programme, duration, alpha0, out, live) -> int:
+    from model_builder.erls import ErlsPlant
+    from twin.logs.run_log import link_points, RunLogger
+    from twin.loop.experiments import OPEN_LOOP_COLUMNS, open_loop, warm_up
     spec = configuration.linkage
     tick = configuration.sampling_time_s
     plant = make_plant(args.model, spec, args.mesh)

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from controller.config import load_controller_config
 from model_builder.engines import make_plant
@@ -14,13 +15,11 @@ from twin.cli.checks import load_checked
 from twin.cli.common import (Console, HelpFormatter, add_common, exit_code, output_dir,
                              stop_on_sigint)
 from twin.cli.live import RealTime, add_foxglove_option, live_endpoint
-from twin.loop.experiments import StepRun, run_step, warm_up
 from twin.loop.outputs import OutputDir, check_output_file, write_dict_rows
-from twin.logs.run_log import RunLogger
-from twin.view.feed import ViewFeed
-from twin.loop.metrics import step_run_features
 from validation.paper import table4_rows, table4_verdict
-from validation.step_figures import step_figures
+
+if TYPE_CHECKING:
+    from twin.loop.experiments import StepRun
 
 
 def add_parser(sub) -> None:
@@ -54,6 +53,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.loop.experiments import run_step, warm_up
     console = Console(args)
     configuration = load_checked(args, console)
     if args.controller is not None:
@@ -106,6 +106,9 @@ def _main_run(args, configuration, out, console, vib: bool, stop, live, failures
               ) -> StepRun:
     """The main case, logged into ``out/run.mcap`` and/or streamed live, drawn when asked (a
     drawing that cannot be written is added to ``failures``)."""
+    from twin.logs.run_log import RunLogger
+    from twin.loop.experiments import run_step
+    from twin.view.feed import ViewFeed
     drawing = args.view or args.html is not None
     if drawing and args.model == "exudyn":
         raise ArgumentError("--view/--html", "draw the ERLS model's shapes: use --model erls or "
@@ -141,6 +144,7 @@ def _main_run(args, configuration, out, console, vib: bool, stop, live, failures
 
 def step_summary(run: StepRun) -> dict:
     """The ``twin step --json`` object: Table 4 features, status, wall time."""
+    from twin.loop.metrics import step_run_features
     features = vars(step_run_features(run)) if len(run.records) > 1 else {}
     return {**features, "status": run.status, "message": run.message,
             "engine": run.engine, "vibration_control": run.vibration_control,
@@ -149,6 +153,7 @@ def step_summary(run: StepRun) -> dict:
 
 def step_table(run: StepRun) -> str:
     """The human table: this run beside Table 4's numerical and experimental rows."""
+    from twin.loop.metrics import step_run_features
     features = step_run_features(run)
     lines = [f"step response, {run.engine}, {'with' if run.vibration_control else 'without'} "
              f"vibration control (times from the step at 0.1 s)",
@@ -168,6 +173,7 @@ def step_table(run: StepRun) -> str:
 
 
 def _write_files(runs: list[StepRun], out: OutputDir, console: Console) -> None:
+    from validation.step_figures import step_figures
     for r in runs:
         name = "with" if r.vibration_control else "without"
         path = write_dict_rows(out.path / f"step_{name}_vibration_control.csv",

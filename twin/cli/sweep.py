@@ -11,11 +11,6 @@ from pathlib import Path
 from model_builder.engines import ENGINES
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, count_type, stop_on_sigint)
-from twin.studies.plan import load_study
-from twin.studies.runner import Execution, n_workers_of, study_client
-from twin.studies.store import StudyFolder
-from twin.studies.sweep import finish_sweep, nominal_row, run_sweep
-from twin.studies.task import FEATURES
 
 _ADDRESS = re.compile(r"^[a-z][a-z0-9+]*://[^\s/]+:\d+$")
 
@@ -83,6 +78,10 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.studies.plan import load_study
+    from twin.studies.runner import Execution, n_workers_of, study_client
+    from twin.studies.store import StudyFolder
+    from twin.studies.sweep import finish_sweep, nominal_row, run_sweep
     console = Console(args)
     study = load_study(args.study, args.spec)
     if args.model is not None:
@@ -125,6 +124,7 @@ def _cell(value) -> str:
 
 def sweep_table(summary: dict) -> str:
     """The human summary: counts, each feature's spread beside the nominal run, elasticities."""
+    from twin.studies.task import FEATURES
     s = summary["statuses"]
     rate = f", {summary['runs_per_s']:.2f} runs/s" if summary["runs_per_s"] else ""
     lines = [f"{summary['study']}: {summary['status']}, {summary['n_rows']} of "

@@ -8,18 +8,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 from twin.cli.common import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console, stop_on_sigint
 from twin.cli.sweep import add_study_command, warn_cluster_options
 from twin.loop.outputs import OutputDir
-from twin.studies.task import run_one
-from twin.studies.tune_file import load_tune
-from twin.studies.runner import study_client
-from twin.studies.tune_run import (convergence_figure, dask_evaluator, evaluations_table,
-                                   run_designs, tune_summary, tuned_meets_constraints,
-                                   tuned_spec_text)
-from twin.studies.tuning import tune
 
 
 SEARCH_ENGINES = ("erls", "erls-modal")
@@ -46,6 +37,14 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import pyarrow.parquet as pq
+    from twin.studies.runner import study_client
+    from twin.studies.task import run_one
+    from twin.studies.tune_file import load_tune
+    from twin.studies.tune_run import (convergence_figure, dask_evaluator, evaluations_table,
+                                       run_designs, tune_summary, tuned_meets_constraints,
+                                       tuned_spec_text)
+    from twin.studies.tuning import tune
     console = Console(args)
     problem = load_tune(args.tune, args.spec)
     if args.model is not None:

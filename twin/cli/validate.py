@@ -6,8 +6,7 @@ import argparse
 
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, Console,
                              HelpFormatter, add_common, load, output_dir, stop_on_sigint)
-from validation.campaign import MODE_TOLERANCE, Interrupted, validate
-from validation.report import text_tables, write_report
+from validation.paper import ALPHA_NRMSE_TOLERANCE, GAUGE_NRMSE_TOLERANCE, MODE_TOLERANCE
 
 
 def add_parser(sub) -> None:
@@ -18,8 +17,9 @@ def add_parser(sub) -> None:
                     "spec: modes at 0/22.5/45 deg (crank free and locked) with Table 2, holding "
                     "torques, open-loop NRMSE, the mass-proportional damping term, mesh "
                     "convergence. Ends with a verdict: modes within "
-                    f"{100 * MODE_TOLERANCE:g} %, open-loop alpha NRMSE within 1 %, C1 and C3 "
-                    "within 5 %; exit status 1 when a check fails.\n\nWith --out DIR writes "
+                    f"{100 * MODE_TOLERANCE:g} %, open-loop alpha NRMSE within "
+                    f"{100 * ALPHA_NRMSE_TOLERANCE:g} %, C1 and C3 within "
+                    f"{100 * GAUGE_NRMSE_TOLERANCE:g} %; exit status 1 when a check fails.\n\nWith --out DIR writes "
                     "DIR/report.md, DIR/validation.json, DIR/modes.png, DIR/open_loop.png, "
                     "DIR/mesh_convergence.png and DIR/summary.json; without --out it writes "
                     "nothing.")
@@ -33,6 +33,8 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from validation.campaign import Interrupted, validate
+    from validation.report import text_tables, write_report
     console = Console(args)
     configuration = load(args)
     out = output_dir(args.out, console) if args.out is not None else None

@@ -45,7 +45,7 @@ from twin.logs.account import ACCOUNT_METADATA, CLOSED, RUN_KILLED, FrameAccount
 from twin.logs.reader import LogFormatError, read_log
 from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
 from twin.logs.schemas import RunClock
-from twin.logs.sinks import Endpoint
+from twin.logs.endpoint import Endpoint
 from twin.logs.writer import LogError
 from twin.loop.configuration import Configuration
 from twin.view.feed import drawing_state

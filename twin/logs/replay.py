@@ -28,23 +28,21 @@ from pathlib import Path
 import numpy as np
 
 from hil.signals import DecodedSensors
+from model_builder.engines import OBSERVER_MODELS
 from model_builder.erls.shapes import link_shapes
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.kinematics import FourBarGeometry
 from model_builder.tables import read_toml
-from twin.loop.configuration import (OBSERVER_MODELS, Configuration, MonitorSettings,
-                                     load_configuration, lockstep_settings)
+from twin.loop.configuration import (Configuration, MonitorSettings, load_configuration,
+                                     lockstep_settings)
 from twin.lockstep.events import Event
 from twin.loop.experiments import Stop, never
 from twin.logs.reader import RunLog
+from twin.logs.topics import EVENT_TOPIC, FRAME_TOPIC, PLANT_TOPIC, RESIDUAL_TOPIC
 from twin.lockstep.rig_run import LockstepWatch
 from twin.view.feed import drawing_state
 from twin.view.scene import LinkageFrame, decimate, rigid_frame
 
-FRAME_TOPIC = "/rig/measurement"
-PLANT_TOPIC = "/plant/measurement"
-RESIDUAL_TOPIC = "/twin/residual"
-EVENT_TOPIC = "/twin/events"
 RESIDUAL_FIELDS = ("residual_alpha_sectors", "residual_c1_per_m", "residual_c3_per_m",
                    "torque_disturbance_nm")
 # What the run logger writes for an event (twin.logs.run_log.RunLogger.event over log_event).

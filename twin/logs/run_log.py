@@ -54,7 +54,7 @@ from twin.lockstep.observer import TwinTick
 from twin.logs.writer import SCENE, McapLog, Topic
 from twin.logs.schemas import (RunClock, SceneBody, log_event, record_schema, scene_update,
                               timestamp)
-from twin.logs.sinks import Endpoint
+from twin.logs.endpoint import Endpoint
 from twin.loop.discrete import TickRecord
 
 SCENE_RATE_HZ = 30.0

@@ -44,9 +44,9 @@ from os import PathLike
 from typing import Any, BinaryIO
 
 from model_builder.errors import TwinError
+from twin.logs.endpoint import Endpoint
 from twin.logs.schemas import EPOCH_FLOOR_NS, encode_json
-from twin.logs.sinks import (ChannelSpec, Endpoint, FoxgloveSinks, json_channel, sdk_error,
-                             well_known_channel)
+from twin.logs.sinks import ChannelSpec, FoxgloveSinks, json_channel, sdk_error, well_known_channel
 
 MEASUREMENT = "measurement"
 SCENE = "scene"

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from controller.config import ControllerConfig, controller_config_from_table
 from hil.signals import SignalConfig, signal_config_from_table
+from model_builder.engines import OBSERVER_MODELS
 from model_builder.spec import (DEFAULT_SPEC_PATH, LinkageSpec, builtin_table, optional_table,
                                 spec_from_dict)
 from model_builder.tables import TableReader, read_table, read_toml, table_field
@@ -83,10 +84,6 @@ class MonitorSettings:
     classify_s: float = table_field(positive=True)
     hold_s: float = table_field(positive=True)
     rig_lost_s: float = table_field(positive=True)
-
-
-OBSERVER_MODELS = ("erls", "erls-modal")
-"""The engines a lockstep twin can run on."""
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ import numpy as np
 
 from model_builder.engines import ENGINES
 from model_builder.errors import SpecError
-from model_builder.modal import CRANK_CASES
+from model_builder.engines import CRANK_CASES
 from model_builder.spec import DEFAULT_SPEC_PATH
 from model_builder.spec_text import text_sha256
 from model_builder.tables import TableReader, read_toml

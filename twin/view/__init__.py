@@ -9,3 +9,6 @@ the meshcat server on loopback in a process of its own; :mod:`~twin.view.process
 :mod:`~twin.view.feed` move the live view off the 2 ms loop into a side process.  Imports
 :mod:`twin.loop` and :mod:`twin.lockstep` only.
 """
+
+MAX_RATE_HZ = 30.0
+"""The most frames a second a view draws (live or in an HTML replay)."""

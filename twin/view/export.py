@@ -2,7 +2,7 @@
 
 :func:`export_html` writes the page the meshcat server renders for the static scene and the
 bodies (:mod:`twin.view.meshcat_view`), with the run's frames, decimated to at most
-:data:`~twin.view.meshcat_view.MAX_RATE_HZ` a second, embedded for the timeline's player
+:data:`~twin.view.MAX_RATE_HZ` a second, embedded for the timeline's player
 (:mod:`twin.view.timeline`); its server runs on 127.0.0.1 only (:mod:`twin.view.server`).
 """
 
@@ -13,7 +13,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from model_builder.errors import ArgumentError
-from twin.view.meshcat_view import MAX_RATE_HZ, build_body, build_static_scene, check_rate
+from twin.view import MAX_RATE_HZ
+from twin.view.meshcat_view import build_body, build_static_scene, check_rate
 from twin.view.scene import RIG, TWIN, LinkageFrame, SceneLayout, decimate
 from twin.view.server import MeshcatServer
 from twin.view.timeline import GHOST_LABEL, Legend, Marker, body_nodes, frame_payload, with_timeline

@@ -2,7 +2,7 @@
 
 :class:`LiveView` takes frames from the 2 ms loop without blocking it: :meth:`LiveView.push`
 only stores the newest frames, a worker thread sends at most
-:data:`~twin.view.meshcat_view.MAX_RATE_HZ` a second, each as one ``twin_frame`` command (the
+:data:`~twin.view.MAX_RATE_HZ` a second, each as one ``twin_frame`` command (the
 page keeps the recent past for its slider, :mod:`twin.view.timeline`), through a meshcat server
 on 127.0.0.1 only (:mod:`twin.view.server`).
 """
@@ -16,7 +16,8 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from twin.view.meshcat_view import MAX_RATE_HZ, build_body, build_static_scene, check_rate
+from twin.view import MAX_RATE_HZ
+from twin.view.meshcat_view import build_body, build_static_scene, check_rate
 from twin.view.scene import RIG, TWIN, LinkageFrame, SceneLayout
 from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer, TimelineCommand
 from twin.view.timeline import GHOST_LABEL, Legend, Marker, body_nodes, frame_payload

@@ -6,7 +6,8 @@ event, bearings at B and C, the ground with pivots A and D, the rig as a translu
 a camera framing the motion face on.  Under it, on the page, the timeline of
 :mod:`twin.view.timeline` (play / pause, time slider, speed, loop, event markers) with the
 legend and the colour bar moves the nodes, so the live view (:mod:`twin.view.live`) and the HTML
-replay (:mod:`twin.view.export`) draw the same way, at most :data:`MAX_RATE_HZ` frames a second.
+replay (:mod:`twin.view.export`) draw the same way, at most :data:`twin.view.MAX_RATE_HZ` frames a
+second.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ import numpy as np
 
 from model_builder.errors import ArgumentError
 from model_builder.kinematics import LINK_NAMES
+from twin.view import MAX_RATE_HZ
 from twin.view.scene import (BACKGROUND_RGB, NORMAL_RGB, RIG, ROOT, NodePose, SceneLayout,
                             ghost_matrix, joint_path, root_matrix, segment_path)
 
-MAX_RATE_HZ = 30.0
 _GHOST_RGB = (0.25, 0.25, 0.28)
 _GHOST_OPACITY = 0.35
 _BEARING_RGB = (0.50, 0.52, 0.56)
