@@ -43,6 +43,8 @@ class Stream:
 
     residual: object = None          # t, pose, frame -> (4,) added to the dither
     measured_c3: object = None       # t, since the last kick, the kick's sign -> C3 (1/m)
+    silence: tuple[float, float] | None = None   # no frames in [a, b); the drive re-enabled
+                                                 # over the first 3 frames after it
 
 
 def pose_at(t: float) -> int:
@@ -72,6 +74,12 @@ def run(duration_s: float, stream: Stream = Stream(), settings=SETTINGS) -> Dive
     n_corrections = 0
     for k in range(round(duration_s / T) + 1):
         t = k * T
+        tracking = True
+        if stream.silence is not None:
+            a, b = stream.silence
+            if a <= t < b:
+                continue
+            tracking = not b <= t < b + 3 * T - 1e-9
         torque, c1, c3 = POSES[pose_at(t)]
         residual = (k % 3 - 1) * np.array(DITHER)
         if stream.residual is not None:
@@ -84,7 +92,7 @@ def run(duration_s: float, stream: Stream = Stream(), settings=SETTINGS) -> Dive
             ringing = 1e-3 * math.exp(-since / 0.1) * math.sin(2 * math.pi * f_hz * since)
         tick = TwinTick(t, (0.0, c1, c3), 0.0, (0.0, 0.0, 0.0), tuple(residual[:3]),
                         (1.0, 1e-4, 1e-4), float(residual[3]), torque + kick_at(t), 0.0, c1,
-                        0.0, c3, TWIN_HZ, True)
+                        0.0, c3, TWIN_HZ, tracking)
         for event in monitor.update(tick, c1, c3 + ringing):
             if event.kind == "spike":
                 taken_in[("alpha", "C1", "C3").index(event.channel)] += event.estimate["offset"]
@@ -221,6 +229,21 @@ def test_a_divergence_from_the_start_is_one_model_mismatch_naming_the_follower()
     assert event.t == pytest.approx(SETTINGS.mismatch_s, abs=T)
     assert event.estimate["follower_ej_change"] == pytest.approx(1 / 1.05 - 1, abs=2e-3)
     assert "twin calibrate" in event.detail
+
+
+def test_a_silence_pauses_the_learning_instead_of_cutting_it_short():
+    """The rig silent from 2.5 to 3.0 s, its drive re-enabled over three frames, the re-tracked
+    twin settling for 0.5 s: the first seconds' learning pauses from the last frame before the
+    silence (2.498 s) to the end of the settling (0.5 s after the last frame with the drive
+    off, 3.504 s) and ends when it has seen ``mismatch_s`` of tracked frames, at 2.8 + 1.004 s
+    -- both poses, as without the silence
+    (the same follower mismatch, the same size) -- not at 3.5 s on 0.1 s of quiet frames of
+    the second pose (the false ``model-mismatch`` of the torque on a busy machine)."""
+    monitor = run(6.0, Stream(residual=mismatch, silence=(2.5, 3.0)))
+    (event,) = monitor.events
+    assert (event.kind, event.cause, event.where) == ("model-mismatch", "model", "follower")
+    assert event.t == pytest.approx(SETTINGS.mismatch_s + 3.502 - 2.498, abs=T / 2)
+    assert event.estimate["follower_ej_change"] == pytest.approx(1 / 1.05 - 1, abs=2e-3)
 
 
 def test_the_same_divergence_learned_at_one_pose_is_a_fault_at_the_next():

@@ -144,6 +144,8 @@ class DivergenceMonitor:
         self._diagnoses: list[tuple[float, str, str, frozenset]] = []
         self._provisional = np.zeros(4)
         self._last_t = math.nan
+        self._last_learned_t = math.nan
+        self._paused_s = 0.0
         self._last_jump_t = 0.0
         self._settle_until = -math.inf
         self._tracked = False
@@ -200,14 +202,15 @@ class DivergenceMonitor:
         quiet = t - self._last_jump_t >= QUIET_AFTER_S
         events: list[Event] = []
         if not self.model.fitted:
+            learned_t = self._learning_time(t, n_ticks)
             self._samples.append(np.concatenate([raw, x, [self._excitation.level, quiet]]))
-            if t >= self.settings.learn_s:
+            if learned_t >= self.settings.learn_s:
                 if not self.noise.learned:
                     self._learn_noise()
                 self._confirm(t, raw - self._provisional)
                 events += self._spikes(t, raw - self._provisional)
             events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
-            if t >= self.settings.mismatch_s:
+            if learned_t >= self.settings.mismatch_s:
                 events += self._fit_model(t)
             self.events += events
             return events
@@ -227,6 +230,23 @@ class DivergenceMonitor:
         return events
 
     # --- the first seconds ------------------------------------------------------------------
+
+    def _learning_time(self, t: float, n_ticks: int) -> float:
+        """How much of the run the first seconds' learning has seen at the frame of rig time
+        ``t`` (s): the rig time less every stretch in which the twin was not tracking the rig
+        (the drive off after a silence or a trip, and the settling of the re-tracked twin).
+
+        A silence or a trip during the learning thus pauses it instead of cutting it short:
+        the fit still gets ``mismatch_s`` of tracked frames, both poses of the reference (a fit
+        on the first pose and a sliver of the second read a rest-torque difference of the
+        re-synchronised drive as the twin's model: ``-0.074 N m`` at 3.5 s on a busy machine,
+        for a silence from 2.5 to 3.0 s).  Frames lost on the wire while the twin tracks are
+        bridged by it and are not a pause.
+        """
+        if not math.isnan(self._last_learned_t):
+            self._paused_s += max(0.0, t - n_ticks * self.tick_s - self._last_learned_t)
+        self._last_learned_t = t
+        return t - self._paused_s + 0.5 * self.tick_s     # to the frame, whatever the rounding
 
     def _learn_noise(self) -> None:
         data = np.array(self._samples)

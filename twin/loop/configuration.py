@@ -38,7 +38,9 @@ class MonitorSettings:
         Seconds at the start of a run in which a difference between rig and twin is the twin's
         model (reported once as a ``model-mismatch``), not a fault: the residuals' expected
         values as functions of the pose are learned on them, so they must hold moves to two
-        poses (the lockstep reference's 45 deg at 0.1 s and 0 deg at 2.1 s).
+        poses (the lockstep reference's 45 deg at 0.1 s and 0 deg at 2.1 s).  Counted in
+        frames the twin tracked: a silence or a drive trip pauses the learning (and the
+        first seconds' ``learn_s``), it does not cut it short.
     mismatch_tolerance : float
         Relative change of a parameter (a link's EJ, the holding torque) that the mismatch
         report names.
