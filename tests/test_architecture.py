@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("model_builder", "controller", "hil", "twin", "validation")
 
@@ -63,6 +65,7 @@ def test_nothing_imports_the_command_line():
     assert offences == []
 
 
+@pytest.mark.slow
 def test_an_edited_compiled_callee_is_never_served_stale(tmp_path):
     """numba's own cache keys a function on its file only; ours keys every compiled source.
 

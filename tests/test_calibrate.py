@@ -364,6 +364,7 @@ def test_recovery_on_an_erls_rig(tmp_path):
     assert all(after[k] < before[k] for k in after)
 
 
+@pytest.mark.slow
 def test_the_modal_twin_recovers_the_stiffnesses_of_an_erls_rig(tmp_path):
     """``--model erls-modal`` fits the modal ERLS twin to the same ERLS rig (3 % stiffer crank,
     2 % softer follower).  Its own model error against the full ERLS (~0.3 % of C1's range)

@@ -211,6 +211,7 @@ def test_help_shows_defaults_units_and_what_is_written():
     assert twin("--version").stdout.startswith("twin ")
 
 
+@pytest.mark.slow
 def test_the_main_job_exits_1_when_a_check_fails(tmp_path):
     """Links half as stiff lower every frequency by 1/sqrt(2): Table 2 is missed by 29 %."""
     soft = tmp_path / "soft.toml"
@@ -223,7 +224,15 @@ def test_the_main_job_exits_1_when_a_check_fails(tmp_path):
 
 
 def test_a_cold_jit_cache_is_announced_with_its_expected_duration(tmp_path):
-    """Even with --json (a silent wait of minutes looks like a hang)."""
-    r = twin("modes", "--json", env={"NUMBA_CACHE_ROOT": str(tmp_path)})
-    assert r.returncode == 0
-    assert re.search(r"compiling the model's machine code .* about \d+ s", r.stderr), r.stderr
+    """Even with --json (a silent wait of minutes looks like a hang), before the compile: the
+    command is stopped once it has said so (what the compile then makes is the business of
+    every other test)."""
+    proc = subprocess.Popen([*TWIN, "modes", "--json"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "NUMBA_CACHE_ROOT": str(tmp_path)})
+    try:
+        first = proc.stderr.readline()
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+    assert re.search(r"compiling the model's machine code .* about \d+ s", first), first

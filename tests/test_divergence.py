@@ -69,6 +69,7 @@ def test_a_sensor_offset_is_confirmed_and_nothing_more_is_raised(fault, channel,
     assert any("corrected" in note for note in lockstep.accommodations)
 
 
+@pytest.mark.slow
 def test_frames_the_host_skipped_are_not_a_frequency_change():
     """A host that falls behind takes the newest frame and skips the ones before (a loaded
     machine: 1 in 20 here, from 13 s on, after the follower's nominal ringing is learned).

@@ -82,7 +82,7 @@ def only_stalls(summary: dict) -> bool:
             and (silences == 0 or summary["emulator"]["slips"] > 0))
 
 
-@pytest.mark.parametrize("model", ["erls", "erls-modal"])
+@pytest.mark.parametrize("model", ["erls", pytest.param("erls-modal", marks=pytest.mark.slow)])
 def test_a_nominal_run_raises_nothing_and_misses_no_frame(tmp_path, capsys, model):
     """Bounded model error raises nothing, with the full ERLS twin and with the modal one.  On
     loopback without a network fault every frame arrives (the emulator's clock slips rather
@@ -162,10 +162,17 @@ FAULTS = [
 ]
 
 
-@pytest.mark.parametrize("model", ["erls", "erls-modal"])
-@pytest.mark.parametrize("fault, channel, cause, deadline_s", [
-    pytest.param(*f, marks=() if f[2] == "sensor" else pytest.mark.slow) for f in FAULTS],
-    ids=[f[0].split("=")[0] for f in FAULTS])
+def _fast_fault(fault: str, cause: str, model: str) -> bool:
+    """The fault runs of the fast suite: one per plant, one per sensor fault (the gauge's bias
+    on the full twin, the encoder's glitch on the modal one); the rest run in ``make
+    test-all``."""
+    return cause == "sensor" and (model == "erls") == fault.startswith("gauge")
+
+
+@pytest.mark.parametrize("fault, channel, cause, deadline_s, model", [
+    pytest.param(*f, model, id=f"{f[0].split('=')[0]}-{model}",
+                 marks=() if _fast_fault(f[0], f[2], model) else pytest.mark.slow)
+    for model in ("erls", "erls-modal") for f in FAULTS])
 def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cause, deadline_s,
                                                              model):
     """Every fault of issue 9, on the full ERLS twin and on the modal one (``--model``)."""

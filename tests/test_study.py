@@ -381,6 +381,7 @@ def test_twin_sweep_refuses_a_bad_study_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_ctrl_c_of_the_command_keeps_finished_rows_and_a_rerun_runs_only_the_rest(tmp_path,
                                                                                  client):
     """A real ``twin sweep`` gets a terminal's Ctrl-C (SIGINT to its whole process group, the
