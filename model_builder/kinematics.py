@@ -6,9 +6,10 @@ angle is the direction of that vector.  The generalized coordinate of the ERLS i
 ``q`` (section 2.1 of [Trevisani 2003]).
 
 The scalar kernels (:func:`closure_angles`, :func:`closure_trig`, :func:`closure_derivatives`,
-:func:`closure_rates`, :func:`point_rates`) are numba-compiled so that the ERLS kernels can
-call them from compiled code; they take the plain floats of :attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with
-checked arguments.  This module knows geometry only; the masses are in
+:func:`closure_rates`, :func:`point_rates`, :func:`point_rates_trig`) are numba-compiled so
+that the ERLS kernels can call them from compiled code; they take the plain floats of
+:attr:`FourBarGeometry.params` and trust them.  The other functions wrap them with checked
+arguments.  This module knows geometry only; the masses are in
 :mod:`model_builder.rigid`.
 """
 
@@ -110,24 +111,32 @@ def point_rates(link, s, l1, l2, l3, xd, yd, th, d1, d2):
 
     Returns ``(x, y, sx, sy, dsx, dsy)`` in m, m/rad, m/rad^2 (eqs. (3)-(5)).
     """
-    c1, s1 = math.cos(th[0]), math.sin(th[0])
+    return point_rates_trig(link, s, l1, l2, l3, xd, yd,
+                            (math.cos(th[0]), math.cos(th[1]), math.cos(th[2])),
+                            (math.sin(th[0]), math.sin(th[1]), math.sin(th[2])), d1, d2)
+
+
+@njit
+def point_rates_trig(link, s, l1, l2, l3, xd, yd, c, sn, d1, d2):
+    """:func:`point_rates` from the link angles' cosines ``c`` and sines ``sn``
+    (:func:`closure_trig`): the one writing of eqs. (3)-(5) for a link point."""
     if link == 0:
         x0, y0, sx0, sy0, dsx0, dsy0 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         length = l1
     elif link == 1:
-        x0, y0 = l1 * c1, l1 * s1
-        sx0, sy0 = -l1 * s1, l1 * c1
-        dsx0, dsy0 = -l1 * c1, -l1 * s1
+        x0, y0 = l1 * c[0], l1 * sn[0]
+        sx0, sy0 = -l1 * sn[0], l1 * c[0]
+        dsx0, dsy0 = -l1 * c[0], -l1 * sn[0]
         length = l2
     else:
         x0, y0, sx0, sy0, dsx0, dsy0 = xd, yd, 0.0, 0.0, 0.0, 0.0
         length = l3
-    c, sn = math.cos(th[link]), math.sin(th[link])
+    cl, sl = c[link], sn[link]
     w, dw = d1[link], d2[link]
     r = s * length
-    return (x0 + r * c, y0 + r * sn,
-            sx0 - r * w * sn, sy0 + r * w * c,
-            dsx0 + r * (-dw * sn - w * w * c), dsy0 + r * (dw * c - w * w * sn))
+    return (x0 + r * cl, y0 + r * sl,
+            sx0 - r * w * sl, sy0 + r * w * cl,
+            dsx0 + r * (-dw * sl - w * w * cl), dsy0 + r * (dw * cl - w * w * sl))
 
 
 def can_assemble(geom: FourBarGeometry, q_rad: float) -> bool:
