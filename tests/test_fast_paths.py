@@ -1,7 +1,7 @@
 """The fast paths compute what the reference formulas compute.
 
-* the element-by-element ERLS residual and iteration matrix equal eq. (23) from the assembled
-  dense matrices (``kernels.system``) and their analytic velocity Jacobian;
+* the element-by-element ERLS residual is eq. (23) written densely here from the assembled
+  matrices of eqs. (16)-(19), and its iteration matrix the residual's derivative;
 * the compiled simulation loop gives the same ticks as the Python :class:`ControlLoop`;
 * the compiled laws behind the controller and the signal chain are those of the classes;
 * the plant's fast observer API is the checked door without the Measurement;
@@ -20,11 +20,9 @@ from hil.signals import (O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_SECTORS
                          adc_to_curvature, chain_parameters, curvature_to_adc, decode_sensors,
                          encode_sensors, lowpass_coefficients, lowpass_step, rad_to_sectors,
                          sense_k)
-from model_builder.erls import ErlsPlant, build_erls, pack_state, static_equilibrium
-from model_builder.erls.integrator import gen_alpha_coefficients
-from model_builder.erls.kernels import system
-from model_builder.erls.packed import pack, unpack, work_arrays
-from model_builder.erls.stepper import W_R, evaluate
+from model_builder.erls import ErlsPlant, build_erls, pack_state, split_state, static_equilibrium
+from model_builder.erls.kernels import assemble
+from model_builder.erls.residual import N_RESIDUAL_VECTORS, W_R, evaluate
 from model_builder.errors import PlantStateError
 from twin.loop import compiled as compiled_loop
 from twin.loop.configuration import load_configuration
@@ -46,16 +44,34 @@ def _moving_state(model, seed):
     return x, v, xdd
 
 
+def _residual(model, x, v, xdd, torque, n_mat=0, gp=0.0, bp=0.0):
+    """The compiled residual (and with ``n_mat`` = 1 the iteration matrix) at a state."""
+    n = model.n_dof
+    w, J = np.zeros((N_RESIDUAL_VECTORS, n)), np.zeros((1, n, n))
+    evaluate(model.arrays, w, J, x, v, xdd, torque, n_mat, (1.0, 0.0, 0.0), (gp, 0.0, 0.0),
+             (bp, 0.0, 0.0))
+    return w[W_R].copy(), J[0]
+
+
 @pytest.mark.parametrize("mesh", [(1, 2, 2), (2, 3, 3), (3, 1, 4)])
 def test_element_residual_is_eq23_of_the_assembled_matrices(mesh):
+    """Eq. (23) written densely from M, K, M_G, f_g, S, dS/dq of eqs. (3)-(19): the product's
+    element-by-element residual leaves out no term (gravity on the elastic rows, Coriolis,
+    centripetal, either Rayleigh term, the torque), to round-off of the largest force."""
     model = build_erls(SPEC, mesh)
+    a = model.arrays
     x, v, xdd = _moving_state(model, 1)
-    Mhat, F = system(model.arrays, x, v, 0.7)[:2]
-    w, JL = work_arrays(model)
-    floats, ints = pack(model, gen_alpha_coefficients(0.9), 1e-10, 8)
-    evaluate(unpack(floats, ints), w, JL[0], x, v, xdd, 0.7, False, 0.0, 0.0)
-    expected = F - Mhat @ xdd
-    assert np.max(np.abs(w[W_R] - expected)) < 1e-11 * np.max(np.abs(F))
+    q, u = split_state(model, x)
+    qd, ud = split_state(model, v)
+    M, K, MG1, fg, S, dS = assemble(a, q)
+    f = fg - (M @ dS) * qd**2 - 2.0 * qd * MG1 @ ud - a.beta * M @ ud
+    f[a.dof_a] += 0.7
+    idx = model.independent
+    F = np.append((f - a.gamma * K @ ud - K @ u)[idx], S @ f)
+    Mhat = np.block([[M[np.ix_(idx, idx)], (M @ S)[idx, None]],
+                     [(S @ M)[None, idx], np.array([[S @ M @ S]])]])
+    r = _residual(model, x, v, xdd, 0.7)[0]
+    assert np.max(np.abs(r - (F - Mhat @ xdd))) < 1e-11 * np.max(np.abs(F))
 
 
 @pytest.mark.parametrize("mesh", [(1, 2, 2), (2, 3, 3)])
@@ -65,18 +81,14 @@ def test_iteration_matrix_is_the_derivative_of_the_residual(mesh):
     model = build_erls(SPEC, mesh)
     x, v, xdd = _moving_state(model, 2)
     n = model.n_dof
-    w, JL = work_arrays(model)
-    p = unpack(*pack(model, gen_alpha_coefficients(0.9), 1e-10, 8))
     gp, bp = 1e-4, 2e-8
-    evaluate(p, w, JL[0], x, v, xdd, 0.3, True, gp, bp)
-    J = JL[0].copy()
+    J = _residual(model, x, v, xdd, 0.3, 1, gp, bp)[1]
 
     def residual(da):
         # x, x' move with the accelerations; the matrices' own q-dependence is frozen.
         xx, vv = x + bp * da, v + gp * da
         xx[-1] = x[-1]
-        evaluate(p, w, JL[1], xx, vv, xdd + da, 0.3, False, gp, bp)
-        return w[W_R].copy()
+        return _residual(model, xx, vv, xdd + da, 0.3)[0]
 
     eps = 1e-3
     fd = np.column_stack([(residual(eps * e) - residual(-eps * e)) / (2 * eps)

@@ -23,33 +23,44 @@ from model_builder.link_mesh import check_mesh, gauge_stations
 from model_builder.spec import LinkageSpec
 
 TX, TY, ROT = 0, 1, 2
+# The local element matrices of ErlsArrays.mats and the element loads of ErlsArrays.loads.
+MASS, STIFF, GYRO, DSTIFF = range(4)
+LOAD, DLOAD = range(2)
 
 
 class ErlsArrays(NamedTuple):
-    """Constant arrays of one mesh, in the layout the compiled kernels read.
+    """The constants of one mesh that the compiled kernels read: the one declaration of them.
 
-    ``n`` full elastic DOFs (including the zeroed one); ``ne`` elements.
+    :func:`model_builder.erls.packed.pack` lays these fields out in this order for the compiled
+    step and :func:`~model_builder.erls.packed.unpack` views them again by name; the kernels of
+    :mod:`~model_builder.erls.kernels` and :mod:`~model_builder.erls.residual` take either.
+    ``n`` elastic DOFs (the zeroed one included), ``ne`` elements, ``np`` drawing points.
     """
 
-    elem_dofs: np.ndarray      # (ne, 6) int: global DOF of each local DOF, -1 where fixed
-    elem_link: np.ndarray      # (ne,) int: 0 crank, 1 coupler, 2 follower
-    mass_loc: np.ndarray       # (ne, 6, 6) consistent mass, local axes
-    stiff_loc: np.ndarray      # (ne, 6, 6) stiffness, local axes
-    gyro_loc: np.ndarray       # (ne, 6, 6) G - M J_HAT: M_G per unit link rate (eq. 19)
-    dstiff_loc: np.ndarray     # (ne, 6, 6) J_HAT K - K J_HAT: dK/dtheta, local axes
-    load_loc: np.ndarray       # (ne, 6, 2) integral rho A N^T dx
-    dload_loc: np.ndarray      # (ne, 6, 2) J_HAT L - L J: d(load)/dtheta
-    lump_mass: np.ndarray      # (n,) lumped masses (kg) and inertias (kg m^2) per DOF
-    dof_link: np.ndarray       # (n,) int: link whose ERLS motion defines the DOF's r
-    dof_kind: np.ndarray       # (n,) int: TX, TY or ROT
-    dof_s: np.ndarray          # (n,) fraction of that link from its first joint
-    geom: np.ndarray           # (6,) l1, l2, l3, xD, yD, branch
-    gravity: float             # m/s^2 along -y
-    dof_a: int                 # crank rotation at A (where the motor torque acts)
-    dof_zero: int              # horizontal displacement at C (forced to zero)
-    beta: float                # Rayleigh mass coefficient (1/s)
-    gamma: float               # Rayleigh stiffness coefficient (s)
-    half_bandwidth: int        # of the u_in block of every assembled matrix
+    n: int                      # full elastic DOFs = size of x = [u_in, q]
+    dof_a: int                  # crank rotation at A (where the motor torque acts)
+    dof_zero: int               # horizontal displacement at C (forced to zero)
+    half_bandwidth: int         # of the u_in block of every assembled matrix
+    uniform: bool               # every element of a link has the same local matrices
+    gravity: float              # m/s^2 along -y
+    beta: float                 # Rayleigh mass coefficient (1/s)
+    gamma: float                # Rayleigh stiffness coefficient (s)
+    geom: np.ndarray            # (6,) l1, l2, l3, xD, yD, branch
+    elem_dofs: np.ndarray       # (ne, 6) int: global DOF of each local DOF, -1 where fixed
+    elem_link: np.ndarray       # (ne,) int: 0 crank, 1 coupler, 2 follower
+    mats: np.ndarray            # (ne, 4, 6, 6) local axes: [MASS] consistent mass, [STIFF]
+    #                             stiffness, [GYRO] G - M J_HAT (M_G per unit link rate, eq. 19),
+    #                             [DSTIFF] J_HAT K - K J_HAT (dK/dtheta)
+    loads: np.ndarray           # (ne, 2, 6, 2): [LOAD] integral rho A N^T dx, [DLOAD] its
+    #                             theta-derivative J_HAT L - L J
+    lump_mass: np.ndarray       # (n,) lumped masses (kg) and inertias (kg m^2) per DOF
+    dof_link: np.ndarray        # (n,) int: link whose ERLS motion defines the DOF's r
+    dof_kind: np.ndarray        # (n,) int: TX, TY or ROT
+    dof_s: np.ndarray           # (n,) fraction of that link from its first joint
+    gauge_elements: np.ndarray  # (3, 2) int: element(s) of gauges C1..C3, -1 if unused
+    gauge_rows: np.ndarray      # (3, 2, 6) curvature rows B (eq. 11) at the gauge positions
+    points: np.ndarray          # (np, 4) drawing points: link, x DOF, y DOF (-1 at a fixed
+    #                             pivot), fraction s along the link
 
 
 @dataclass(frozen=True)
@@ -64,23 +75,29 @@ class ErlsModel:
     arrays : ErlsArrays
         The constant arrays the kernels use.
     element_length_m : ndarray, shape (ne,)
-    gauge_elements : ndarray of int, shape (3, 2)
-        Element(s) holding gauges C1, C2, C3; a gauge on an interior node averages the curvature
-        of its two neighbours, otherwise the second entry is -1.
-    gauge_rows : ndarray, shape (3, 2, 6)
-        Curvature rows B (eq. 11) of those elements at the gauge position.
-    points : ndarray, shape (n_points, 4)
-        Drawing points: link, x DOF, y DOF (-1 at a fixed pivot), fraction s along the link;
-        grouped by link (see ``link_slices``).
     """
 
     spec: LinkageSpec
     mesh: tuple[int, int, int]
     arrays: ErlsArrays
     element_length_m: np.ndarray
-    gauge_elements: np.ndarray
-    gauge_rows: np.ndarray
-    points: np.ndarray
+
+    @property
+    def gauge_elements(self) -> np.ndarray:
+        """Element(s) holding gauges C1, C2, C3, shape (3, 2); a gauge on an interior node
+        averages the curvature of its two neighbours, otherwise the second entry is -1."""
+        return self.arrays.gauge_elements
+
+    @property
+    def gauge_rows(self) -> np.ndarray:
+        """Curvature rows B (eq. 11) of those elements at the gauge position, shape (3, 2, 6)."""
+        return self.arrays.gauge_rows
+
+    @property
+    def points(self) -> np.ndarray:
+        """Drawing points, shape (n_points, 4): link, x DOF, y DOF (-1 at a fixed pivot),
+        fraction s along the link; grouped by link (see ``link_slices``)."""
+        return self.arrays.points
 
     @cached_property
     def link_slices(self) -> tuple[slice, slice, slice]:
@@ -91,7 +108,7 @@ class ErlsModel:
     @property
     def n_dof(self) -> int:
         """Number of full elastic DOFs (the zeroed one included) = size of x = [u_in, q]."""
-        return self.arrays.lump_mass.size
+        return self.arrays.n
 
     @cached_property
     def independent(self) -> np.ndarray:
@@ -139,31 +156,18 @@ def build_erls(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None) -> E
     lump[rot_first[0]] += spec.inertia_a_kgm2
     lump[rot_first[2]] += spec.inertia_d_kgm2
 
-    mass, stiff, gyro, dstiff, load, dload = [], [], [], [], [], []
+    mats, loads = [], []
     j2 = np.array([[0.0, -1.0], [1.0, 0.0]])
     for link, le in zip(elem_link, elem_len):
         lk = spec.links[link]
         m = beam.mass_matrix(le, lk.mass_per_length_kg_per_m)
         k = beam.stiffness_matrix(le, lk.flexural_stiffness_nm2, lk.axial_stiffness_n)
         ld = beam.load_matrix(le, lk.mass_per_length_kg_per_m)
-        mass.append(m)
-        stiff.append(k)
-        gyro.append(beam.rotation_inertia_matrix(le, lk.mass_per_length_kg_per_m)
-                    - m @ beam.J_HAT)
-        dstiff.append(beam.J_HAT @ k - k @ beam.J_HAT)
-        load.append(ld)
-        dload.append(beam.J_HAT @ ld - ld @ j2)
-
-    arrays = ErlsArrays(
-        elem_dofs=np.array(elem_dofs, dtype=np.int64), elem_link=np.array(elem_link, np.int64),
-        mass_loc=np.array(mass), stiff_loc=np.array(stiff), gyro_loc=np.array(gyro),
-        dstiff_loc=np.array(dstiff), load_loc=np.array(load), dload_loc=np.array(dload),
-        lump_mass=lump, dof_link=np.array(dofs.link, np.int64),
-        dof_kind=np.array(dofs.kind, np.int64), dof_s=np.array(dofs.s),
-        geom=np.array(spec.geometry.params), gravity=float(spec.gravity_m_per_s2),
-        dof_a=rot_first[0], dof_zero=joint_c[0],
-        beta=float(spec.rayleigh_mass_1_per_s), gamma=float(spec.rayleigh_stiffness_s),
-        half_bandwidth=_half_bandwidth(elem_dofs, joint_c[0]))
+        gyro = beam.rotation_inertia_matrix(le, lk.mass_per_length_kg_per_m) - m @ beam.J_HAT
+        mats.append((m, k, gyro, beam.J_HAT @ k - k @ beam.J_HAT))
+        loads.append((ld, beam.J_HAT @ ld - ld @ j2))
+    mats, loads = np.array(mats), np.array(loads)
+    elem_link = np.array(elem_link, np.int64)
     offsets = np.cumsum((0,) + mesh)
     gauge_elements = -np.ones((3, 2), dtype=np.int64)
     gauge_rows = np.zeros((3, 2, 6))
@@ -171,8 +175,25 @@ def build_erls(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None) -> E
         for k, (e, xi) in enumerate(gauge_stations(mesh[j], spec.gauge_fractions[j])):
             gauge_elements[j, k] = offsets[j] + e
             gauge_rows[j, k] = beam.curvature_row(xi, elem_len[offsets[j] + e])
-    return ErlsModel(spec, mesh, arrays, np.array(elem_len), gauge_elements, gauge_rows,
-                     np.array(points, dtype=float))
+    arrays = ErlsArrays(
+        n=n, dof_a=rot_first[0], dof_zero=joint_c[0],
+        half_bandwidth=_half_bandwidth(elem_dofs, joint_c[0]),
+        uniform=_uniform(elem_link, mats), gravity=float(spec.gravity_m_per_s2),
+        beta=float(spec.rayleigh_mass_1_per_s), gamma=float(spec.rayleigh_stiffness_s),
+        geom=np.array(spec.geometry.params), elem_dofs=np.array(elem_dofs, dtype=np.int64),
+        elem_link=elem_link, mats=mats, loads=loads, lump_mass=lump,
+        dof_link=np.array(dofs.link, np.int64), dof_kind=np.array(dofs.kind, np.int64),
+        dof_s=np.array(dofs.s), gauge_elements=gauge_elements, gauge_rows=gauge_rows,
+        points=np.array(points, dtype=float))
+    return ErlsModel(spec, mesh, arrays, np.array(elem_len))
+
+
+def _uniform(elem_link: np.ndarray, mats: np.ndarray) -> bool:
+    """Whether the elements of each link have identical mass, stiffness and gyroscopic matrices
+    (links in order): the rotated combination of a link is then computed once per link."""
+    same = [np.array_equal(mats[e, :3], mats[e - 1, :3])
+            for e in range(1, elem_link.size) if elem_link[e] == elem_link[e - 1]]
+    return bool(np.all(np.diff(elem_link) >= 0) and all(same))
 
 
 @dataclass

@@ -3,7 +3,7 @@
 The plant's input is the motor torque it is given plus the spec's motor friction
 (:mod:`model_builder.friction`) at the hub's rate at the start of the interval, held over it:
 :func:`driven` is that input and the compiled tick in one, used by :meth:`ErlsPlant.advance`
-and :meth:`ErlsPlant.advance_signals` (through :func:`driven_tick`), by the compiled loop of
+and :meth:`ErlsPlant.advance_signals`, by the compiled loop of
 :mod:`twin.loop.compiled` and by the lockstep twin's :func:`twin.lockstep.observer.observe_k`, so every loop
 sees the friction the same way.
 """
@@ -14,12 +14,12 @@ import math
 
 import numpy as np
 
-from model_builder.erls.integrator import DEFAULT_RHO_INF, INITIAL_RATE, gen_alpha_coefficients
+from model_builder.erls.integrator import DEFAULT_RHO_INF, INITIAL_RATE, step_settings
 from model_builder.erls.mesh import ErlsModel, build_erls, pack_state
-from model_builder.erls.packed import pack, unpack, work_arrays
+from model_builder.erls.packed import pack, unpack
 from model_builder.erls.statics import energies, measure, static_equilibrium
 from model_builder.erls.stepper import (A_ALPHA, A_C3, A_DONE, A_ITER, A_OK, A_RATE,
-                                        A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick)
+                                        A_RATE_AGE, N_OUT, RATE_AGE_STEPS, tick, work_arrays)
 from model_builder.errors import ArgumentError, AssemblyError, PlantStateError, SolverError
 from model_builder.friction import friction_torque_k, sampling_divisions
 from model_builder.jit import njit
@@ -34,23 +34,19 @@ FR_COULOMB, FR_VISCOUS, FR_SMOOTHING, FR_DIVISIONS, FR_HUB = range(5)
 
 
 @njit
-def driven_tick(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
-    """:func:`driven` on the packed arrays of :func:`~model_builder.erls.packed.pack`: the
-    Python plant's one compiled call per tick."""
-    return driven(unpack(floats, ints), st, w, JL, out, torque, dt, max_step, friction)
-
-
-@njit
-def driven(p, st, w, JL, out, torque, dt, max_step, friction):
-    """:func:`~model_builder.erls.stepper.tick` under ``torque`` (N m) plus the shaft's
+def driven(floats, ints, st, w, JL, out, torque, dt, max_step, friction):
+    """:func:`~model_builder.erls.stepper.tick` of the plant packed in ``floats``, ``ints``
+    (:func:`~model_builder.erls.packed.pack`) under ``torque`` (N m) plus the shaft's
     friction, sampled ``friction[FR_DIVISIONS]`` times over ``dt`` at the hub's rate
     qdot + phidot_A; ``out[A_DONE]`` and ``out[A_ITER]`` count the whole interval.  Returns
     the mean friction torque over the interval (N m); without friction exactly ``tick``.
 
-    The one compiled function that holds the step (its callers link it, not inline it: the
-    call costs ~0.4 us a tick in reference counting, an inlined copy per caller minutes of
-    compilation on a cold cache).
+    The one compiled function that holds the step (its callers link it, not inline it: an
+    inlined copy per caller costs minutes of compilation on a cold cache).  It takes the two
+    packed arrays, not their unpacked view: passing that view of some twenty arrays to a
+    function that is not inlined costs twice the instructions of unpacking it here.
     """
+    p = unpack(floats, ints)
     frictionless = friction[FR_COULOMB] == 0.0 and friction[FR_VISCOUS] == 0.0
     n_div = 1 if frictionless else int(friction[FR_DIVISIONS])
     hub = int(friction[FR_HUB])
@@ -114,16 +110,16 @@ class ErlsPlant(SteppedPlant):
             raise ArgumentError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
         self.model: ErlsModel = build_erls(spec, mesh)
         self.max_step_s = float(max_step_s)
-        self.coefficients = gen_alpha_coefficients(rho_inf)
+        self.settings = step_settings(rho_inf, tol, max_iter)
         self.tol = float(tol)
         self.max_iter = int(max_iter)
         self.link_points = bool(link_points)
         self.n_iterations = 0
-        self.packed = pack(self.model, self.coefficients, self.tol, self.max_iter)
+        self.packed = pack(self.model, self.settings)
         # The integrator's state rows x = [u_in, q], its rate, the algorithmic and the true
         # accelerations; the scratch of a step; the result of the last tick (A_* slots).
         self._st = np.zeros((4, self.model.n_dof))
-        self._work, self._jl = work_arrays(self.model)
+        self._work, self._jl = work_arrays(self.model.n_dof)
         self._out = np.zeros(N_OUT)
         self._a_in = int(np.flatnonzero(self.model.independent == self.model.arrays.dof_a)[0])
         friction = spec.motor_friction
@@ -196,7 +192,7 @@ class ErlsPlant(SteppedPlant):
     def _integrate(self, torque_nm: float, dt_s: float) -> tuple[int, float, bool]:
         """The compiled tick: ``(steps done, step size, success)``."""
         out = self._out
-        self.friction_torque_nm = driven_tick(
+        self.friction_torque_nm = driven(
             self.packed[0], self.packed[1], self._st, self._work, self._jl, out, torque_nm,
             dt_s, self.max_step_s, self.friction_parameters(dt_s))
         self.n_iterations += int(out[A_ITER])
@@ -215,8 +211,8 @@ class ErlsPlant(SteppedPlant):
 
     def kernel_arrays(self) -> tuple:
         """``(floats, ints, state, work, jl, out, max_step_s)``: what a compiled loop hands
-        :func:`driven` (the unpacked floats and ints, with :meth:`friction_parameters`) to
-        advance this plant in place (then :meth:`account` and, on a failed tick, :meth:`fail`)."""
+        :func:`driven` (with :meth:`friction_parameters`) to advance this plant in place (then
+        :meth:`account` and, on a failed tick, :meth:`fail`)."""
         return (*self.packed, self._st, self._work, self._jl, self._out, self.max_step_s)
 
     def account(self, n_ticks: int, dt_s: float, n_steps: int, n_iterations: int) -> None:

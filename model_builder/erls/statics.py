@@ -14,7 +14,7 @@ import numpy as np
 from model_builder import beam
 from model_builder.erls.kernels import assemble, assemble_dq, system
 from model_builder.erls.kernels import measure as measure_kernel
-from model_builder.erls.mesh import ErlsModel, pack_state, split_state
+from model_builder.erls.mesh import STIFF, ErlsModel, pack_state, split_state
 from model_builder.errors import ArgumentError, SolverError
 from model_builder.kinematics import link_angles
 from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
@@ -183,5 +183,5 @@ def _link_strain_shares(model: ErlsModel, q_rad: float, shapes: np.ndarray) -> n
         for e, dofs in enumerate(a.elem_dofs):
             ue = np.where(dofs >= 0, u[np.maximum(dofs, 0)], 0.0)
             ul = beam.rotation_to_local(th[a.elem_link[e]]) @ ue
-            shares[m, a.elem_link[e]] += 0.5 * ul @ a.stiff_loc[e] @ ul
+            shares[m, a.elem_link[e]] += 0.5 * ul @ a.mats[e, STIFF] @ ul
     return shares / shares.sum(axis=1, keepdims=True)

@@ -38,7 +38,6 @@ import numpy as np
 from hil.signals import (DecodedSensors, SignalConfig, adc_to_curvature_k, curvature_to_adc_k,
                          lowpass_coefficients, lowpass_k, rad_to_sectors)
 from model_builder.erls import ErlsPlant
-from model_builder.erls.packed import unpack
 from model_builder.erls.plant import FR_HUB, driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
@@ -308,11 +307,10 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
     measured pose times the innovation.  On a failed tick ``out[K_OK]`` is 0 and the state is
     where the plant stopped.
     """
-    p = unpack(pf, pi)
     a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
     out[K_OK], out[K_STEPS], out[K_ITER] = 0.0, 0.0, 0.0
     for k in range(n_ticks):
-        driven(p, st, work, jl, pout, torque, T, max_step, friction)
+        driven(pf, pi, st, work, jl, pout, torque, T, max_step, friction)
         out[K_ITER] += pout[A_ITER]
         if pout[A_OK] != 1.0:
             out[K_FAILED_DONE] = pout[A_DONE]

@@ -27,7 +27,6 @@ from hil.sensors import SimulatedSensors
 from hil.signals import (D_SECTORS, O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_DRIVE,
                          O_SECTORS, DecodedSensors, SensorFrame, actuate_k, sense_k)
 from model_builder.erls import ErlsPlant
-from model_builder.erls.packed import unpack
 from model_builder.erls.plant import driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
 from model_builder.jit import njit
@@ -57,7 +56,6 @@ def run_ticks(pf, pi, st, work, jl, pout, max_step, friction, cparams, cstate, t
     ``counts`` accumulates [plant steps, Newton iterations, steps of a failed tick].  Returns
     ``(ticks done, OK | PLANT_FAILED | NO_GRAVITY_TORQUE)``; a failed tick leaves no row.
     """
-    p = unpack(pf, pi)
     for j in range(n_ticks):
         k = k0 + j
         t = k * T
@@ -79,7 +77,7 @@ def run_ticks(pf, pi, st, work, jl, pout, max_step, friction, cparams, cstate, t
         for i in range(16):
             row[15 + i] = terms[i]
         row[31], row[32] = code, torque
-        driven(p, st, work, jl, pout, torque, T, max_step, friction)
+        driven(pf, pi, st, work, jl, pout, torque, T, max_step, friction)
         counts[1] += pout[A_ITER]
         if pout[A_OK] != 1.0:
             counts[2] = pout[A_DONE]
