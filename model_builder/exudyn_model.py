@@ -22,9 +22,19 @@ from model_builder.modal import CRANK_CASES, ModalResult, solve_modes
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 
-DEFAULT_STEP_S = 1.25e-4
+# The step every command runs Exudyn at, and `twin bench` measures: as the ERLS plant's, the
+# largest candidate step with the first three response frequencies within 0.5 % of a converged one.
+DEFAULT_STEP_S = 5e-4
+# A step at which the response has converged (the frequencies within 0.03 % of 1/16 ms): the
+# reference of `twin validate`.
+REFERENCE_STEP_S = 1.25e-4
 DEFAULT_RHO_INF = 0.9
 DEFAULT_NEWTON_TOLERANCE = 1e-6
+# Exudyn's linear solvers (exu.LinearSolverType names) and the default: Eigen's sparse LU on one
+# thread.  Closed-loop step at 0.5 ms, best wall time of two side by side (load ~14 on 2 cores):
+# 1,2,2 4.24 s sparse / 4.19 s dense; 2,3,3 4.67 / 7.83 s; 8,11,13 9.94 / 19.0 s.
+LINEAR_SOLVERS = ("EXUdense", "EigenSparse")
+DEFAULT_LINEAR_SOLVER = "EigenSparse"
 
 # Three-point Gauss rule on [0, 1]: exact for the squared strains of a cubic element.
 _GAUSS_XI = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
@@ -102,6 +112,9 @@ class ExudynPlant(SteppedPlant):
         Spectral radius of the generalized-alpha method at infinite frequency.
     newton_tolerance : float
         Relative tolerance of Exudyn's (modified) Newton iteration.
+    linear_solver : str
+        Exudyn's linear solver for the Newton iteration, one of :data:`LINEAR_SOLVERS` (one
+        thread either way).
 
     Attributes
     ----------
@@ -115,14 +128,19 @@ class ExudynPlant(SteppedPlant):
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
                  max_step_s: float = DEFAULT_STEP_S, rho_inf: float = DEFAULT_RHO_INF,
-                 newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE) -> None:
+                 newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+                 linear_solver: str = DEFAULT_LINEAR_SOLVER) -> None:
         super().__init__()
         if not (math.isfinite(max_step_s) and max_step_s > 0.0):
             raise ArgumentError("max_step_s", f"expected a positive step (s), got {max_step_s!r}")
         if not 0.0 <= rho_inf <= 1.0:
             raise ArgumentError("rho_inf", f"expected a spectral radius in [0, 1], "
                                 f"got {rho_inf!r}")
+        if linear_solver not in LINEAR_SOLVERS:
+            raise ArgumentError("linear_solver", f"expected one of {', '.join(LINEAR_SOLVERS)}, "
+                                f"got {linear_solver!r}")
         self.spec = spec
+        self.linear_solver = linear_solver
         self.mesh = check_mesh(mesh if mesh is not None else spec.exudyn_mesh)
         self.max_step_s = float(max_step_s)
         self.rho_inf = float(rho_inf)
@@ -145,7 +163,16 @@ class ExudynPlant(SteppedPlant):
         ti.generalizedAlpha.computeInitialAccelerations = True
         ti.newton.useModifiedNewton = True
         ti.newton.relativeTolerance = self.newton_tolerance
+        settings.linearSolver.solverType = getattr(exu.LinearSolverType, self.linear_solver)
+        settings.parallel.numberOfThreads = 1
         return settings
+
+    @property
+    def integrator(self) -> dict:
+        """The time integration of every tick: ``scheme``, ``rho_inf``, the step ``step_s``
+        (s) and the ``linear_solver``."""
+        return {"scheme": "generalized-alpha", "rho_inf": self.rho_inf,
+                "step_s": self.max_step_s, "linear_solver": self.linear_solver}
 
     def _reset_impl(self, alpha0_rad: float) -> tuple[Measurement, float]:
         """A fresh Exudyn system built in the rigid pose at ``alpha0_rad``, brought to static

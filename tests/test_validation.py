@@ -40,7 +40,7 @@ def erls_converged():
 def open_loop_traces():
     """Both engines, each at a step size at which its own response has converged."""
     erls = run_case(ErlsPlant(SPEC, CONFIG.erls_mesh, max_step_s=CONFIG.erls_step_s))
-    exudyn = run_case(ExudynPlant(SPEC))
+    exudyn = run_case(ExudynPlant(SPEC, max_step_s=CONFIG.exudyn_step_s))
     return erls, exudyn
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 
 from model_builder.erls import ErlsPlant
 from model_builder.errors import TwinError
-from model_builder.exudyn_model import DEFAULT_STEP_S as EXUDYN_STEP_S
+from model_builder.exudyn_model import REFERENCE_STEP_S as EXUDYN_STEP_S
 from model_builder.exudyn_model import ExudynPlant
 from twin.loop.configuration import Configuration
 from twin.loop.experiments import OpenLoopRun, Stop, TorqueStep, open_loop, warm_up

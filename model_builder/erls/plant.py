@@ -27,7 +27,10 @@ from model_builder.kinematics import dx_c_dq
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import LinkageSpec
 
-DEFAULT_STEP_S = 2.5e-4
+# The step every command runs at, and `twin bench` measures: the largest of its candidate steps
+# with the first three response frequencies within 0.5 % of a converged step, on 1,2,2 and on
+# 2,3,3 (generalized-alpha's period error ~(omega h)^2 / 12 = 0.48 % for the crank mode).
+DEFAULT_STEP_S = 5e-4
 # Slots of the friction array of driven: Tc (N m), b (N m s/rad), w_s (rad/s), the
 # friction samples per interval, the index of the hub's elastic rotation phi_A in x.
 FR_COULOMB, FR_VISCOUS, FR_SMOOTHING, FR_DIVISIONS, FR_HUB = range(5)
@@ -111,6 +114,7 @@ class ErlsPlant(SteppedPlant):
         self.model: ErlsModel = build_erls(spec, mesh)
         self.max_step_s = float(max_step_s)
         self.settings = step_settings(rho_inf, tol, max_iter)
+        self.rho_inf = float(rho_inf)
         self.tol = float(tol)
         self.max_iter = int(max_iter)
         self.link_points = bool(link_points)
@@ -208,6 +212,13 @@ class ErlsPlant(SteppedPlant):
                 self.spec.motor_friction, self.spec.inertia_a_kgm2, dt_s)
             self._friction_dt_s = dt_s
         return self._friction
+
+    @property
+    def integrator(self) -> dict:
+        """The time integration of every tick: ``scheme``, its spectral radius at infinity
+        ``rho_inf`` and the largest step ``step_s`` (s)."""
+        return {"scheme": "generalized-alpha", "rho_inf": self.rho_inf,
+                "step_s": self.max_step_s}
 
     def kernel_arrays(self) -> tuple:
         """``(floats, ints, state, work, jl, out, max_step_s)``: what a compiled loop hands

@@ -1,17 +1,20 @@
 """``twin bench``: the ERLS twin against Exudyn on the same closed-loop work at equal accuracy.
 
-In one run, one thread:
+In one run, one thread, each engine as every command runs it (its plant's default step and
+settings, :func:`model_builder.engines.make_plant`):
 
-1. **Step per engine and mesh.**  The first three response frequencies of a 1.5 s rocking run
-   (:func:`validation.spectra.response_frequencies`, as ``benchmarks/erls_open_loop.py``
-   measures them) at each candidate step against a converged step (1/16 ms); the largest step
-   within 0.5 % on all three is the engine's step on that mesh.  Table 4 features of the
-   closed-loop step there against the engine's reference step (ERLS 0.25 ms, Exudyn 0.125 ms).
-2. **Speed.**  The paper's closed-loop step (1.5 s) at that step, best of five runs each: the ERLS
-   in the compiled loop (:mod:`twin.loop.compiled`), Exudyn in the Python loop with its faster
-   linear solver of the run (dense or sparse LU, modified Newton, one thread).  Ratios of the
-   two engines on the same mesh.
-3. **Cost against elements per link** (k, k, k), k = 1..16, at the 2,3,3 ERLS step.
+1. **Accuracy of the commands' step, per engine and mesh.**  The first three response
+   frequencies of a 1.5 s rocking run (:func:`validation.spectra.response_frequencies`, as
+   ``benchmarks/erls_open_loop.py`` measures them) at each candidate step against a converged
+   step (1/16 ms); the largest step within 0.5 % on all three is reported beside the step the
+   commands run at, and ``meets_criterion`` says whether that one is within it.  Table 4
+   features of the closed-loop step at the commands' step against the engine's reference step
+   (ERLS 0.25 ms, Exudyn 0.125 ms).
+2. **Speed.**  The paper's closed-loop step (1.5 s) on the commands' path, best of five runs
+   each: the ERLS in the compiled loop (:mod:`twin.loop.compiled`), Exudyn in the Python loop
+   with its plant's linear solver (modified Newton, one thread).  Ratios of the two engines on
+   the same mesh; ``integrator`` names each engine's scheme and step.
+3. **Cost against elements per link** (k, k, k), k = 1..16, at the commands' ERLS step.
 4. **Lockstep tick**: controller + ``LockstepTwin.step`` + ``DivergenceMonitor.update`` on
    frames of a simulated step run (four passes, the heap frozen as in the host's paced loop);
    a histogram of the tick compute time.
@@ -27,12 +30,12 @@ import os
 import resource
 import time
 import tracemalloc
-import warnings
 
 import numpy as np
 
 from controller.scheme import PaperController
 from hil.realtime import frozen_heap
+from model_builder import engines
 from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
 from twin.cli.checks import load_checked
@@ -53,23 +56,6 @@ ELEMENTS_PER_LINK = (1, 2, 4, 8, 16)
 HISTOGRAM_US = (0, 25, 50, 75, 100, 150, 200, 300, 500, 1000)
 
 
-class TunedExudynPlant(ExudynPlant):
-    """:class:`ExudynPlant` with a chosen linear solver (Exudyn's own settings, nothing else)."""
-
-    def __init__(self, spec, mesh, *, max_step_s: float, solver: str) -> None:
-        self.solver = solver
-        super().__init__(spec, mesh, max_step_s=max_step_s)
-
-    def _dynamic_settings(self):
-        import exudyn as exu
-        settings = super()._dynamic_settings()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            settings.linearSolverType = getattr(exu.LinearSolverType, self.solver)
-        settings.parallel.numberOfThreads = 1
-        return settings
-
-
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", formatter_class=HelpFormatter,
                        help="speed of the ERLS twin against Exudyn at equal accuracy",
@@ -80,10 +66,14 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def make_plant(engine: str, spec, mesh, step_s: float, solver: str = "EXUdense"):
+def make_plant(engine: str, spec, mesh, step_s: float | None = None):
+    """The commands' plant of ``engine`` (:func:`model_builder.engines.make_plant`), at
+    ``step_s`` instead of its default step when one is given."""
+    if step_s is None:
+        return engines.make_plant(engine, spec, mesh)
     if engine == "erls":
-        return ErlsPlant(spec, mesh, max_step_s=step_s, link_points=False)
-    return TunedExudynPlant(spec, mesh, max_step_s=step_s, solver=solver)
+        return ErlsPlant(spec, mesh, max_step_s=step_s)
+    return ExudynPlant(spec, mesh, max_step_s=step_s)
 
 
 def frequencies(engine, configuration, mesh, step_s, torque, linear) -> np.ndarray | None:
@@ -95,8 +85,9 @@ def frequencies(engine, configuration, mesh, step_s, torque, linear) -> np.ndarr
     return np.array(list(response_frequencies(r.t_s, r.signals[:, 1:4], linear).values()))
 
 
-def chosen_step(engine, configuration, mesh, candidates, console) -> dict:
-    """The largest candidate step whose frequencies are within tolerance of the converged ones."""
+def step_accuracy(engine, configuration, mesh, candidates, console) -> dict:
+    """Frequency error of each candidate step against the converged one, and the largest
+    candidate step within :data:`FREQUENCY_TOLERANCE`."""
     linear = modes(build_erls(configuration.linkage, mesh), 0.0)
     torque = RockingTorque(0.2, 2.0, linear.rigid_rate_1_per_s)
     ref = frequencies(engine, configuration, mesh, CONVERGED_STEP_S, torque, linear)
@@ -107,29 +98,29 @@ def chosen_step(engine, configuration, mesh, candidates, console) -> dict:
         console.note(f"{engine} {mesh}: step {h * 1e3:.4f} ms, largest frequency error "
                      f"{100 * errors[h]:.3f} %")
     ok = [h for h in candidates if errors[h] < FREQUENCY_TOLERANCE]
-    step = max(ok) if ok else CONVERGED_STEP_S
-    return {"step_s": step, "frequency_error": errors.get(step, 0.0),
+    return {"largest_step_s": max(ok) if ok else CONVERGED_STEP_S,
             "converged_frequencies_hz": ref.tolist(),
             "frequency_errors": {f"{h:.6g}": e for h, e in errors.items()}}
 
 
-def step_run(engine, configuration, mesh, step_s, solver="EXUdense"):
-    plant = make_plant(engine, configuration.linkage, mesh, step_s, solver)
-    return run_step(configuration, plant=plant)
+def step_run(engine, configuration, mesh, step_s=None):
+    """The paper's closed-loop step on ``engine``'s plant (the commands' one by default)."""
+    return run_step(configuration, plant=make_plant(engine, configuration.linkage, mesh, step_s))
 
 
-def features_change(engine, configuration, mesh, step_s, solver) -> dict:
-    """Largest relative change of the Table 4 features from the reference step to ``step_s``."""
-    at = vars(step_run_features(step_run(engine, configuration, mesh, step_s, solver)))
+def features_change(engine, configuration, mesh) -> dict:
+    """Relative change of the Table 4 features from the reference step to the commands' step."""
+    at = vars(step_run_features(step_run(engine, configuration, mesh)))
     ref = vars(step_run_features(step_run(engine, configuration, mesh,
-                                          REFERENCE_STEP_S[engine], solver)))
+                                          REFERENCE_STEP_S[engine])))
     return {k: at[k] / ref[k] - 1.0 for k in FEATURES}
 
 
-def best_wall_s(engine, configuration, mesh, step_s, repeats, solver="EXUdense") -> float:
+def best_wall_s(engine, configuration, mesh, repeats, step_s=None) -> float:
+    """Best wall time (s) of ``repeats`` closed-loop step runs on the commands' plant."""
     walls = []
     for _ in range(repeats):
-        r = step_run(engine, configuration, mesh, step_s, solver)
+        r = step_run(engine, configuration, mesh, step_s)
         if r.status != "completed":
             raise RuntimeError(f"{engine} {mesh} at {step_s:g} s: {r.message}")
         walls.append(r.wall_time_s)
@@ -176,33 +167,33 @@ def run(args: argparse.Namespace) -> int:
     candidates = (1e-3, 5e-4, 2.5e-4) if args.quick else CANDIDATE_STEPS_S
     duration = 1.5
     result: dict = {"compile_time_s": compile_s, "simulated_s": duration, "meshes": {},
-                    "erls_x_realtime": {}, "exudyn_x_realtime": {}, "erls_over_exudyn": {}}
+                    "integrator": {}, "erls_x_realtime": {}, "exudyn_x_realtime": {},
+                    "erls_over_exudyn": {}}
     for mesh in MESHES:
         key = ",".join(map(str, mesh))
         entry = {}
         for engine in ("erls", "exudyn"):
-            entry[engine] = chosen_step(engine, configuration, mesh, candidates, console)
-        walls = {s: best_wall_s("exudyn", configuration, mesh, entry["exudyn"]["step_s"], 1, s)
-                 for s in ("EXUdense", "EigenSparse")}
-        solver = min(walls, key=walls.get)
-        entry["exudyn"]["linear_solver"] = solver
-        for engine in ("erls", "exudyn"):
-            e = entry[engine]
-            e["feature_change"] = features_change(engine, configuration, mesh, e["step_s"],
-                                                  solver)
-            e["wall_s"] = best_wall_s(engine, configuration, mesh, e["step_s"], repeats,
-                                      solver)
+            integrator = make_plant(engine, configuration.linkage, mesh).integrator
+            h = integrator["step_s"]
+            e = entry[engine] = step_accuracy(engine, configuration, mesh,
+                                              sorted({*candidates, h}, reverse=True), console)
+            e["integrator"], e["step_s"] = integrator, h
+            e["frequency_error"] = e["frequency_errors"][f"{h:.6g}"]
+            e["meets_criterion"] = bool(e["frequency_error"] < FREQUENCY_TOLERANCE)
+            e["feature_change"] = features_change(engine, configuration, mesh)
+            e["wall_s"] = best_wall_s(engine, configuration, mesh, repeats)
             e["x_realtime"] = duration / e["wall_s"]
-            console.note(f"{engine} {key}: step {e['step_s'] * 1e3:.4f} ms, "
+            console.note(f"{engine} {key}: step {h * 1e3:.4f} ms, "
                          f"{e['x_realtime']:.1f}x real time")
+            result["integrator"].setdefault(engine, integrator)
         result["meshes"][key] = entry
         result["erls_x_realtime"][key] = entry["erls"]["x_realtime"]
         result["exudyn_x_realtime"][key] = entry["exudyn"]["x_realtime"]
         result["erls_over_exudyn"][key] = entry["exudyn"]["wall_s"] / entry["erls"]["wall_s"]
-    h = result["meshes"]["2,3,3"]["erls"]["step_s"]
+    h = result["integrator"]["erls"]["step_s"]
     scaling = {}
     for k in ELEMENTS_PER_LINK:
-        wall = best_wall_s("erls", configuration, (k, k, k), h, max(2, repeats // 2))
+        wall = best_wall_s("erls", configuration, (k, k, k), max(2, repeats // 2))
         scaling[str(k)] = {"us_per_tick": 1e6 * wall / round(duration / 2e-3 + 1),
                            "x_realtime": duration / wall}
     result["cost_by_elements_per_link"] = {"step_s": h, "by_k": scaling}
@@ -213,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
                          "histogram_us": {f"{lo}-{hi}": int(c) for lo, hi, c in
                                           zip(HISTOGRAM_US, [*HISTOGRAM_US[1:], "inf"], counts)}}
     tracemalloc.start()
-    step_run("erls", configuration, (2, 3, 3), h)
+    step_run("erls", configuration, (2, 3, 3))
     result["memory"] = {"compiled_run_peak_python_mib": tracemalloc.get_traced_memory()[1] / 2**20,
                         "process_peak_rss_mib":
                             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
@@ -227,16 +218,18 @@ def run(args: argparse.Namespace) -> int:
 
 def bench_table(result: dict) -> str:
     """The human summary of :func:`run`'s result."""
-    lines = [f"closed-loop step ({result['simulated_s']:g} s), each engine at its largest step "
-             f"with the first three frequencies within 0.5 % of the converged step",
-             f"{'mesh':<7}{'engine':<8}{'step ms':>9}{'freq err %':>11}{'Table 4 d%':>11}"
-             f"{'x real time':>12}"]
+    lines = [f"closed-loop step ({result['simulated_s']:g} s), each engine as the commands run "
+             f"it; criterion: the first three frequencies within 0.5 % of a converged step",
+             f"{'mesh':<7}{'engine':<8}{'step ms':>9}{'freq err %':>11}{'meets':>7}"
+             f"{'largest ms':>11}{'Table 4 d%':>11}{'x real time':>12}"]
     for key, entry in result["meshes"].items():
         for engine in ("erls", "exudyn"):
             e = entry[engine]
             change = max(abs(v) for v in e["feature_change"].values())
             lines.append(f"{key:<7}{engine:<8}{e['step_s'] * 1e3:>9.4f}"
-                         f"{100 * e['frequency_error']:>11.3f}{100 * change:>11.3f}"
+                         f"{100 * e['frequency_error']:>11.3f}"
+                         f"{'yes' if e['meets_criterion'] else 'NO':>7}"
+                         f"{e['largest_step_s'] * 1e3:>11.4f}{100 * change:>11.3f}"
                          f"{e['x_realtime']:>12.1f}")
         lines.append(f"{'':<7}ERLS / Exudyn at equal accuracy: "
                      f"{result['erls_over_exudyn'][key]:.1f}x")
