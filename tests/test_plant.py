@@ -82,7 +82,8 @@ def test_the_erls_plants_other_doors_move_time_and_counters_as_advance_does():
     assert b.n_iterations == a.n_iterations + 13
     message = b.fail(2, T)
     assert b.status == "failed" and b.message == message and "Newton" in message
-    assert b.n_steps == a.n_steps + 14 and b.t_s == pytest.approx(a.t_s + 3 * T + 2 * 2.5e-4)
+    assert b.n_steps == a.n_steps + 14 and b.t_s == pytest.approx(a.t_s + 3 * T
+                                                                  + 2 * b.max_step_s)
     with pytest.raises(PlantStateError):
         b.account(1, T, 1, 1)
 

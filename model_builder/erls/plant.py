@@ -247,7 +247,9 @@ class ErlsPlant(SteppedPlant):
             rate = dx_c_dq(self.spec.geometry, q)
         except AssemblyError:
             return f"; the linkage cannot assemble at q = {math.degrees(q):.2f} deg"
-        if abs(rate) < 0.1 * self.spec.crank.length_m:
+        # A fifth of the crank's length: at the 0.5 ms step Newton gives up from q ~ 144 deg on
+        # the prototype, where |dx_C/dq| = 0.054 m/rad (0.15 of the crank; 0.31 m/rad at 120 deg).
+        if abs(rate) < 0.2 * self.spec.crank.length_m:
             return (f"; at q = {math.degrees(q):.2f} deg dx_C/dq = {rate:.3f} m/rad: the ERLS "
                     f"(horizontal displacement at C zeroed) is close to singular")
         return ""
