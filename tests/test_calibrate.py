@@ -27,20 +27,21 @@ from controller.scheme import PaperController
 from hil.emulated_rig import EmulatedRig
 from hil.faults import parse_faults
 from hil.protocol import Frame, FrameStatus
-from hil.rig_profile import load_rig_profile, motor_friction, rig_modes
+from hil.rig_modes import rig_modes
+from hil.rig_profile import load_rig_profile, motor_friction
 from hil.signals import dac_to_torque, decode_sensors, rad_to_sectors, torque_to_dac
 from model_builder.engines import compute_modes
 from model_builder.erls import ErlsPlant
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.friction import MotorFriction, friction_torque_nm, sampling_divisions
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
+from model_builder.spec_text import edited_spec_text
 from twin.calibration.evaluate import residual_vector
 from twin.calibration.fit import fit, serial_evaluator
 from twin.calibration.identifiability import assess
 from twin.calibration.parameters import (DEFAULT_PARAMETERS, fit_parameters, implausible,
                                          parse_names)
 from twin.calibration.session import finish, prepare
-from twin.calibration.spec_writer import edited_spec_text
 from twin.calibration.table4 import step_features
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP, run_step
@@ -361,6 +362,30 @@ def test_recovery_on_an_erls_rig(tmp_path):
     assert summary["identifiability"]["after"]["birge_ratio"] < 1.5
     after, before = summary["residual_rms"]["after"], summary["residual_rms"]["before"]
     assert all(after[k] < before[k] for k in after)
+
+
+def test_the_modal_twin_recovers_the_stiffnesses_of_an_erls_rig(tmp_path):
+    """``--model erls-modal`` fits the modal ERLS twin to the same ERLS rig (3 % stiffer crank,
+    2 % softer follower).  Its own model error against the full ERLS (~0.3 % of C1's range)
+    is above the gauges' noise, so it leans on the estimates (the crank's EJ by ~1 %); the
+    report says so: the twin's discretisation in the uncertainty is the shift to the full
+    ERLS on a finer mesh, and the rig's values lie within 3 reported s.d., within 1.5 %."""
+    truth = {"links.crank.flexural_stiffness_nm2": 21.6 * 1.03,
+             "links.follower.flexural_stiffness_nm2": 21.6 * 0.98}
+    rig_spec = replace(SPEC, crank=replace(SPEC.crank, flexural_stiffness_nm2=21.6 * 1.03),
+                       follower=replace(SPEC.follower, flexural_stiffness_nm2=21.6 * 0.98))
+    log = erls_rig_log(tmp_path / "run.mcap", rig_spec)
+    prepared = prepare([log], None, tuple(truth), model="erls-modal")
+    assert prepared.problem.model == "erls-modal"
+    result = fit(prepared.problem, serial_evaluator())
+    _, summary = finish(prepared, result)
+    assert summary["twin"]["model"] == "erls-modal"
+    for p in summary["parameters"]:
+        assert p["fitted"], p
+        error = p["estimate"] - truth[p["path"]]
+        assert abs(error) <= 3.0 * p["std"], p
+        assert abs(error) <= 0.015 * truth[p["path"]], p
+        assert p["mesh_shift"] > 0.5 * abs(error), p        # the shift is what accounts for it
 
 
 # --- Table 4's experimental row ----------------------------------------------------------------

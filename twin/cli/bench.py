@@ -20,6 +20,8 @@ settings, :func:`model_builder.engines.make_plant`):
    a histogram of the tick compute time.
 5. **Memory** (peak Python allocations of a compiled run, the process's peak RSS) and the JIT
    compile time, reported apart from every timed figure.
+6. **The modal ERLS twin** (:mod:`twin.cli.bench_modal`): its speed on the same step beside
+   the full ERLS, its errors against it, its lockstep tick.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from hil.realtime import frozen_heap
 from model_builder import engines
 from model_builder.erls import ErlsPlant, build_erls, modes
 from model_builder.exudyn_model import ExudynPlant
+from twin.cli import bench_campaign
+from twin.cli.bench_modal import modal_bench, modal_lines
 from twin.cli.checks import load_checked
 from twin.cli.common import EXIT_OK, Console, HelpFormatter, add_common
 from twin.lockstep.divergence import DivergenceMonitor
@@ -63,6 +67,7 @@ def add_parser(sub) -> None:
     add_common(p, model=False)
     p.add_argument("--quick", action="store_true",
                    help="fewer repeats and candidate steps (a smoke run, figures noisier)")
+    bench_campaign.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -162,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
         os.environ.setdefault(var, "1")
     console = Console(args)
     configuration = load_checked(args, console)
+    if args.campaign:
+        return bench_campaign.run(args, configuration, console)
     compile_s = warm_up(configuration)
     repeats = 2 if args.quick else 5
     candidates = (1e-3, 5e-4, 2.5e-4) if args.quick else CANDIDATE_STEPS_S
@@ -203,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
                          "p99": float(np.percentile(ticks, 99)), "max": float(ticks.max()),
                          "histogram_us": {f"{lo}-{hi}": int(c) for lo, hi, c in
                                           zip(HISTOGRAM_US, [*HISTOGRAM_US[1:], "inf"], counts)}}
+    result.update(modal_bench(configuration, h, repeats, lambda c: lockstep_ticks_us(
+        c, 400 if args.quick else 751, 1 if args.quick else 4)))
     tracemalloc.start()
     step_run("erls", configuration, (2, 3, 3))
     result["memory"] = {"compiled_run_peak_python_mib": tracemalloc.get_traced_memory()[1] / 2**20,
@@ -239,6 +248,7 @@ def bench_table(result: dict) -> str:
     t = result["tick_us"]
     lines.append(f"lockstep tick (controller + twin + monitor): p50 {t['p50']:.0f} us, "
                  f"p99 {t['p99']:.0f} us, max {t['max']:.0f} us")
+    lines += modal_lines(result)
     mem = result["memory"]
     lines.append(f"memory: compiled run {mem['compiled_run_peak_python_mib']:.1f} MiB Python "
                  f"peak, process peak RSS {mem['process_peak_rss_mib']:.0f} MiB; JIT compile "

@@ -8,7 +8,8 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hil.adapter import RigAdapter, RigEvent
@@ -17,15 +18,17 @@ from hil.faults import FaultPlan, parse_faults
 from hil.link import RigLink
 from hil.rig_profile import DEFAULT_PROFILE_PATH
 from model_builder.errors import ArgumentError
+from model_builder.spec_text import text_sha256
 from twin.cli.checks import load_checked
 from twin.cli.common import (EXIT_CHECK_FAILED, EXIT_OK, Console, HelpFormatter, add_common,
                              compile_estimate, exit_code, number_type, output_dir,
                              stop_on_sigint)
 from twin.lockstep.emulator_process import EmulatorProcess
-from twin.lockstep.rig_run import FRAME_COLUMNS, LockstepWatch, RigRun, run_lockstep
+from twin.lockstep.rig_run import (FRAME_COLUMNS, FrameRecord, LockstepWatch, RigRun,
+                                   run_lockstep)
 from twin.logs.process import LockstepLog
-from twin.loop.configuration import Configuration
-from twin.loop.experiments import warm_up
+from twin.loop.configuration import OBSERVER_MODELS, Configuration
+from twin.loop.experiments import LOCKSTEP_REFERENCE, warm_up
 from twin.loop.outputs import check_output_file, write_dict_rows
 from twin.view.feed import ViewFeed
 from validation.lockstep_report import (compute_ms, real_time_report, residual_rms,
@@ -41,12 +44,17 @@ def add_parser(sub) -> None:
         "run", formatter_class=HelpFormatter,
         help="the twin in lockstep with a rig or the built-in emulator; divergence flagged",
         description="The paper's controller drives the rig at 500 Hz over UDP (control mode) "
-                    "or the rig runs its own (observe mode); the ERLS twin runs beside it as an "
-                    "observer on the torque the rig applied, and the divergence monitor flags "
+                    "or the rig runs its own (observe mode); the ERLS twin (--model) runs beside "
+                    "it as an observer on the torque the rig applied, and the divergence "
+                    "monitor flags "
                     "where and why rig and twin part ways. Reference: +45 deg at 0.1 s, then "
                     "back and forth every 2 s. Without --rig the built-in emulator (the Exudyn "
                     "model of the rig, a separate process on 127.0.0.1) is started and stopped "
-                    "with the run.\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
+                    "with the run: it plays the rig of its --profile (the profile's base spec "
+                    "and its differences); --spec is the twin's model (and the host "
+                    "controller's) and never changes the rig. The report names both, with "
+                    "the SHA-256 of each one's spec text (twin_spec_sha256, "
+                    "emulator.rig_spec_sha256).\n\nWith --out DIR writes DIR/frames.csv (one row per frame: "
                     "rig, twin, residuals), DIR/run.mcap (every frame, prediction, residual, "
                     "command and event; Foxglove opens it), DIR/events.json and "
                     "DIR/summary.json. The log is written by a process of its own; the run "
@@ -72,6 +80,9 @@ def add_parser(sub) -> None:
                    help="show the linkage live in meshcat (a browser page on 127.0.0.1)")
     p.add_argument("--html", type=Path, default=None, metavar="FILE",
                    help="write a self-contained meshcat animation of the run")
+    p.add_argument("--model", choices=OBSERVER_MODELS, default=None,
+                   help="the twin's engine: erls, or erls-modal (the modal ERLS twin) "
+                        "(default: the spec's [monitor.observer] model, else erls)")
     p.add_argument("--key-file", type=Path, default=None, metavar="F",
                    help="shared key (a regular file of 32 bytes or 64 hex, mode 0600): every "
                         "session's datagrams authenticated with keys derived from it; required "
@@ -84,9 +95,9 @@ def add_parser(sub) -> None:
 
 @dataclass(frozen=True)
 class Session:
-    """What a lockstep session runs against and for how long (the options of ``twin run``)."""
+    """What a lockstep session runs against, for how long and on which reference (the options of
+    ``twin run``; the twin's spec is the configuration's)."""
 
-    spec: Path
     rig: str | None = None
     mode: str = "control"
     duration_s: float = DEFAULT_DURATION_S
@@ -96,16 +107,20 @@ class Session:
     key_file: Path | None = None
     view: bool = False
     html: Path | None = None
+    reference: Callable[[float], float] = LOCKSTEP_REFERENCE
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Session:
-        return cls(args.spec, args.rig, args.mode, args.duration, tuple(args.fault),
-                   args.profile, args.seed, args.key_file, args.view, args.html)
+        return cls(args.rig, args.mode, args.duration, tuple(args.fault), args.profile,
+                   args.seed, args.key_file, args.view, args.html)
 
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     configuration = load_checked(args, console)
+    if args.model is not None:
+        configuration = replace(configuration,
+                                observer=replace(configuration.observer, model=args.model))
     session = Session.from_args(args)
     check_session(session)
     out = output_dir(args.out, console) if args.out is not None else None
@@ -170,10 +185,12 @@ def prepare(configuration: Configuration, console: Console) -> None:
 
 
 def lockstep_session(configuration: Configuration, session: Session, console: Console, stop,
-                     out_dir: Path | None = None) -> dict:
+                     out_dir: Path | None = None,
+                     on_frame: Callable[[FrameRecord], None] | None = None) -> dict:
     """Run one lockstep session (starting the emulator unless a rig is given); its summary.
 
-    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there.  What
+    With ``out_dir``: ``run.mcap``, ``frames.csv`` and ``events.json`` are written there;
+    ``on_frame`` gets every frame's record as it is made (it must not block).  What
     happened to the run (the rig's silences and resumptions, the drive's trips, the rig lost, a
     machine too busy for real time) is said on stderr, one warning line each, logged on
     ``/twin/events`` and listed in the summary's ``warnings``.  A file that cannot be written at
@@ -189,7 +206,7 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
         if session.rig is None:
             console.note("starting the rig emulator (Exudyn, a separate process)")
             emulator = stack.enter_context(EmulatorProcess(
-                session.spec, mode=session.mode, faults=session.faults,
+                mode=session.mode, faults=session.faults,
                 profile=session.profile, seed=session.seed, key_file=session.key_file,
                 stop=stop))
             rig = parse_rig_url(emulator.url)
@@ -211,6 +228,8 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                 logger.note(t_s, text, source=source)
 
         def sink(rec) -> None:
+            if on_frame is not None:
+                on_frame(rec)
             if logger is not None:
                 logger.lockstep_frame(rec)
             if feed is not None:
@@ -228,13 +247,16 @@ def lockstep_session(configuration: Configuration, session: Session, console: Co
                              on_event=lambda e: say(e.t_s, "rig link", rig_event_text(e)))
         console.note(f"{session.mode} mode with {rig.url} for {session.duration_s:g} s")
         result = run_lockstep(configuration, adapter, duration_s=session.duration_s,
-                              sink=sink if logger or feed else None, on_event=on_event,
+                              reference=session.reference,
+                              sink=sink if logger or feed or on_frame else None,
+                              on_event=on_event,
                               stop=stop, progress=lambda t: console.note(f"  t = {t:.0f} s"))
         timing, counters = adapter.timing, link.counters
         if emulator is not None:
             emulator.stop()
         summary = lockstep_summary(configuration, result, timing, counters,
                                    emulator.summary if emulator else {}, adapter.first_sequence)
+        summary["rig"] = rig.url
         summary["frames"]["before_start"] = adapter.before_start
         end_s = summary["duration_s"]
         if result.status == "rig-lost":
@@ -317,8 +339,11 @@ def lockstep_summary(configuration: Configuration, result: RigRun, timing, count
               "first_sequence": first_sequence}
     return {
         "status": result.status, "message": result.message, "mode": result.mode,
+        "twin_model": configuration.observer.model,
         "rig_lost_after_s": result.rig_lost_after_s,
         "duration_s": float(result.rows[-1, 0]) if len(result.rows) else 0.0,
+        "twin_spec": configuration.linkage.source,
+        "twin_spec_sha256": text_sha256(configuration.text),
         "divergence_events": [e.as_dict() for e in result.events],
         "frames": frames,
         "tick_compute_ms": compute_ms(result, (timing.compute_p50_us, timing.compute_p99_us)),
@@ -347,7 +372,7 @@ def _learned(result: RigRun) -> dict:
 def format_summary(s: dict) -> str:
     """The human report of a lockstep run."""
     lines = [f"lockstep run ({s['mode']} mode): {s['status']} after {s['duration_s']:.2f} s"
-             + (f" -- {s['message']}" if s["message"] else "")]
+             + (f" -- {s['message']}" if s["message"] else ""), _identity_lines(s)]
     lines.append(step_table(s["rig_step"], s["twin_step"]))
     r = s["residual_rms"]
     lines.append(f"residual RMS: alpha {r['alpha_sectors']:.3g} sectors, C1 {r['c1_per_m']:.3g}"
@@ -381,6 +406,19 @@ def format_summary(s: dict) -> str:
         lines.append("real time: the machine was too busy ("
                      + "; ".join(f["what"] for f in s["real_time"]["findings"]) + ")")
     return "\n".join(lines)
+
+
+def _identity_lines(s: dict) -> str:
+    """Which spec the twin ran and which rig it ran beside."""
+    twin = f"twin: spec {s['twin_spec']} (sha256 {s['twin_spec_sha256'][:12]})"
+    e = s["emulator"]
+    if "rig_spec_sha256" not in e:
+        return f"{twin}\nrig: {s.get('rig', '-')} (a rig of its own: it reports no spec)"
+    same = (" -- the twin's spec is the rig's" if e["rig_spec_sha256"] == s["twin_spec_sha256"]
+            else "")
+    return (f"{twin}\nrig: the built-in emulator, profile {e['profile']} "
+            f"({e['profile_file']}) on base spec {e['base_spec']} (rig spec sha256 "
+            f"{e['rig_spec_sha256'][:12]}){same}")
 
 
 def _ms(value: float) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -21,6 +22,10 @@ from twin.studies.tune_run import (convergence_figure, dask_evaluator, evaluatio
 from twin.studies.tuning import tune
 
 
+SEARCH_ENGINES = ("erls", "erls-modal")
+"""The engines the search can run on (Exudyn re-checks its start and its result)."""
+
+
 def add_parser(sub) -> None:
     add_study_command(
         sub, "tune", help_text="controller gains by CMA-ES, robust over sampled plants (Dask)",
@@ -34,12 +39,17 @@ def add_parser(sub) -> None:
                     "DIR/summary.json.",
         file_dest="tune", file_metavar="TUNE.toml", file_help="tuning file",
         out_help="output folder (default: ./NAME.tune, NAME from the file); written whole "
-                 "when the command ends", run=run)
+                 "when the command ends", run=run,
+        models=SEARCH_ENGINES, model_help="the engine the search runs on, replacing the "
+                                          "tuning file's [experiment] engine (the re-check "
+                                          "stays on Exudyn)")
 
 
 def run(args: argparse.Namespace) -> int:
     console = Console(args)
     problem = load_tune(args.tune, args.spec)
+    if args.model is not None:
+        problem = replace(problem, experiment=replace(problem.experiment, engine=args.model))
     warn_cluster_options(args, console)
     out = OutputDir(args.out if args.out is not None else Path(f"{problem.name}.tune"))
     t0 = time.perf_counter()

@@ -20,8 +20,11 @@ the pose; the torque-disturbance state makes a torque error (friction beyond the
 signal of its own instead of a bias on every channel.
 
 A frame's predict and correct is one compiled call, :func:`observe_k` (the plant's compiled tick
-of :func:`model_builder.erls.plant.driven`, the gain interpolated and applied in place): the
-Python around it builds the :class:`TwinTick`.
+of :func:`model_builder.erls.plant.driven`, the gain interpolated and applied in place by
+:func:`correct_k`): the Python around it builds the :class:`TwinTick`.  With
+``[monitor.observer] model = "erls-modal"`` (``twin run --model erls-modal``) the twin is the
+modal ERLS twin (:mod:`model_builder.erls_modal`), predicted by :func:`observe_modal_k` and
+corrected the same way on its state ``[eta, q]``, with gains of its own linearisation.
 
 When the rig's drive is disabled its brake holds the crank: the twin then re-initialises at the
 rig's measured angle each frame (nothing to predict).  A twin that fails (singular pose,
@@ -40,6 +43,9 @@ from hil.signals import (DecodedSensors, SignalConfig, adc_to_curvature_k, curva
 from model_builder.erls import ErlsPlant
 from model_builder.erls.plant import FR_HUB, driven
 from model_builder.erls.stepper import A_ALPHA, A_DONE, A_ITER, A_OK
+from model_builder.erls_modal import ModalErlsPlant
+from model_builder.erls_modal.kernels import (M_ALPHA, M_DONE, M_OK, W_XI, W_Y, modal_tick,
+                                              sensor_values)
 from model_builder.jit import njit
 from model_builder.spec import LinkageSpec
 from twin.lockstep.gains import CHANNELS, GainSchedule, gain_schedule, schedule_pose
@@ -125,6 +131,11 @@ class LockstepTwin:
         How often the twin re-initialised from the rig (drive disabled, or the twin failed).
     messages : list of str
         Why it re-initialised after a failure.
+    gate : ndarray, shape (2, 3)
+        Innovation gating: a channel whose innovation (alpha in rad, C1, C3 in 1/m) is off
+        ``gate[0]`` by more than ``gate[1]`` corrects nothing on that frame (the monitor sets
+        them to its spike limits: a frame it will call a sensor's jump must not move the twin;
+        infinite: no gate).
     """
 
     def __init__(self, spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
@@ -136,8 +147,13 @@ class LockstepTwin:
         self.settings = settings
         self.schedule = schedule if schedule is not None else gain_schedule(
             spec, signals, sampling_time_s, settings)
-        self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
-                               link_points=False)
+        self.plant: ErlsPlant | ModalErlsPlant
+        if settings.model == "erls-modal":
+            self.plant = ModalErlsPlant(spec, settings.mesh, n_modes=spec.erls_modal_modes,
+                                        link_points=False)
+        else:
+            self.plant = ErlsPlant(spec, settings.mesh, max_step_s=settings.max_step_s,
+                                   link_points=False)
         self.n_reinit = 0
         self.messages: list[str] = []
         self._offset = np.zeros(3)          # known sensor offsets: alpha (rad), C1, C3 (1/m)
@@ -153,6 +169,7 @@ class LockstepTwin:
         self._lowpass = np.array([lp.a, lp.b0, lp.b1])
         self._measured = np.zeros(4)
         self._out = np.zeros(N_KERNEL_OUT)
+        self.gate = np.full((2, 3), np.inf)
         sch = self.schedule
         self._schedule = (sch.alpha_rad, sch.gain, sch.innovation_cov, sch.frequencies_hz)
 
@@ -168,15 +185,46 @@ class LockstepTwin:
         self.n_reinit = 0
         self._t = 0.0
 
+    def gauge_response(self, alpha_rad: float, n_frames: int = 200) -> np.ndarray:
+        """How much of a constant error of each gauge (C1, C3) stays in its innovation once the
+        filter has settled, at rest at ``alpha_rad``: shape (2,).
+
+        The filter corrects the twin's state with every innovation, so a gauge that reads a
+        little off for good is partly absorbed into the state (C1, which the crank's elastic
+        state answers to, keeps about 0.27 of it; C3 about 1.16); the rest is what the monitor
+        sees, and what it must divide by to tell the error's size.  Measured by running this
+        twin on frames of its own static prediction with one gauge offset (``n_frames``: 0.3 s
+        settles it to 0.2 %); the twin is left reset, to be started by its caller.
+        """
+        out = np.zeros(2)
+        offset = 1e-3
+        for g in range(2):
+            m = self.plant.reset(alpha_rad)
+            hold = self.plant.holding_torque_nm
+            sectors = rad_to_sectors(m.alpha_rad, self.signals)
+            curvatures = [m.c1_per_m, m.c3_per_m]
+            frame = DecodedSensors(round(sectors), m.alpha_rad, *curvatures)
+            self.reset(frame, hold)
+            curvatures[g] += offset
+            shifted = DecodedSensors(round(sectors), m.alpha_rad, *curvatures)
+            for _ in range(n_frames):
+                tick = self.step(shifted, hold, True)
+            out[g] = tick.innovation[1 + g] / offset
+        self.n_reinit = 0
+        self._t = 0.0
+        return out
+
     def accommodate(self, event) -> str:
         """Take a diagnosed sensor offset or drive gain into the twin; returns what changed.
 
-        A sensor offset (``event.cause == "sensor"`` with an ``offset`` estimate, in the
-        channel's unit: sectors or 1/m) is subtracted from that channel from now on; a drive gain
-        (``"actuator"`` with ``torque_gain``) multiplies the torque the rig reports.  Other
-        causes change nothing here (the monitor re-arms at the new level instead).
+        A sensor's one-frame jump (``event.kind == "spike"``, cause ``"sensor"``, with an
+        ``offset`` estimate in the channel's unit: sectors or 1/m) is subtracted from that
+        channel from now on; a drive gain (``"actuator"`` with ``torque_gain``) multiplies the
+        torque the rig reports.  Other events change nothing here: the monitor re-baselines
+        instead (a sensor offset found as a shift has been partly absorbed into the twin's
+        state by then, and is not its size).
         """
-        if event.cause == "sensor" and "offset" in event.estimate:
+        if event.kind == "spike" and event.cause == "sensor" and "offset" in event.estimate:
             self._add_offset(event.channel, event.estimate["offset"])
             return f"{event.channel} offset {event.estimate['offset']:+.4g} taken out"
         if event.cause == "actuator" and "torque_gain" in event.estimate:
@@ -185,6 +233,13 @@ class LockstepTwin:
             self._obs[OB_D] -= event.magnitude
             return f"drive gain x{gain:.3f} taken in"
         return ""
+
+    def set_gate(self, center: np.ndarray, limit: np.ndarray) -> None:
+        """Gate the next corrections (:attr:`gate`): ``center`` and ``limit`` per channel in the
+        monitor's units (alpha in encoder sectors, C1 and C3 in 1/m)."""
+        scale = np.array([1.0 / self._to_sectors, 1.0, 1.0])
+        self.gate[0] = center * scale
+        self.gate[1] = limit * scale
 
     @property
     def sensor_offsets(self) -> dict[str, float]:
@@ -250,10 +305,17 @@ class LockstepTwin:
             return self._reinitialise(measured, applied_torque_nm,
                                       f"torque {torque!r} N m is not finite")
         out = self._out
-        done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
-                         self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
-                         *self._schedule, self._quant, out)
-        plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
+        if isinstance(plant, ModalErlsPlant):
+            done = observe_modal_k(*plant.kernel_arrays(), plant.settings(self.T), torque,
+                                   self.T, n_ticks, self._lowpass, self._obs,
+                                   self._frame(measured), *self._schedule, self._quant,
+                                   self.gate, out)
+            plant.account(done, self.T, int(out[K_STEPS]), torque)
+        else:
+            done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
+                             self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
+                             *self._schedule, self._quant, self.gate, out)
+            plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
         if out[K_OK] != 1.0:
             return self._reinitialise(measured, applied_torque_nm,
                                       plant.fail(int(out[K_FAILED_DONE]), self.T))
@@ -296,7 +358,7 @@ class LockstepTwin:
 
 @njit
 def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks, lowpass,
-              obs, measured, grid, gains, covs, freqs, quant, out):
+              obs, measured, grid, gains, covs, freqs, quant, gate, out):
     """Predict ``n_ticks`` ticks of T under ``torque`` (N m), then correct once with the frame:
     :meth:`LockstepTwin.step` in one compiled call, into ``out`` (K_* slots); returns the
     ticks done.
@@ -304,9 +366,10 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
     ``lowpass`` = (a, b0, b1) of the drive filter; ``obs`` the OB_* state, in place;
     ``measured`` = (alpha rad, C1, C3 1/m, alpha in whole sectors); ``grid``, ``gains``,
     ``covs``, ``freqs`` the :class:`~twin.lockstep.gains.GainSchedule` arrays; ``quant`` as in
-    :func:`describe_k`.  The ERLS state, d and the filtered alpha move by the gain at the
-    measured pose times the innovation.  On a failed tick ``out[K_OK]`` is 0 and the state is
-    where the plant stopped.
+    :func:`describe_k`; ``gate`` (2, 3): a channel whose innovation is off ``gate[0]`` by more
+    than ``gate[1]`` is left out of the correction.  The ERLS state, d and the filtered alpha
+    move by the gain at the measured pose times the innovation.  On a failed tick
+    ``out[K_OK]`` is 0 and the state is where the plant stopped.
     """
     a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
     out[K_OK], out[K_STEPS], out[K_ITER] = 0.0, 0.0, 0.0
@@ -322,14 +385,61 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
                                         pout[A_ALPHA])
             obs[OB_ALPHA_PREV] = pout[A_ALPHA]
     alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[A_ALPHA])
-    predicted = (alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3])
+    correct_k(st, obs, alpha_f, pout[A_ALPHA + 1], pout[A_ALPHA + 3], measured, grid, gains,
+              covs, freqs, quant, gate, out, pout[A_ALPHA:A_ALPHA + 4])
+    # the twin's alpha after the correction: q + phi_A (the hub's slot of x, FR_HUB)
+    obs[OB_ALPHA_PREV] = st[0, st.shape[1] - 1] + st[0, int(friction[FR_HUB])]
+    out[K_OK] = 1.0
+    return n_ticks
+
+
+@njit
+def observe_modal_k(rows, st, work, pout, settings, torque, T, n_ticks, lowpass, obs,
+                    measured, grid, gains, covs, freqs, quant, gate, out):
+    """:func:`observe_k` on the modal ERLS twin (its compiled tick,
+    :func:`model_builder.erls_modal.kernels.modal_tick`; its state ``[eta, q]`` and rate)."""
+    a, b0, b1 = lowpass[0], lowpass[1], lowpass[2]
+    out[K_OK], out[K_STEPS], out[K_ITER] = 0.0, 0.0, 0.0
+    for k in range(n_ticks):
+        modal_tick(rows, settings, st, work, pout, torque, T)
+        if pout[M_OK] != 1.0:
+            out[K_FAILED_DONE] = pout[M_DONE]
+            return k
+        out[K_STEPS] += pout[M_DONE]
+        if k < n_ticks - 1:
+            obs[OB_ALPHA_F] = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV],
+                                        pout[M_ALPHA])
+            obs[OB_ALPHA_PREV] = pout[M_ALPHA]
+    alpha_f = lowpass_k(a, b0, b1, obs[OB_ALPHA_F], obs[OB_ALPHA_PREV], pout[M_ALPHA])
+    correct_k(st, obs, alpha_f, pout[M_ALPHA + 1], pout[M_ALPHA + 3], measured, grid, gains,
+              covs, freqs, quant, gate, out, pout[M_ALPHA:M_ALPHA + 4])
+    # the twin's alpha after the correction, the fast coordinates as the tick left them
+    signals = work[W_Y]
+    sensor_values(rows, settings, st[0], work[W_XI], signals)
+    obs[OB_ALPHA_PREV] = signals[0]
+    out[K_OK] = 1.0
+    return n_ticks
+
+
+@njit
+def correct_k(st, obs, alpha_f, c1, c3, measured, grid, gains, covs, freqs, quant, gate, out,
+              twin_signals):
+    """The correction of a predict-correct cycle: the innovation of the prediction (filtered
+    alpha, C1, C3) against ``measured``, the state rows ``st = [x, v, ...]``, d and the
+    filtered alpha moved by the gain at the measured pose times the innovation (a channel whose
+    innovation is off ``gate[0]`` by more than ``gate[1]`` left out), the twin's signals before
+    the correction (alpha, C1, C2, C3) and the description of the prediction into ``out``."""
+    predicted = (alpha_f, c1, c3)
     nu = (measured[0] - predicted[0], measured[1] - predicted[1], measured[2] - predicted[2])
+    used = (0.0 if abs(nu[0] - gate[0, 0]) > gate[1, 0] else nu[0],
+            0.0 if abs(nu[1] - gate[0, 1]) > gate[1, 1] else nu[1],
+            0.0 if abs(nu[2] - gate[0, 2]) > gate[1, 2] else nu[2])
     j, wt = schedule_pose(grid, measured[0])
     n = st.shape[1]
     for i in range(2 * n + 2):
         dz = 0.0
         for c in range(3):
-            dz += ((1.0 - wt) * gains[j, i, c] + wt * gains[j + 1, i, c]) * nu[c]
+            dz += ((1.0 - wt) * gains[j, i, c] + wt * gains[j + 1, i, c]) * used[c]
         if i < n:
             st[0, i] += dz
         elif i < 2 * n:
@@ -338,15 +448,11 @@ def observe_k(pf, pi, st, work, jl, pout, max_step, friction, torque, T, n_ticks
             obs[OB_D] += dz
         else:
             obs[OB_ALPHA_F] = alpha_f + dz
-    # the twin's alpha after the correction: q + phi_A (the hub's slot of x, FR_HUB)
-    obs[OB_ALPHA_PREV] = st[0, n - 1] + st[0, int(friction[FR_HUB])]
     for c in range(3):
         out[K_NU + c] = nu[c]
     for c in range(4):
-        out[K_TWIN + c] = pout[A_ALPHA + c]
+        out[K_TWIN + c] = twin_signals[c]
     describe_k(measured, predicted[0], predicted[1], predicted[2], grid, covs, freqs, quant, out)
-    out[K_OK] = 1.0
-    return n_ticks
 
 
 @njit

@@ -44,6 +44,7 @@ from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
 from twin.logs.schemas import RunClock
 from twin.logs.writer import LogError
 from twin.loop.configuration import Configuration
+from twin.view.feed import drawing_state
 
 BATCH_S = 0.05
 """Frames collected before a write to the spool: what a SIGKILL of the run may lose."""
@@ -96,7 +97,7 @@ class LockstepLog(SideWorker):
         state = None
         if rec.t_s >= self._next_scene_s:
             self._next_scene_s = rec.t_s + 1.0 / SCENE_RATE_HZ
-            state = rec.twin.plant.state[0]
+            state = drawing_state(rec.twin.plant)[1]
         self._process.post(("frame", frame_row(rec, state)))
 
     def event(self, event: Event) -> None:
