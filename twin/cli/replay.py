@@ -19,6 +19,7 @@ from twin.logs.replay import (EVENT_TOPIC, FRAME_TOPIC, frame_gaps, logged_confi
 from twin.view.export import export_html
 from twin.view.meshcat_view import MAX_RATE_HZ
 from twin.view.scene import layout_for
+from twin.view.timeline import PLANT_LABEL, TWIN_LABEL, Legend, Marker
 from validation.run_figures import EventMark, write_run_figure
 
 # Topics read back (the scene only to draw a log without a twin).
@@ -98,8 +99,10 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             failures.append(f"--plot {args.plot}: {exc.strerror or exc}")
     if args.html is not None:
+        events = summary.get("rerun_events", summary["events"])
         try:
-            summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep))
+            summary["html"] = str(_write_html(log, configuration, result, args.html, lockstep,
+                                              events))
         except OSError as exc:
             failures.append(f"--html {args.html}: {exc.strerror or exc}")
     summary["status"] = "completed" if result is None else result.status
@@ -205,18 +208,23 @@ def _title(log: RunLog, path: Path) -> str:
     return f"{path} -- twin {words[1]}" if len(words) > 1 else str(path)
 
 
-def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool) -> Path:
-    """The animation: the rerun twin and the rig's ghost, or the simulated plant (see
-    :func:`twin.logs.replay.plant_frames`)."""
+def _write_html(log: RunLog, configuration, result, target: Path, lockstep: bool,
+                events: list[dict]) -> Path:
+    """The animation: the rerun twin, the rig's ghost and the ``events`` on the timeline, or
+    the simulated plant (see :func:`twin.logs.replay.plant_frames`)."""
     if lockstep:
         solid, ghost = list(result.twin_frames), list(result.rig_frames)
     else:
-        solid, ghost = plant_frames(log, configuration.linkage.geometry, MAX_RATE_HZ)
+        solid, ghost = plant_frames(log, configuration.linkage.geometry, MAX_RATE_HZ), None
     if not solid:
         raise ArgumentError("--html", f"{log.path}: no frame was drawn")
     spec = configuration.linkage
-    return export_html(solid, target, layout_for(spec.geometry, spec.alpha_range_rad),
-                       rig_frames=ghost or None, fps=MAX_RATE_HZ)
+    layout = layout_for(spec.geometry, spec.alpha_range_rad)
+    legend = Legend(layout.magnification, TWIN_LABEL if lockstep else PLANT_LABEL,
+                    colour_bar=lockstep)
+    markers = [Marker(e["rig_t_s"], _label(e)) for e in events if math.isfinite(e["rig_t_s"])]
+    return export_html(solid, target, layout, rig_frames=ghost or None, fps=MAX_RATE_HZ,
+                       legend=legend, markers=markers)
 
 
 def _fmt(value, spec: str, unit: str = "") -> str:

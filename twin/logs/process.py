@@ -16,6 +16,9 @@ frames it hands over, the child those it read and wrote, and the account goes in
 the frames of its last batch (at most :data:`BATCH_S`): the child reads the spool to its end and
 closes the file whole, with the account it can give.
 
+With ``--foxglove`` the same process serves the messages live (:mod:`twin.logs.sinks`); with
+no file to write it is fed through the pipe alone, which drops rather than waits.
+
 Times: the log's time axis starts at the host's wall clock when the run's first frame was read,
 and every message is stamped with its frame's rig time on it (``RunClock``); the host's wall
 clock when each frame was read is in its ``/rig/measurement`` message (``host_time_ns``).
@@ -42,6 +45,7 @@ from twin.logs.account import ACCOUNT_METADATA, CLOSED, RUN_KILLED, FrameAccount
 from twin.logs.reader import LogFormatError, read_log
 from twin.logs.run_log import SCENE_RATE_HZ, RunLogger, link_points
 from twin.logs.schemas import RunClock
+from twin.logs.sinks import Endpoint
 from twin.logs.writer import LogError
 from twin.loop.configuration import Configuration
 from twin.view.feed import drawing_state
@@ -61,13 +65,16 @@ class LockstepLog(SideWorker):
 
     Parameters
     ----------
-    path : Path
-        The log; its spool is the folder beside it, ``path`` with the suffix ``.spool``.
+    path : Path or None
+        The log; its spool is the folder beside it, ``path`` with the suffix ``.spool``.  None:
+        no file, only the live stream.
     configuration : Configuration
         As for :class:`~twin.logs.run_log.RunLogger`; its observer mesh is the twin's, whose
         deformed links the scene draws.
     profile_text : str
         The rig profile's text.
+    live : Endpoint, optional
+        Stream the messages live to Foxglove from the same process.
 
     Attributes
     ----------
@@ -75,12 +82,14 @@ class LockstepLog(SideWorker):
         What the log holds of the frames it was given (after :meth:`close`).
     """
 
-    def __init__(self, path: Path, configuration: Configuration, *, profile_text: str = ""
-                 ) -> None:
-        self.path = Path(path)
-        super().__init__(SideProcess(_write_log, str(path), configuration, profile_text,
-                                     name="run-log", spool=self.path.with_suffix(".spool"),
-                                     batch_s=BATCH_S, niceness=LOG_NICENESS))
+    def __init__(self, path: Path | None, configuration: Configuration, *,
+                 profile_text: str = "", live: Endpoint | None = None) -> None:
+        self.path = None if path is None else Path(path)
+        self._spool = None if self.path is None else self.path.with_suffix(".spool")
+        super().__init__(SideProcess(_write_log, None if path is None else str(path),
+                                     configuration, profile_text, live, name="run-log",
+                                     spool=self._spool, batch_s=BATCH_S,
+                                     niceness=LOG_NICENESS))
         self._next_scene_s = 0.0
         self._started = False
         self.seen = 0
@@ -116,7 +125,8 @@ class LockstepLog(SideWorker):
             return self.account
         self._process.post(("end", self.seen))
         self._process.close(progress)
-        shutil.rmtree(self.path.with_suffix(".spool"), ignore_errors=True)   # a failed child's
+        if self._spool is not None:                 # a failed child's
+            shutil.rmtree(self._spool, ignore_errors=True)
         result = self._process.result
         if result is None:                  # the process failed: what its file holds
             self.account = FrameAccount.of(self.seen, 0, _frames_in(self.path),
@@ -132,8 +142,10 @@ class LockstepLog(SideWorker):
         return self._process.failure or self._writer_failure
 
 
-def _frames_in(path: Path) -> int:
+def _frames_in(path: Path | None) -> int:
     """Frames a log holds, read back (0 when there is no readable file)."""
+    if path is None:
+        return 0
     try:
         return read_log(path, topics=()).summaries[FRAME_TOPIC].n_messages
     except (OSError, LogFormatError, KeyError):
@@ -149,9 +161,10 @@ def frame_row(rec: FrameRecord, state) -> tuple:
             None if c is None else (_TERM_FIELDS(c.terms), c.dac_code, c.torque_nm), state)
 
 
-def _write_log(messages: Iterator[tuple], path: str, configuration: Configuration,
-               profile_text: str) -> dict:
-    """The side process: every message into the log, then the account and the file closed.
+def _write_log(messages: Iterator[tuple], path: str | None, configuration: Configuration,
+               profile_text: str, live: Endpoint | None) -> dict:
+    """The side process: every message into the log (and the live stream), then the account
+    and the file closed.
 
     Returns ``{"read", "logged", "failure"}``: frames read from the spool and written to the
     file, and why the writer stopped ("" if it did not).
@@ -162,7 +175,8 @@ def _write_log(messages: Iterator[tuple], path: str, configuration: Configuratio
 
     def opened(start_ns: int | None) -> RunLogger:
         clock = RunClock(start_ns) if start_ns is not None else RunClock()
-        return RunLogger(Path(path), configuration, profile_text=profile_text, clock=clock)
+        return RunLogger(None if path is None else Path(path), configuration,
+                         profile_text=profile_text, clock=clock, live=live, kind="lockstep")
 
     for message in messages:
         kind = message[0]

@@ -1,9 +1,10 @@
-"""The live meshcat view beside a running loop: the twin solid, the rig as a ghost.
+"""The live meshcat view beside a running loop: the solid body, the rig as a ghost, the timeline.
 
 :class:`LiveView` takes frames from the 2 ms loop without blocking it: :meth:`LiveView.push`
-only stores the newest frames, a worker thread draws them (:mod:`twin.view.meshcat_view`) at
-most :data:`~twin.view.meshcat_view.MAX_RATE_HZ` times a second, on a meshcat server on
-127.0.0.1 only (:mod:`twin.view.server`).
+only stores the newest frames, a worker thread sends at most
+:data:`~twin.view.meshcat_view.MAX_RATE_HZ` a second, each as one ``twin_frame`` command (the
+page keeps the recent past for its slider, :mod:`twin.view.timeline`), through a meshcat server
+on 127.0.0.1 only (:mod:`twin.view.server`).
 """
 
 from __future__ import annotations
@@ -13,37 +14,47 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
-from twin.view.meshcat_view import (MAX_RATE_HZ, build_body, build_links, build_static_scene,
-                                    check_rate, draw_body)
-from twin.view.scene import NORMAL_RGB, RIG, TWIN, LinkageFrame, SceneLayout, residual_rgb
-from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer
+from twin.view.meshcat_view import MAX_RATE_HZ, build_body, build_static_scene, check_rate
+from twin.view.scene import RIG, TWIN, LinkageFrame, SceneLayout
+from twin.view.server import REPLY_TIMEOUT_S, MeshcatServer, TimelineCommand
+from twin.view.timeline import GHOST_LABEL, Legend, Marker, body_nodes, frame_payload
 
 _LOG = logging.getLogger(__name__)
 
 
 class LiveView:
-    """The live meshcat view of a running loop: the twin solid, the rig as a ghost.
+    """The live meshcat view of a running loop: the solid body (the twin or a simulated plant),
+    the rig as a ghost when there is one, the timeline under them.
 
     Starts a :class:`~twin.view.server.MeshcatServer` on loopback, draws the static scene and
     prints the viewer's URL on stderr.  :meth:`push` only stores the newest frames; a worker
-    thread draws them, starting draws at least 1 / ``max_rate_hz`` apart.  The thread and the
-    server stop on every exit path of the ``with`` block.  When drawing fails (the server gone)
-    the thread stops and keeps the exception in :attr:`failure`; :meth:`push` goes on working.
+    thread sends them, starting sends at least 1 / ``max_rate_hz`` apart, each frame one
+    command (the page keeps the recent past for its slider, :mod:`twin.view.timeline`).  The
+    thread and the server stop on every exit path of the ``with`` block.  When drawing fails
+    (the server gone) the thread stops and keeps the exception in :attr:`failure`; :meth:`push`
+    goes on working.
 
     Parameters
     ----------
     layout : SceneLayout
         Framing and sizes, from :func:`twin.view.scene.layout_for`.
+    legend : Legend, optional
+        What the page says is drawn (default: the twin, no colour bar); its ghost line appears
+        when a rig frame is drawn.
     max_rate_hz : float
         Upper bound on draws per second, at most :data:`MAX_RATE_HZ`.
     reply_timeout_s : float
         How long a draw command may wait for the server before the view gives up (s).
     """
 
-    def __init__(self, layout: SceneLayout, *, max_rate_hz: float = MAX_RATE_HZ,
-                 reply_timeout_s: float = REPLY_TIMEOUT_S) -> None:
+    def __init__(self, layout: SceneLayout, *, legend: Legend | None = None,
+                 max_rate_hz: float = MAX_RATE_HZ, reply_timeout_s: float = REPLY_TIMEOUT_S
+                 ) -> None:
         self._layout = layout
+        self._legend = legend if legend is not None else Legend(layout.magnification)
+        self._markers: list[Marker] = []
         self._period_s = 1.0 / check_rate("max_rate_hz", max_rate_hz)
         self._join_timeout_s = 2.0 * reply_timeout_s
         self._lock = threading.Lock()
@@ -53,7 +64,7 @@ class LiveView:
         self._pending: tuple[Callable[[], tuple], int] | None = None
         self._seq = self._drawn_seq = self.n_draws = 0
         self._built: dict[str, tuple[int, ...]] = {}
-        self._twin_rgb = NORMAL_RGB
+        self._nodes: dict[str, dict] = {}
         self.failure: BaseException | None = None
         self._server = MeshcatServer(reply_timeout_s=reply_timeout_s)
         try:
@@ -94,6 +105,11 @@ class LiveView:
             self._pending = (make, self._seq)
         self._fresh.set()
 
+    def mark(self, marker: Marker) -> None:
+        """An event for the timeline (sent with the next frame); returns at once."""
+        with self._lock:
+            self._markers.append(marker)
+
     def flush(self, timeout_s: float = 5.0) -> bool:
         """Wait until what was pushed so far is drawn; False on timeout or drawing failure."""
         with self._lock:
@@ -113,9 +129,12 @@ class LiveView:
                     return
                 with self._lock:
                     make, seq = self._pending
+                    markers, self._markers = self._markers, []
                     self._fresh.clear()
                 next_draw_s = time.perf_counter() + self._period_s
                 self._draw(*make())
+                for marker in markers:
+                    self._vis.window.send(TimelineCommand("twin_event", event=marker.as_json()))
                 with self._drawn:
                     self.n_draws += 1
                     self._drawn_seq = seq
@@ -127,19 +146,21 @@ class LiveView:
                 self._drawn.notify_all()
 
     def _draw(self, twin: LinkageFrame, rig: LinkageFrame | None) -> None:
-        """(Re)build a body when its points per link change or the twin's colour changes."""
+        """(Re)build a body when its points per link change (and tell the page its nodes and
+        legend), then send the frame."""
+        rebuilt = False
         for body, frame in ((TWIN, twin), (RIG, rig)):
-            if frame is None:
-                continue
-            rgb = residual_rgb(frame.residual) if body == TWIN else NORMAL_RGB
-            if self._built.get(body) != frame.n_points:
-                build_body(self._vis, self._layout, body, frame.n_points, rgb)
+            if frame is not None and self._built.get(body) != frame.n_points:
+                build_body(self._vis, self._layout, body, frame.n_points)
                 self._built[body] = frame.n_points
-            elif body == TWIN and rgb != self._twin_rgb:
-                build_links(self._vis, self._layout, body, frame.n_points, rgb)
-            if body == TWIN:
-                self._twin_rgb = rgb
-            draw_body(self._vis, self._layout, frame, body)
+                self._nodes[body] = body_nodes(frame, self._layout, body)
+                rebuilt = True
+        if rebuilt:
+            legend = replace(self._legend, ghost=GHOST_LABEL if RIG in self._built else None)
+            self._vis.window.send(TimelineCommand("twin_bodies", bodies=self._nodes,
+                                                  legend=legend.as_json()))
+        self._vis.window.send(TimelineCommand("twin_frame",
+                                              frame=frame_payload(twin, rig, self._layout)))
 
     def close(self) -> None:
         """Stop the drawing thread, then the server (idempotent)."""
