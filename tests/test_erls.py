@@ -9,6 +9,7 @@ from scipy.integrate import solve_ivp
 
 from model_builder.erls import ErlsPlant, build_erls, modes, static_equilibrium
 from model_builder.erls.statics import linearized
+from model_builder.erls.stepper import A_RATE
 from model_builder.rigid import gravity_torque_nm
 from model_builder.spec import load_spec
 from twin.cli import main
@@ -179,6 +180,29 @@ def test_trajectory_does_not_depend_on_how_it_is_cut_into_ticks():
         return np.array(out)
     coarse, fine = run(TICK), run(2.5e-4)
     assert np.max(np.abs(coarse - fine)) < 1e-5 * np.ptp(fine)
+
+
+def test_a_torque_step_is_not_failed_by_the_rate_left_at_rest():
+    # At rest Newton's corrections are round-off (1e-20 to 1e-17 m), and the contraction rate
+    # measured between two of them, which the next step starts from, is any number.  The
+    # stepper once judged divergence at a step's first iteration on that rate: a 0.3 N m torque
+    # step at a 62.5 us step failed on a rate of 1.46 left from rest, although its own
+    # iterations contract at 2e-8.  Left at 1.5 on purpose here, the step must converge to the
+    # response of the same plant with the rate it measured, to the Newton tolerance: the two
+    # differ by iterates within 1e-10 m of each other, far below 1e-6 of the response.
+    def run(rate_at_step):
+        plant = ErlsPlant(SPEC, max_step_s=6.25e-5)
+        plant.reset(0.0)
+        hold = plant.holding_torque_nm
+        for _ in range(round(0.1 / TICK)):
+            plant.advance(hold, TICK)
+        if rate_at_step is not None:
+            plant.kernel_arrays()[5][A_RATE] = rate_at_step
+        out = [plant.advance(hold + 0.3, TICK) for _ in range(round(0.05 / TICK))]
+        assert plant.status == "running", plant.message
+        return np.array([(m.alpha_rad, m.c1_per_m) for m in out])
+    measured, left = run(None), run(1.5)
+    assert np.all(np.abs(left - measured) <= 1e-6 * np.ptp(measured, axis=0))
 
 
 def test_linearised_modes_carry_rayleighs_damping_ratios():

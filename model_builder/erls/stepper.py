@@ -53,7 +53,8 @@ def gen_alpha_step(p, w, JL, z_vec, x, v, acc, xdd, torque, h, rate, min_iter):
     The iteration matrix is assembled and factorised at the predicted state.  The iteration
     stops when the displacement error left, estimated as rate / (1 - rate) times the last
     correction with the contraction rate of the previous iteration (or step), is below the
-    tolerance, after at least ``min_iter`` iterations.  Returns ``(n_iter, rate, ok)``; on
+    tolerance, after at least ``min_iter`` iterations; it fails when a correction is not
+    smaller than the one before it.  Returns ``(n_iter, rate, ok)``; on
     failure the state is left as it was.
     """
     a, settings = p.a, p.s
@@ -101,7 +102,11 @@ def gen_alpha_step(p, w, JL, z_vec, x, v, acc, xdd, torque, h, rate, min_iter):
                 v[i] = vp[i] + h * gam * acc[i]
                 xdd[i] = xdd_new[i]
             return it + 1, rate, True
-        if rate >= 1.0 and not converged:
+        # Diverging, judged on a rate this step measured: at its first iteration ``rate`` is the
+        # previous step's, and at rest that is a ratio of two round-off corrections (1e-20 to
+        # 1e-17 m), any value: 1.46 failed the first step of a 0.3 N m torque step at 62.5 us,
+        # whose own iterations contract at 2e-8.
+        if it > 0 and rate >= 1.0 and not converged:
             return it + 1, 0.5, False
         norm_old = norm
     return settings.max_iter, 0.5, False
