@@ -1,4 +1,5 @@
-"""The numba cache key: every compiled source of every package, so no edit runs old code.
+"""The disk caches' keys: numba's on every compiled source of every package, the observer's
+gains on every source of the models, so no edit runs old code or reads old gains.
 
 numba's own ``cache=True`` keys a function on its own file only; the compiled loop of ``twin``
 calls compiled code of ``controller`` and ``hil``, so an edit there must select a fresh cache.
@@ -10,6 +11,8 @@ import re
 import shutil
 
 from model_builder import jit
+from twin.lockstep import gains
+from twin.loop.configuration import load_configuration
 
 DEFINES_COMPILED = re.compile(r"^\s*@(njit|numba\.njit|jit)\b", re.MULTILINE)
 
@@ -41,3 +44,28 @@ def test_an_edit_of_a_compiled_callee_in_another_package_changes_the_key(tmp_pat
         after = jit.source_hash()
         assert after != before, edited
         before = after
+
+
+def test_an_edit_of_the_python_that_builds_the_linearised_model_changes_the_gain_key(
+        tmp_path, monkeypatch):
+    # The observer's gains are cached on disk under schedule_key; the model they come from is
+    # built by Python that numba's key does not see (mesh.py: the lumped masses, the element
+    # matrices' layout), so the gain key reads the models' sources whole.
+    for path in gains.schedule_sources():
+        copy = tmp_path / path.relative_to(jit.ROOT_DIR)
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, copy)
+    configuration = load_configuration()
+    args = (configuration.linkage, configuration.signals, configuration.sampling_time_s,
+            configuration.observer)
+    original = gains.schedule_key(*args)
+    monkeypatch.setattr(gains, "ROOT_DIR", tmp_path)
+    assert gains.schedule_key(*args) == original
+    for edited in ("model_builder/erls/mesh.py", "model_builder/erls/statics.py",
+                   "model_builder/erls_modal/basis.py"):
+        path = tmp_path / edited
+        text = path.read_text(encoding="utf-8")
+        path.write_text(text + "\n# an edit\n", encoding="utf-8")
+        assert gains.schedule_key(*args) != original, edited
+        path.write_text(text, encoding="utf-8")
+    assert gains.schedule_key(*args) == original

@@ -25,12 +25,15 @@ from model_builder.erls.kernels import assemble
 from model_builder.erls.kernels import measure as measure_kernel
 from model_builder.erls_modal import ModalModel, build_modal, modal_modes
 from model_builder.erls_modal import statics as modal_statics
-from model_builder.jit import cache_root, njit, source_hash
+from model_builder.jit import ROOT_DIR, cache_root, njit, source_hash
 from model_builder.spec import LinkageSpec
 from twin.loop.configuration import ObserverSettings
 
 CHANNELS = ("alpha", "C1", "C3")
 """The measured channels, in the order of every innovation vector."""
+SCHEDULE_PACKAGES = ("model_builder", "hil")
+"""The packages a gain schedule is computed from, keyed whole (:func:`schedule_key`)."""
+_THIS_MODULE = Path(__file__).resolve().relative_to(ROOT_DIR)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,15 +77,26 @@ def schedule_pose(grid, alpha_rad):
     return j, (x - grid[j]) / (grid[j + 1] - grid[j])
 
 
+def schedule_sources() -> list[Path]:
+    """Every Python source a gain schedule is computed from: the models and the signal chain
+    whole (the linearised model is built by Python of ``model_builder`` that numba's key
+    does not see, as ``erls/mesh.py`` and ``erls/statics.py``), and this module."""
+    return sorted([p for package in SCHEDULE_PACKAGES for p in (ROOT_DIR / package).rglob("*.py")]
+                  + [ROOT_DIR / _THIS_MODULE])
+
+
 def schedule_key(spec: LinkageSpec, signals: SignalConfig, sampling_time_s: float,
                  settings: ObserverSettings) -> str:
-    """A hash of everything the schedule depends on (the cache file's name)."""
+    """A hash of everything the schedule depends on (the cache file's name): the inputs, the
+    toolchain and every source of :func:`schedule_sources`."""
     h = hashlib.sha256()
     # The content, not where it was read from: the same linkage from another file is the same.
     for part in (repr(replace(spec, source="")), repr(replace(signals, source="")),
-                 repr(sampling_time_s), repr(settings),
-                 source_hash(), Path(__file__).read_text(encoding="utf-8")):
+                 repr(sampling_time_s), repr(settings), source_hash()):
         h.update(part.encode())
+    for path in schedule_sources():
+        h.update(str(path.relative_to(ROOT_DIR)).encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:20]
 
 
