@@ -205,6 +205,20 @@ def test_a_torque_step_is_not_failed_by_the_rate_left_at_rest():
     assert np.all(np.abs(left - measured) <= 1e-6 * np.ptp(measured, axis=0))
 
 
+@pytest.mark.parametrize("step_s", [3.125e-5, 6.25e-5])
+def test_a_torque_step_at_small_steps_completes(step_s):
+    # The same failure as above from the rate the rest actually left: before the fix main's
+    # stepper failed the first step of this 0.3 N m torque step at 31.25 us, and eq. (23) with
+    # another summation order (the same to round-off) at 62.5 us.  A smaller step only makes
+    # the Newton iteration contract faster: it must complete at any step.
+    plant = ErlsPlant(SPEC, max_step_s=step_s)
+    plant.reset(0.0)
+    hold = plant.holding_torque_nm
+    for k in range(round(0.12 / TICK)):
+        plant.advance(hold + (0.3 if k * TICK >= 0.1 - 1e-12 else 0.0), TICK)
+    assert plant.status == "running", plant.message
+
+
 def test_linearised_modes_carry_rayleighs_damping_ratios():
     """Rayleigh damping C = beta M + gamma K (eq. 21) gives each mode of circular frequency w
     the damping ratio beta / (2 w) + gamma w / 2 (0.52 % for the follower's 35.7 Hz, 1.08 %
