@@ -96,7 +96,10 @@ def test_iteration_matrix_is_the_derivative_of_the_residual(mesh):
     eps = 1e-3
     fd = np.column_stack([(residual(eps * e) - residual(-eps * e)) / (2 * eps)
                           for e in np.eye(n)])
-    assert np.max(np.abs(-fd[:, :-1] - J[:, :-1])) < 1e-6 * np.max(np.abs(J))
+    # The residual is linear in the elastic accelerations at a fixed q and qdot, so the central
+    # differences are exact but for round-off (measured 1.6e-10 and 1.0e-9 of max |J| on the two
+    # meshes); the smallest term asked for, the Coriolis part gp 2 qdot M_G, is 8e-7 of it.
+    assert np.max(np.abs(-fd[:, :-1] - J[:, :-1])) < 1e-7 * np.max(np.abs(J))
 
 
 @pytest.mark.parametrize("vibration_control", [True, False])
