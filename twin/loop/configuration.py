@@ -20,6 +20,7 @@ from pathlib import Path
 
 from controller.config import ControllerConfig, controller_config_from_table
 from hil.signals import SignalConfig, signal_config_from_table
+from model_builder.engines import OBSERVER_MODELS
 from model_builder.spec import (DEFAULT_SPEC_PATH, LinkageSpec, builtin_table, optional_table,
                                 spec_from_dict)
 from model_builder.tables import TableReader, read_table, read_toml, table_field
@@ -37,7 +38,9 @@ class MonitorSettings:
         Seconds at the start of a run in which a difference between rig and twin is the twin's
         model (reported once as a ``model-mismatch``), not a fault: the residuals' expected
         values as functions of the pose are learned on them, so they must hold moves to two
-        poses (the lockstep reference's 45 deg at 0.1 s and 0 deg at 2.1 s).
+        poses (the lockstep reference's 45 deg at 0.1 s and 0 deg at 2.1 s).  Counted in
+        frames the twin tracked: a silence or a drive trip pauses the learning (and the
+        first seconds' ``learn_s``), it does not cut it short.
     mismatch_tolerance : float
         Relative change of a parameter (a link's EJ, the holding torque) that the mismatch
         report names.
@@ -83,10 +86,6 @@ class MonitorSettings:
     classify_s: float = table_field(positive=True)
     hold_s: float = table_field(positive=True)
     rig_lost_s: float = table_field(positive=True)
-
-
-OBSERVER_MODELS = ("erls", "erls-modal")
-"""The engines a lockstep twin can run on."""
 
 
 @dataclass(frozen=True)
