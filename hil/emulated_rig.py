@@ -385,11 +385,7 @@ class EmulatedRig:
 
     def _brake(self, engaged: bool) -> None:
         """Engage the holding brake where the crank is now, or release it."""
-        lk = self.plant.linkage
-        if engaged:
-            rotation = lk.mbs.GetNodeOutput(lk.hub_a, exu.OutputVariableType.Coordinates)[2]
-            lk.mbs.SetObjectParameter(lk.lock, "offset", float(rotation))
-        lk.mbs.SetObjectParameter(lk.lock, "activeConnector", bool(engaged))
+        self.plant.set_crank_lock(engaged)
 
     def _inject(self, fault: PhysicalFault) -> None:
         """Apply one physical fault to the rig as it is now."""

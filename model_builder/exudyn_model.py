@@ -183,11 +183,19 @@ class ExudynPlant(SteppedPlant):
         lk = build_exudyn(self.spec, self.mesh, alpha0_rad)
         holding = solve_static(lk)
         release_crank(lk, holding)
+        self.linkage = lk
+        self._start_solver(0.0)
+        return self._measurement(0.0), holding
+
+    def _start_solver(self, t_s: float) -> None:
+        """A new solver integrating from the system's initial state at time ``t_s`` (s), its
+        accelerations computed consistent with the constraints active now."""
+        ti = self._settings.timeIntegration
+        ti.startTime, ti.endTime = t_s, t_s + self.max_step_s
         solver = exu.MainSolverImplicitSecondOrder()
         with quiet():
-            solver.InitializeSolver(lk.mbs, self._settings)
-        self.linkage, self._solver = lk, solver
-        return self._measurement(0.0), holding
+            solver.InitializeSolver(self.linkage.mbs, self._settings)
+        self._solver = solver
 
     def _advance_impl(self, torque_nm: float, dt_s: float
                       ) -> tuple[Measurement | None, int, float, str]:
@@ -238,6 +246,38 @@ class ExudynPlant(SteppedPlant):
         mbs.SetObjectParameter(body, "mass", float(mass_kg))
         with quiet():
             self._solver.ComputeMassMatrix(mbs)
+
+    def set_crank_lock(self, engaged: bool) -> None:
+        """Lock hub A where it is now (``engaged``), or release it, mid-run.
+
+        The lock is the coordinate constraint on hub A's rotation of
+        :func:`~model_builder.exudyn_system.build_exudyn`.  Switching it changes the system the
+        integrator's state belongs to: generalized-alpha's algorithmic accelerations of the old
+        constraint set, carried into the new one, pump energy into the linkage (measured: 30
+        random lock cycles while the crank swung under gravity drove it to 2,072 rad/s and
+        Exudyn's Newton iteration failed).  So the integration restarts here from the current
+        state, with accelerations consistent with the new constraint set.
+
+        Raises
+        ------
+        PlantStateError
+            If the plant is not running.
+        """
+        if self.status != "running":
+            raise PlantStateError(f"exudyn plant is {self.status}: "
+                                  f"{self.message or 'reset it first'}")
+        lk = self.linkage
+        mbs, data = lk.mbs, lk.mbs.systemData
+        if engaged:
+            rotation = mbs.GetNodeOutput(lk.hub_a, exu.OutputVariableType.Coordinates)[2]
+            mbs.SetObjectParameter(lk.lock, "offset", float(rotation))
+        mbs.SetObjectParameter(lk.lock, "activeConnector", bool(engaged))
+        current, initial = exu.ConfigurationType.Current, exu.ConfigurationType.Initial
+        for get, put in ((data.GetODE2Coordinates, data.SetODE2Coordinates),
+                         (data.GetODE2Coordinates_t, data.SetODE2Coordinates_t),
+                         (data.GetAECoordinates, data.SetAECoordinates)):
+            put(get(configuration=current), configuration=initial)
+        self._start_solver(self.t_s)
 
     def measure(self) -> Measurement:
         """The sensors' view of the current state."""

@@ -236,6 +236,36 @@ def test_watchdog_trips_after_20_ms_of_silence_and_needs_an_explicit_clear():
     assert not sample.drive_enabled and sample.motor_torque_nm == 0.0
 
 
+def test_the_brake_is_passive_however_often_it_is_switched():
+    """The drive left without torque (code 0), the crank falls under gravity while the host's
+    stops and enables engage and release the brake at random ticks, often at speed.  A brake
+    only takes energy out, so the rig runs on and the hub's kinetic energy never exceeds the
+    most the linkage can give: every moving mass falling through the mechanism's whole height
+    (at most twice its links' lengths).  (Before the plant's integration restarted at each
+    switch, generalized-alpha's accelerations of the old constraint set pumped energy in: the
+    hub reached 2,072 rad/s, the bound is 263, then Exudyn's Newton iteration failed.)"""
+    links = (SPEC.crank, SPEC.coupler, SPEC.follower)
+    moving_kg = sum(link.mass_kg for link in links) + SPEC.mass_b_kg + SPEC.mass_c_kg
+    height_m = 2.0 * sum(link.length_m for link in links)
+    energy_j = moving_kg * SPEC.gravity_m_per_s2 * height_m
+    rng = np.random.default_rng(1)
+    requests = rng.random(1000)
+    rig, _ = _quiet_rig()
+    rates = []
+    for k, r in enumerate(requests):
+        if r < 0.05:
+            sample = rig.tick(0, k, stop=True)
+        elif r < 0.10:
+            sample = rig.tick(0, k, enable=True, clear_trip=True)
+        else:
+            sample = rig.tick(0, k, enable=(k == 0))
+        rates.append(sample.crank_rate_rad_per_s)
+    assert rig.status == "running"
+    assert np.count_nonzero(requests < 0.05) > 30                  # the brake was switched
+    assert max(np.abs(rates)) > 5.0                                # at speed
+    assert 0.5 * SPEC.inertia_a_kgm2 * max(np.abs(rates)) ** 2 <= energy_j
+
+
 def test_friction_dissipates():
     """A torque pulse spins the crank up, then only the holding torque is commanded: with
     friction the crank turns less and more slowly (compared over windows of 25 ticks: its
@@ -358,7 +388,6 @@ def test_torque_gain_gauge_bias_and_encoder_glitch_faults():
         started = (s.k - 1) * T + 1e-9              # the tick's start time
         gain = 0.85 if started >= 0.02 else 1.0
         bias = 0.02 if started >= 0.04 else 0.0
-        glitch = 100 if started >= 0.06 else 0
         assert s.motor_torque_nm == pytest.approx(dac_to_torque(hold, SIGNALS) * gain,
                                                   rel=1e-12)
         assert s.frame.adc_c3 == curvature_to_adc(s.truth.c3_per_m + bias, 3, SIGNALS)
