@@ -28,7 +28,7 @@ from hil.emulated_rig import EmulatedRig
 from hil.faults import parse_faults
 from hil.protocol import Frame, FrameStatus
 from hil.rig_modes import rig_modes
-from hil.rig_profile import load_rig_profile, motor_friction
+from hil.rig_profile import load_rig_profile, motor_friction, rig_spec_text
 from hil.signals import dac_to_torque, decode_sensors, rad_to_sectors, torque_to_dac
 from model_builder.engines import compute_modes
 from model_builder.erls import ErlsPlant
@@ -41,11 +41,14 @@ from twin.calibration.fit import fit, serial_evaluator
 from twin.calibration.identifiability import assess
 from twin.calibration.parameters import (DEFAULT_PARAMETERS, fit_parameters, implausible,
                                          parse_names)
-from twin.calibration.session import finish, prepare
+from twin.calibration.commission import commissioning_reference
+from twin.calibration.logs import LoadedLog
+from twin.calibration.session import finish, prepare, prepare_loaded
 from twin.calibration.table4 import step_features
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE, PAPER_STEP, run_step
 from twin.lockstep.rig_run import LockstepWatch
+from twin.logs.unpaced import unpaced_frames
 from twin.logs.run_log import RunLogger
 from twin.studies.document import configuration_from_text
 
@@ -463,6 +466,33 @@ def test_recovery_on_the_emulator(tmp_path, seed):
     for link in ("crank", "follower"):
         assert twin.link_frequencies()[link] == pytest.approx(rig.link_frequencies()[link],
                                                               rel=3e-3)
+
+
+@pytest.mark.slow
+def test_viscous_friction_is_read_from_the_crank_angle_not_lent_by_c1():
+    """An Exudyn rig whose every other number the twin has (its base spec is the rig's own),
+    the issue's friction (Coulomb 0.03 N m, viscous 3e-4 N m s/rad), ``twin commission``'s
+    20 s excitation, the friction alone fitted: the viscous friction within 25 % of the rig's
+    and within 2 reported s.d.  The cause this guards against: the two engines' crank vibration
+    leaves C1 ~2 noise units the twin cannot explain, and counted at its noise that misfit
+    pulled b up (+43 % on this rig; the crank angle alone puts it at +3 %).  Each channel is
+    now weighted by its own misfit at the optimum, so C1's weight must have dropped."""
+    profile = replace(PROFILE, coulomb_friction_nm=0.03, viscous_friction_nm_s_per_rad=3e-4,
+                      gauge_noise_per_m=(1.3e-4, 1.3e-4))
+    rig = EmulatedRig(SPEC, profile, CONFIG.signals, seed=5)
+    frames = unpaced_frames(CONFIG, rig, commissioning_reference(SPEC, 20.0), 20.0)
+    log = LoadedLog("<commissioning, unpaced>", tuple(frames), CONFIG,
+                    CONFIG.sampling_time_s, 1)
+    own = configuration_from_text(rig_spec_text(profile), "<the rig's own spec>")
+    prepared = prepare_loaded([log], own, parse_names("coulomb,viscous"))
+    result = fit(prepared.problem, serial_evaluator())
+    _, summary = finish(prepared, result)
+    viscous = {p["name"]: p for p in summary["parameters"]}["viscous"]
+    assert viscous["fitted"], viscous
+    error = viscous["estimate"] - 3e-4
+    assert abs(error) <= 0.25 * 3e-4, viscous
+    assert abs(error) <= 2.0 * viscous["std"], viscous
+    assert summary["channel_noise_scale"]["c1"] > 1.5, summary["channel_noise_scale"]
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,19 @@
 4. A fitted number that moved beyond the physical spread of its kind
    (:data:`~twin.calibration.parameters.PLAUSIBLE_CHANGE`) is absorbing model error: it is put
    back at the spec's value, reported, and the others are fitted again.
-5. The Jacobian of every requested parameter at the optimum is assessed again: uncertainties,
+5. **Each channel weighted by what the twin leaves in it.**  The residuals start in units of
+   each channel's frame noise; at the optimum a channel the twin cannot explain down to its
+   noise (C1 on an Exudyn rig: the two engines' crank vibration, ~2.4 noise units RMS, more
+   with Coulomb friction, whose switching at every swing of the hub excites it) is that much
+   noisier than its noise says.  Counted at its noise it lends its misfit to whichever
+   parameter can reduce it, however little the parameter belongs to it: the viscous friction,
+   determined by the crank angle's rigid motion, came out 45-93 % high on drawn rigs, pulled
+   up by C1 (measured on a rig at the true numbers, everything else fixed: the crank angle
+   alone puts b at +3 % of the truth, C1 alone at +385 %, both at +43 %).  So each channel's
+   weight is divided by its RMS at the optimum, where above one (:func:`channel_scales`:
+   feasible generalised least squares, one channel variance each), and the fit continues
+   from there; the uncertainties are those of the weighted problem.
+6. The Jacobian of every requested parameter at the optimum is assessed again: uncertainties,
    correlations, identifiability after the fit; one run of the twin on a mesh twice as fine
    says how much of the estimate is the twin's own discretisation (in this process).
 
@@ -33,7 +45,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -52,6 +64,9 @@ MAX_EVALUATIONS = 40
 STAGE_HORIZONS_S = (0.06, 0.12, 0.25)
 """Horizons of the preliminary stages (s from each segment's start; the move starts at 20 ms)."""
 STAGE_EVALUATIONS = 15
+RESCALE_BEYOND = 1.1
+"""A channel whose RMS at the optimum exceeds this many of its noise units is weighted by it
+(below, the noise estimate's own scatter and the starts' projection are the difference)."""
 PHASE_SENSITIVE = "flexural_stiffness_nm2"
 """The stages fit the links' EJ alone (the vibrations' phase); the rest enters smoothly."""
 
@@ -80,6 +95,9 @@ class FitResult:
     n_evaluations : int
         Twin runs (every segment of every log, once each).
     wall_time_s : float
+    channel_scale : ndarray, shape (3,)
+        Per channel (alpha, C1, C3), the factor its frame noise was multiplied by for the
+        fit's last part and the uncertainties (1: weighted by its noise alone).
     """
 
     x: np.ndarray
@@ -92,6 +110,19 @@ class FitResult:
     message: str
     n_evaluations: int
     wall_time_s: float
+    channel_scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+
+def channel_scales(r: np.ndarray, channels: np.ndarray) -> np.ndarray:
+    """Per channel (0 alpha, 1 C1, 2 C3), the RMS of the residuals ``r`` (frame-noise units)
+    at the optimum where beyond :data:`RESCALE_BEYOND`, else 1: the factor the channel's
+    noise is multiplied by."""
+    out = np.ones(3)
+    for j in range(3):
+        pick = channels == j
+        rms = float(np.sqrt(np.mean(r[pick] ** 2))) if pick.any() else 1.0
+        out[j] = rms if rms > RESCALE_BEYOND else 1.0
+    return out
 
 
 def serial_evaluator() -> Evaluate:
@@ -132,6 +163,7 @@ class _Objective:
         self.n_evaluations = 0
         self.cache: dict[bytes, np.ndarray] = {}
         self.best: tuple[float, np.ndarray] | None = None
+        self.row_weights: np.ndarray | float = 1.0
 
     def full(self, z: np.ndarray) -> np.ndarray:
         x = np.zeros(len(self.problem.parameters))
@@ -152,7 +184,7 @@ class _Objective:
         return [self.cache[x.tobytes()] for x in xs]
 
     def residuals(self, z: np.ndarray) -> np.ndarray:
-        r = self.run([self.full(z)])[0]
+        r = self.row_weights * self.run([self.full(z)])[0]
         if self.progress is not None:
             self.progress(f"cost {0.5 * float(r @ r):.6g} after {self.n_evaluations} runs")
         return r
@@ -169,7 +201,7 @@ class _Objective:
         J = np.zeros((r0.size, len(steps)))
         for i, r in zip(np.flatnonzero(columns), shifted_r):
             J[:, i] = (r - r0) / steps[i]
-        return J
+        return J * np.reshape(self.row_weights, (-1, 1))
 
     def jacobian(self, z: np.ndarray) -> np.ndarray:
         return self.jacobian_full(self.full(z), self.fitted)[:, self.fitted]
@@ -219,7 +251,7 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
     t0 = time.perf_counter()
     p = len(problem.parameters)
     names = tuple(q.name for q in problem.parameters)
-    segments, _ = row_labels(problem.data)
+    segments, channels = row_labels(problem.data)
     nuisance = n_nuisance(problem)
     everything = np.ones(p, bool)
     objective = _Objective(problem, evaluate, everything, stop, progress)
@@ -239,6 +271,7 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
         fitted = before.determined.copy()
         dropped: dict[str, str] = dict(unobservable)
         lo, hi = bounds_of(problem.parameters)
+        scale = None
         if fitted.any():
             x = _staged_start(problem, evaluate, fitted, (lo, hi), stop, progress)
         while True:
@@ -254,15 +287,21 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
                 message = result.message
             J1 = objective.jacobian_full(x, everything)
             r1 = objective.run([x])[0]
-            after = assess(J1, r1, segments, names, candidates=fitted, n_nuisance=nuisance,
-                           magnitudes=_magnitudes(problem, x))
+            after = assess(J1, objective.row_weights * r1, segments, names, candidates=fitted,
+                           n_nuisance=nuisance, magnitudes=_magnitudes(problem, x))
             wild = implausible(problem.parameters, x, after.determined)
             determined = after.determined & ~np.array([q.name in wild for q in
                                                        problem.parameters])
             dropped.update(after.reasons)
             dropped.update(wild)
             if np.array_equal(determined, fitted):
-                break
+                if scale is not None:
+                    break
+                scale = channel_scales(r1, channels)
+                if (scale == 1.0).all():
+                    break
+                objective.row_weights = 1.0 / scale[channels]
+                continue
             fitted = determined
         after = replace(after, reasons={**dropped, **after.reasons})
     except Interrupted:
@@ -278,7 +317,9 @@ def fit(problem: FitProblem, evaluate: Evaluate, *, stop: Stop = never,
     # The twin refined: the full ERLS on a mesh twice as fine (for the modal twin its
     # reduction is part of its discretisation, and the shift says what it costs).
     refined = replace(problem, mesh=tuple(2 * n for n in problem.mesh), model="erls")
-    shift = mesh_shift(J1, r1, residual_vector(refined, x), after.determined)
+    w = objective.row_weights
+    shift = mesh_shift(J1, w * r1, w * residual_vector(refined, x), after.determined)
     after = replace(after, mesh_shift_x=shift)
     return FitResult(x, fitted, r0, r1, before, after, "completed", message,
-                     objective.n_evaluations + 1, time.perf_counter() - t0)
+                     objective.n_evaluations + 1, time.perf_counter() - t0,
+                     np.ones(3) if scale is None else scale)

@@ -90,6 +90,7 @@ def report(problem: FitProblem, result: FitResult) -> dict:
         "segments": {"before": segment_rms(data, result.residuals_start),
                      "after": segment_rms(data, result.residuals_end)},
         "frame_noise": dict(zip(CHANNELS, data.noise.tolist())),
+        "channel_noise_scale": dict(zip(CHANNELS, np.asarray(result.channel_scale).tolist())),
         "logs": list(data.logs),
         "twin": {"model": problem.model, "mesh": list(problem.mesh),
                  "max_step_s": problem.max_step_s},
@@ -113,6 +114,10 @@ def report_table(summary: dict) -> str:
     ident = summary["identifiability"]["after"]
     lines.append(f"collinearity index {ident['collinearity_index']:.3g}, residual / noise "
                  f"(Birge ratio) {ident['birge_ratio']:.3g}")
+    scaled = {k: v for k, v in summary.get("channel_noise_scale", {}).items() if v != 1.0}
+    if scaled:
+        lines.append("weighted by their misfit at the optimum (noise x): " + ", ".join(
+            f"{k} x{v:.2f}" for k, v in scaled.items()))
     strong = _strong_correlations(ident["correlation"])
     if strong:
         lines.append("correlations beyond 0.9: " + ", ".join(strong))
