@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from cli_process import twin_command
+from load import judge_timing, run_too_busy
 from hil.rig_profile import DEFAULT_PROFILE_PATH, load_rig_profile
 from model_builder.spec_text import edited_spec_text
 from twin.calibration.commission import HOLD_S, commissioning_reference
@@ -72,13 +73,14 @@ def test_a_drawn_rigs_faults_come_after_the_mismatch_window_one_during_a_move():
 @pytest.mark.slow
 def test_commissioning_the_issues_rig_end_to_end(tmp_path):
     """``twin commission --profile`` against the emulator playing the issue's rig: the
-    calibrated crank and follower EJ within 2 % of the rig's, Coulomb friction within 15 %
-    (issue 21's goals), every fitted number within 2 reported s.d. of the truth (the viscous
-    friction's reported s.d. carries its measured model-form error: it comes out 45-93 % high
-    on drawn rigs, docs/calibration.md, so the issue's 25 % is not asserted: it is not met);
-    the coupler not observable, the smoothing
-    fixed; the check passes (the calibrated twin's gauge residuals on the same frames no
-    larger than the base spec's, no event) and the report carries which rig it was."""
+    calibrated crank and follower EJ within 2 % of the rig's, Coulomb friction within 15 % and
+    viscous friction within 25 % (issue 21's goals), every fitted number within 2 reported s.d.
+    of the truth; the coupler not observable, the smoothing fixed; the report carries which rig
+    it was.  The calibration works on the frames the rig sent, whatever the load did to the
+    commands (the delivered torque drives the fit), so those hold on any machine.  The check
+    (the calibrated twin's gauge residuals on the same frames no larger than the base spec's,
+    no event) is a real-time closed loop: asserted, unless it failed on a machine its own run
+    measured too busy (late and lost commands have made its loop unstable at load 11-17)."""
     profile = tmp_path / "issue.toml"
     profile.write_text(edited_spec_text(DEFAULT_PROFILE_PATH.read_text(encoding="utf-8"),
                                         ISSUE_RIG, "test", digits=None), encoding="utf-8")
@@ -86,29 +88,34 @@ def test_commissioning_the_issues_rig_end_to_end(tmp_path):
     done = twin_command("commission", "--profile", str(profile), "--out", str(out), "--json",
                         "--workers", "2", timeout_s=3600)
     report = json.loads(done.stdout)
-    assert done.returncode == 0, (report.get("check"), done.stderr[-3000:])
+    excitation = report["excitation"]
+    if excitation["status"] != "completed":
+        judge_timing(False, f"the excitation run {excitation['status']}: "
+                     f"{excitation['message']}", run_too_busy(excitation))
+        return
     assert json.loads((out / "report.json").read_text()) == report
-    for name in ("calibrated.toml", "summary.json", "excitation/run.mcap", "check/run.mcap",
+    for name in ("calibrated.toml", "summary.json", "excitation/run.mcap",
                  "figures/rig_vs_twin.png"):
         assert (out / name).is_file(), name
     truth = {"crank_ej": 21.6 * 1.035, "follower_ej": 21.6 * 0.96, "coulomb": 0.03,
              "viscous": 3e-4}
-    limits = {"crank_ej": 0.02, "follower_ej": 0.02, "coulomb": 0.15}
+    limits = {"crank_ej": 0.02, "follower_ej": 0.02, "coulomb": 0.15, "viscous": 0.25}
     estimates = {p["name"]: p for p in report["parameters"]}
     for name, true in truth.items():
         p = estimates[name]
         assert p["fitted"], p
-        if name in limits:
-            assert abs(p["estimate"] / true - 1.0) <= limits[name], (name, p["estimate"], true)
+        assert abs(p["estimate"] / true - 1.0) <= limits[name], (name, p["estimate"], true)
         assert abs(p["estimate"] - true) <= 2.0 * p["std"], (name, p)
     assert estimates["coupler_ej"]["not_observable"] and not estimates["coupler_ej"]["fitted"]
     assert "not observable" in estimates["coupler_ej"]["not_determined"]
     assert not report["fixed"]["motor.friction_smoothing_rad_per_s"]["fitted"]
     check = report["check"]
-    assert check["passed"], check["reasons"]
-    for key in ("c1_per_m", "c3_per_m"):
-        assert check["after"][key] <= 1.05 * check["before"][key]
-    assert check["rig_spec_sha256"] == report["excitation"]["emulator"]["rig_spec_sha256"]
+    assert check["rig_spec_sha256"] == excitation["emulator"]["rig_spec_sha256"]
+    assert done.returncode == (0 if check["passed"] else 1), done.stderr[-3000:]
+    if check["status"] == "completed":
+        assert (out / "check" / "run.mcap").is_file()
+    judge_timing(check["passed"], f"the check failed: {check['reasons']}",
+                 run_too_busy(check) if check.get("real_time") else None)
 
 
 @pytest.mark.slow

@@ -120,8 +120,9 @@ def commission(args: argparse.Namespace, configuration, folder: Path, console: C
     frames: list[LoggedFrame] = []
     excitation = lockstep_session(configuration, session(args.duration, reference), console,
                                   stop, folder / "excitation", on_frame=_keep(frames))
-    run_summary = {k: excitation[k] for k in ("status", "message", "twin_spec_sha256",
-                                              "emulator", "divergence_events")}
+    run_summary = {k: excitation.get(k) for k in ("status", "message", "twin_spec_sha256",
+                                                  "emulator", "divergence_events",
+                                                  "real_time")}
     if excitation["status"] != "completed":
         return {"status": excitation["status"], "message": excitation["message"],
                 "excitation": run_summary}
@@ -185,6 +186,7 @@ def check_summary(checked: dict, base, calibrated, log: LoadedLog) -> dict:
             "before": before, "after": after, "events": events,
             "twin_spec_sha256": checked["twin_spec_sha256"],
             "rig_spec_sha256": checked["emulator"].get("rig_spec_sha256"),
+            "real_time": checked.get("real_time"),
             "passed": passed and checked["status"] == "completed", "reasons": reasons}
 
 
