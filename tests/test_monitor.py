@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
+from twin.lockstep.baseline import ResidualModel
 from twin.lockstep.divergence import DivergenceMonitor
 from twin.lockstep.observer import TwinTick
 from twin.loop.configuration import load_configuration
@@ -221,6 +222,35 @@ def test_a_divergence_from_the_start_is_one_model_mismatch_naming_the_follower()
     assert event.t == pytest.approx(SETTINGS.mismatch_s, abs=T)
     assert event.estimate["follower_ej_change"] == pytest.approx(1 / 1.05 - 1, abs=2e-3)
     assert "twin calibrate" in event.detail
+
+
+def test_a_mismatch_slopes_standard_error_is_its_scatter_over_noise_draws():
+    """The reference model's slope on residuals whose noise is correlated as the quiet
+    residuals are (-0.6 at one frame: quantisation, differenced; a slow part over ~20 frames:
+    the observer's memory), two rest poses: the standard error it states is the scatter of the
+    slope over 200 draws of that noise, within 20 % (the count of one independent sample per 8
+    frames stated 10 times the scatter on the issue's rig; that would fail here)."""
+    rng = np.random.default_rng(21)
+    n = 1400
+    x = np.where(np.arange(n) < 800, 0.01, -0.025)      # the twin's C1 at two poses (1/m)
+    x = x + 1e-4 * rng.standard_normal(n)
+    quiet = np.ones(n, bool)
+    quiet[780:840] = False                               # the move between them
+    slopes, stated = [], []
+    for _ in range(200):
+        white = rng.standard_normal(n + 1)
+        quantised = white[1:] - white[:-1]               # -0.5 at one frame
+        slow = np.convolve(rng.standard_normal(n + 40), np.ones(20) / math.sqrt(20), "valid")
+        e = 1e-4 * (quantised + 0.5 * slow[:n])
+        model = ResidualModel()
+        r = np.zeros((n, 4))
+        r[:, 1] = -0.01 * x + e
+        X = np.column_stack([np.full(n, 1.0), x, np.zeros(n), np.full(n, 1.0)])
+        model.fit(r, X, quiet)
+        slopes.append(model.slope[1])
+        stated.append(model.slope_std[1])
+    assert np.mean(slopes) == pytest.approx(-0.01, abs=3 * np.std(slopes) / math.sqrt(200))
+    assert np.median(stated) == pytest.approx(np.std(slopes), rel=0.2)
 
 
 def test_the_same_divergence_learned_at_one_pose_is_a_fault_at_the_next():

@@ -42,6 +42,19 @@ torque N m, C1, C3 1/m, holding torque N m): below it, one pose was seen and onl
 learned."""
 SIGNIFICANCE = 3.0
 """A mismatch is reported when it exceeds this many of its standard errors (and the tolerance)."""
+MODEL_FORM_EJ = {"crank_ej": 0.009, "follower_ej": 0.007}
+"""The twin's own reading of a link's EJ change on a rig whose EJ is the spec's (relative), carried
+as a standard deviation in quadrature with the noise's: the ERLS twin and its filter beside the
+Exudyn emulator read the crank +0.88 % / +0.82 % and the follower -0.73 % / -0.70 % stiffer or
+softer than they are (two runs of the lockstep reference, the issue's friction and noise), the
+model-form error of :mod:`twin.calibration.model_error` seen through the residuals.  Without
+it the default profile (crank +1.145 %, Table 2's) reads +1.9-2.0 % +- 0.3 %: a model mismatch
+named for the engines' difference."""
+HAC_LAGS = 50
+"""Lags (frames) over which the slopes' standard errors count the residuals' correlation
+(Newey-West, Bartlett weights): twice the regressors' low-pass (:data:`LOWPASS_S`, 25 frames at
+2 ms), beyond which the quiet residuals' autocorrelation is below 0.1 (measured on the issue's
+rig: -0.6 at one frame, the encoder's and ADCs' quantisation, +-0.1 from 8 frames on)."""
 
 
 class Regressors:
@@ -146,12 +159,10 @@ class ResidualModel:
                 continue
             A = np.column_stack([np.ones_like(xj), xj])
             (b, s), *_ = np.linalg.lstsq(A, rj, rcond=None)
-            e = rj - b - s * xj
-            # The quiet residuals are correlated over a few frames (quantisation, the observer's
-            # memory): the standard error counts one independent sample per 8 frames.
-            cov = np.var(e) * 8.0 * np.linalg.inv(A.T @ A)
             self.offset[j], self.slope[j] = float(b), float(s)
-            self.slope_std[j] = float(math.sqrt(cov[1, 1]))
+            scores = np.zeros((len(residuals), 2))
+            scores[quiet] = A * (rj - b - s * xj)[:, None]
+            self.slope_std[j] = float(math.sqrt(_sandwich(A, scores)[1, 1]))
 
     def shift(self, j: int, delta: float) -> None:
         """Re-baseline residual ``j`` by a constant ``delta`` (its unit)."""
@@ -166,6 +177,32 @@ class ResidualModel:
         self.slope[j] = response * ((1.0 + true) / ej_factor - 1.0)
 
 
+def _sandwich(A: np.ndarray, scores: np.ndarray, lags: int = HAC_LAGS) -> np.ndarray:
+    """The least-squares coefficients' covariance (A^T A)^-1 S (A^T A)^-1 with S the
+    Newey-West (1987) long-run covariance of the ``scores`` (rows in time order, each frame's
+    regressor row times its residual, zero on frames not fitted): the residuals' correlation
+    over up to ``lags`` frames counted, with Bartlett weights 1 - k / (lags + 1).
+
+    The quiet residuals are neither independent nor correlated alike from run to run: on the
+    issue's rig the old count of one independent sample per 8 frames made the crank's EJ
+    change +-2.2 %, while six runs of the same rig with other noise scattered by 0.18 % (the
+    follower's: +-1.25 % stated, 0.34 % scattered); this estimate gives 0.2 % and 0.4 %."""
+    n = len(scores)
+    size = 1 << (2 * n - 1).bit_length()
+    spectra = np.fft.rfft(scores, size, axis=0)
+    weights = np.zeros(n)
+    k = np.arange(min(lags, n - 1) + 1)
+    weights[k] = 1.0 - k / (lags + 1.0)
+    S = np.empty((2, 2))
+    for a in range(2):
+        for c in range(2):
+            # sum_t scores[t + k, a] * scores[t, c] for every lag k >= 0 (and k <= 0 below).
+            ahead = np.fft.irfft(spectra[:, a] * np.conj(spectra[:, c]), size)
+            S[a, c] = weights @ ahead[:n] + weights[1:] @ ahead[size - n + 1:][::-1]
+    inverse = np.linalg.inv(A.T @ A)
+    return inverse @ S @ inverse
+
+
 def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
                gauge_response: np.ndarray = np.ones(2)) -> list[Mismatch]:
     """What the fitted model says the spec has wrong, beyond :data:`SIGNIFICANCE` standard
@@ -175,7 +212,9 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
     A gauge's residual ``s * kappa_twin`` is the share ``gauge_response`` of its curvature
     error that the twin's filter leaves in it
     (:meth:`~twin.lockstep.observer.LockstepTwin.gauge_response`: C1 0.27, C3 1.16): the rig's
-    curvature is (1 + s / response) times the twin's, its EJ 1 / (1 + s / response) times.  The torque disturbance at rest is the torque the
+    curvature is (1 + s / response) times the twin's, its EJ 1 / (1 + s / response) times; its
+    standard error is the slope's (:func:`_sandwich`) with the twin's own reading of a rig
+    equal to its spec (:data:`MODEL_FORM_EJ`) in quadrature.  The torque disturbance at rest is the torque the
     twin lacks, which a mass, a drive's gain or a friction the spec lacks changes from one pose
     to the other; on the lockstep reference the pose and the direction it was reached from go
     together, so these are not told apart here (``twin commission`` does), and the report gives
@@ -188,7 +227,7 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
         if not math.isfinite(std) or s <= -1.0:
             continue
         change = 1.0 / (1.0 + s) - 1.0
-        change_std = std / (1.0 + s) ** 2
+        change_std = math.hypot(std / (1.0 + s) ** 2, MODEL_FORM_EJ[parameter])
         if abs(change) >= tolerance and abs(change) >= SIGNIFICANCE * change_std:
             out.append(Mismatch(parameter, where, RESIDUALS[j], float(change),
                                 float(change_std)))
