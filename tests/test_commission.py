@@ -128,7 +128,10 @@ def test_two_drawn_rigs_of_the_campaign(index):
     during a move): on the commissioned spec at least 8 of the 10 flagged within 1 s with the
     right cause, place and channel (the goal is 95 %: 8 or more of 10 at that rate but 1 %), no
     false alarm in the nominal minute; on the uncalibrated spec one model-mismatch report per
-    run; every fitted EJ and the Coulomb friction within 2 reported s.d. of the truth."""
+    run; every fitted EJ and the Coulomb friction within 3 reported s.d. of the truth (the goal,
+    2 s.d. on 95 % of rigs, is a rate the campaign measures, docs/lockstep.md: a value whose
+    s.d. is right falls outside 2 s.d. one time in 20, so six values of two rigs would fail one
+    run in four; outside 3 s.d. one in 370: the s.d. is wrong, or the fit)."""
     result = profile_campaign(CONFIG, load_rig_profile(), index, 21)
     for spec, least in (("commissioned", 8), ("uncalibrated", 7)):
         runs = [r for r in result["runs"] if r["spec"] == spec]
@@ -142,5 +145,5 @@ def test_two_drawn_rigs_of_the_campaign(index):
             assert all(len(r["mismatch"]) <= 1 for r in runs)
     for e in result["calibration"]:
         if e["fitted"] and e["name"] in ("crank_ej", "follower_ej", "coulomb"):
-            assert abs(e["error_in_std"]) <= 2.0, e
+            assert abs(e["error_in_std"]) <= 3.0, e
         assert math.isfinite(e["truth"])

@@ -28,21 +28,22 @@ from __future__ import annotations
 
 import math
 
-MEASURED_ON = ("4 Exudyn rigs drawn from the physical spread (benchmarks/fault_campaign.py "
-               "--model-error --profiles 4 --seed 2021), commissioned unpaced, 20 s")
+MEASURED_ON = ("8 Exudyn rigs drawn from the physical spread (benchmarks/fault_campaign.py "
+               "--model-error --profiles 8 --seed 2021), commissioned unpaced, 20 s")
 MODEL_FORM = {
-    # mean error +0.32 % on all four rigs (rms 0.32 %), statistical s.d. 0.18 %
+    # mean error +0.31 % on all eight rigs (rms 0.31 %), statistical s.d. 0.18 %
     "links.crank.flexural_stiffness_nm2": ("relative", 0.0026),
-    # below: every error within its statistical s.d. (rms error / rms s.d. 0.2-1.0)
+    # mean error +3.1 % (rms 3.2 %), statistical s.d. 2.8 %
+    "damping.stiffness_proportional_s": ("relative", 0.016),
+    # below: the rms error within the rms statistical s.d.
     "links.follower.flexural_stiffness_nm2": ("relative", 0.0),
     "joints.mass_b_kg": ("relative", 0.0),
     "joints.mass_c_kg": ("relative", 0.0),
-    # mean error +2.6 % (rms 2.7 %), statistical s.d. 2.65 %
-    "damping.stiffness_proportional_s": ("relative", 0.0017),
     "motor.coulomb_friction_nm": ("absolute", 0.0),
-    # mean error +0.74e-4 N m s/rad (rms 0.80e-4), statistical s.d. 0.63e-4 (each channel
-    # weighted by its misfit, twin.calibration.fit; before, +1.45e-4, rms 1.56e-4)
-    "motor.viscous_friction_nm_s_per_rad": ("absolute", 0.48e-4),
+    # mean error +0.23e-4 N m s/rad, rms 0.63e-4 against a statistical 0.81e-4, with each
+    # channel weighted by its misfit (twin.calibration.fit); before that weighting +1.45e-4,
+    # rms 1.56e-4 on four of these rigs, and 1.33e-4 was carried
+    "motor.viscous_friction_nm_s_per_rad": ("absolute", 0.0),
 }
 """Per parameter path: how its model-form error scales, and its size (relative, or in the
 parameter's unit)."""
