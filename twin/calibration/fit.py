@@ -21,14 +21,14 @@
    back at the spec's value, reported, and the others are fitted again.
 5. **Each channel weighted by what the twin leaves in it.**  The residuals start in units of
    each channel's frame noise; at the optimum a channel the twin cannot explain down to its
-   noise (C1 on an Exudyn rig: the two engines' crank vibration, ~2.4 noise units RMS, more
+   noise (C1 on an Exudyn rig: the two engines' crank vibration, ~2 noise units RMS, more
    with Coulomb friction, whose switching at every swing of the hub excites it) is that much
    noisier than its noise says.  Counted at its noise it lends its misfit to whichever
    parameter can reduce it, however little the parameter belongs to it: the viscous friction,
    determined by the crank angle's rigid motion, came out 45-93 % high on drawn rigs, pulled
    up by C1 (measured on a rig at the true numbers, everything else fixed: the crank angle
    alone puts b at +3 % of the truth, C1 alone at +385 %, both at +43 %).  So each channel's
-   weight is divided by its RMS at the optimum, where above one (:func:`channel_scales`:
+   weight is divided by its RMS at the optimum, where above 1.1 (:func:`channel_scales`:
    feasible generalised least squares, one channel variance each), and the fit continues
    from there; the uncertainties are those of the weighted problem.
 6. The Jacobian of every requested parameter at the optimum is assessed again: uncertainties,
