@@ -95,7 +95,9 @@ def test_commissioning_the_issues_rig_end_to_end(tmp_path):
         judge_timing(False, f"the excitation run {excitation['status']}: "
                      f"{excitation['message']}", run_too_busy(excitation))
         return
-    assert json.loads((out / "report.json").read_text()) == report
+    assert report["out"] == str(out)          # --json adds where it wrote, as every command's
+    assert json.loads((out / "report.json").read_text()) == {k: v for k, v in report.items()
+                                                              if k != "out"}
     for name in ("calibrated.toml", "summary.json", "excitation/run.mcap",
                  "figures/rig_vs_twin.png"):
         assert (out / name).is_file(), name
