@@ -32,6 +32,7 @@ from hil.endpoints import AuthKey, ProtocolConfigError, parse_rig_url
 import hil.link as link_module
 from hil.link import LinkCounters, RigError, RigLink
 from hil.replay import ReplayGuard
+from hil.realtime import frozen_heap
 from hil.protocol import (HOST_READS, REJECT_REASONS, Challenge, Command, CommandBits, Frame,
                           FrameStatus, Hello, Refuse, RefuseReason, Reject, decode, decode_frame,
                           encode, encode_frame)
@@ -311,10 +312,13 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
         assert adapter.holding_torque_nm == 0.0          # drive disabled until the first command
         assert m0.t_s == 0.0 and adapter.frame_is_fresh
         measurements = [(adapter.frame, m0)]
-        for _ in range(250):
-            code = code_for(adapter.frame.sequence)
-            m = adapter.advance(dac_to_torque(code, SIGNALS), T)
-            measurements.append((adapter.frame, m))
+        # the heap frozen as the host's paced loop runs it (hil.realtime): a full collection
+        # of the suite's heap in this process holds the fake rig's thread past its next frame
+        with frozen_heap():
+            for _ in range(250):
+                code = code_for(adapter.frame.sequence)
+                m = adapter.advance(dac_to_torque(code, SIGNALS), T)
+                measurements.append((adapter.frame, m))
         counters = link.counters
     sent = [f.sequence for _, f in rig.sent]
     taken = [f.sequence for f, _ in measurements]
@@ -324,7 +328,8 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
     assert [c.frame_sequence for c in commands] == taken[:-1]        # one per frame, in order
     assert [c.dac_code for c in commands] == [code_for(s) for s in taken[:-1]]
     assert commands[0].command_bits == C.ENABLE | C.CLEAR_TRIP
-    assert all(c.command_bits == C(0) for c in commands[1:])
+    assert all(c.command_bits == C(0) for c in commands[1:]), [
+        (c.frame_sequence, c.command_bits) for c in commands[1:] if c.command_bits != C(0)]
     assert counters.n_dropped == 0 and counters.gaps == 0 and counters.sent == 250
     for (frame, m), command in zip(measurements[1:], commands):
         # the rig applied the command answering the previous frame, and says so
@@ -832,7 +837,7 @@ def test_a_host_without_the_rigs_key_opens_no_session(rig_key, host_key, reason)
         link, adapter = start(rig, key=host_key, reset_timeout_s=0.25)
         with link:
             with pytest.raises(RigTimeoutError, match=(
-                    rf"^no frame from udp://127\.0\.0\.1:\d+ within 0\.25 s \(3 hellos "
+                    r"^no frame from udp://127\.0\.0\.1:\d+ within 0\.25 s \(3 hellos "
                     r"unanswered: is the rig there, speaking protocol v2, with the same key")):
                 adapter.reset(0.0)
             rig.close()
