@@ -142,6 +142,7 @@ def test_an_angle_outside_the_operating_range_is_said(tmp_path):
     json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_a_64_element_mesh_works():
     r = twin("modes", "--mesh", "64,64,64", "--json", "--count", "3")
     assert r.returncode == 0, r.stderr

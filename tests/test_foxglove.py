@@ -134,6 +134,7 @@ def test_a_lockstep_run_streams_its_frames_scene_and_residuals_live(tmp_path):
     assert {"residual_c3_per_m", "std_c3_per_m"} <= set(cap.messages["/twin/residual"][0][1])
 
 
+@pytest.mark.slow
 def test_a_simulation_streams_the_plant_alone(tmp_path):
     with LiveCommand(tmp_path, "simulate", "--duration", "4") as sim:    # at rest (a saddle)
         cap = capture_live(sim.url(), ("/plant/measurement", "/linkage/scene"), at_least=5,

@@ -60,7 +60,7 @@ def run_host(adapter: RigAdapter, n_ticks: int) -> list:
     return frames
 
 
-@pytest.mark.parametrize("mode", ["control", "observe"])
+@pytest.mark.parametrize("mode", ["control", pytest.param("observe", marks=pytest.mark.slow)])
 def test_a_replayed_keyed_session_changes_nothing(mode, tmp_path):
     path = key_file(tmp_path)
     key = load_key(path)

@@ -211,7 +211,8 @@ def test_each_fault_is_flagged_on_its_channel_with_its_cause(fault, channel, cau
         assert first["estimate"]["torque_gain"] == pytest.approx(0.85, abs=0.05)
 
 
-@pytest.mark.parametrize("fault, counted", [("packet-loss=5%", "lost"), ("delay=3ms", "delayed")])
+@pytest.mark.parametrize("fault, counted", [
+    ("packet-loss=5%", "lost"), pytest.param("delay=3ms", "delayed", marks=pytest.mark.slow)])
 def test_a_lossy_or_slow_link_is_counted_and_raises_nothing(fault, counted):
     s = lockstep("--seed", "3", "--fault", fault, duration_s=4.0)
     assert s["status"] == "completed" and s["divergence_events"] == []
