@@ -306,15 +306,18 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
     with FakeRig(watchdog_ticks=PATIENT_TICKS) as rig, RigLink(rig.url) as link:
         adapter = RigAdapter(link, SIGNALS, silence_s=PATIENT_S, reset_timeout_s=PATIENT_RESET_S)
         assert isinstance(adapter, Plant)
-        rig.start()
-        m0 = adapter.reset(0.0)
-        first = adapter.frame
-        assert adapter.holding_torque_nm == 0.0          # drive disabled until the first command
-        assert m0.t_s == 0.0 and adapter.frame_is_fresh
-        measurements = [(adapter.frame, m0)]
-        # the heap frozen as the host's paced loop runs it (hil.realtime): a full collection
-        # of the suite's heap in this process holds the fake rig's thread past its next frame
+        # the heap frozen as the host's paced loop runs it (hil.realtime), from before the rig's
+        # first frame: the collection that precedes the freeze takes over a second of a loaded
+        # runner, and the lockstep rig waits 1 s for each answer before it sends its next frame
+        # (a collection between the reset and the first answer made CI's frame 1 show the drive
+        # still disabled, and the host rightly repeated its ENABLE)
         with frozen_heap():
+            rig.start()
+            m0 = adapter.reset(0.0)
+            first = adapter.frame
+            assert adapter.holding_torque_nm == 0.0      # drive disabled until the first command
+            assert m0.t_s == 0.0 and adapter.frame_is_fresh
+            measurements = [(adapter.frame, m0)]
             for _ in range(250):
                 code = code_for(adapter.frame.sequence)
                 m = adapter.advance(dac_to_torque(code, SIGNALS), T)

@@ -167,12 +167,13 @@ def test_the_paper_controller_steps_the_emulated_rig_and_strangers_change_nothin
         loop = ControlLoop(adapter, PaperController(CONFIGURATION.controller,
                                                     CONFIGURATION.linkage),
                            SIGNALS, PAPER_STEP.reference(), sensors=adapter.sensors)
-        loop.reset(0.0)
-        frames, records, n_stranger, n_hellos = [adapter.frame], [], 0, 0
-        passed_over, stale_ticks = 0, 0
-        # The heap frozen as the host's paced loop runs it: a full collection of this test
-        # process's heap can outlast the drive's 20 ms watchdog.
+        # The heap frozen as the host's paced loop runs it, from before the reset: the full
+        # collection that precedes the freeze can outlast the drive's 20 ms watchdog, and
+        # between the reset and the first answer it would trip the drive.
         with frozen_heap():
+            loop.reset(0.0)
+            frames, records, n_stranger, n_hellos = [adapter.frame], [], 0, 0
+            passed_over, stale_ticks = 0, 0
             for k in range(750):                                    # 1.5 s
                 records.append(loop.tick())
                 if adapter.frame_is_fresh:
