@@ -6,6 +6,7 @@ a paced subset that shows the unpaced path gives the same events.
         [--nominal 60] [--out runs/campaign] [--json]
     .venv/bin/python benchmarks/fault_campaign.py --model-error --profiles 8 --seed 2021
     .venv/bin/python benchmarks/fault_campaign.py --paced 3 --out runs/campaign
+    .venv/bin/python benchmarks/fault_campaign.py --false-alarms 600 --out runs/campaign
 
 Each rig is one Dask task (an embedded cluster of ``--workers`` processes, or ``--scheduler``),
 its runs unpaced in the worker (:mod:`validation.fault_campaign`); results are appended to
@@ -13,7 +14,9 @@ its runs unpaced in the worker (:mod:`validation.fault_campaign`); results are a
 stopped (same seed and folder), and each rig's frames and commissioned spec are kept in
 ``OUT/rig-INDEX.pickle`` (``--rescore`` scores them again, e.g. after a change of the monitor).  ``--paced K`` plays rigs 0 .. K-1's first fault run again through ``twin
 run`` (the emulator process, real UDP, real time) and compares its events with the unpaced
-run's.  Run it with ``nice -n 10`` on a shared machine: it is CPU-bound for an hour or more.
+run's.  ``--false-alarms S`` plays a nominal run of S seconds on each rig the campaign kept
+(``OUT/false_alarms.json``: the hours of nominal running per spec and every false alarm; results
+in ``OUT/nominal_task.jsonl``, resumed the same way).  Run it with ``nice -n 10`` on a shared machine: it is CPU-bound for an hour or more.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ from model_builder.spec_text import edited_spec_text
 from twin.loop.configuration import load_configuration
 from twin.loop.jsonio import dumps
 from twin.studies.runner import study_client
-from validation.fault_campaign import (FAULT_KINDS, draw_faults, draw_rig, markdown,
-                                       model_error_task, model_form_table, moves_of,
+from validation.fault_campaign import (FAULT_KINDS, draw_faults, draw_rig,
+                                       false_alarm_summary, markdown, model_error_task,
+                                       model_form_table, moves_of, nominal_task,
                                        profile_campaign, score_rig, stored_campaign, summarise)
 
 
@@ -114,6 +118,9 @@ def main() -> int:
                    help="measure the calibration's model-form error instead")
     p.add_argument("--paced", type=int, default=0, metavar="K",
                    help="also play K rigs paced (a gauge bias and a follower stiffness change)")
+    p.add_argument("--false-alarms", type=float, default=0.0, metavar="S",
+                   help="instead: a nominal run of S seconds on each rig OUT has played, on "
+                        "both specs (false alarms per hour)")
     p.add_argument("--rescore", action="store_true",
                    help="score the kept rigs of OUT again instead of playing them")
     p.add_argument("--json", action="store_true")
@@ -131,6 +138,20 @@ def main() -> int:
                                       key=lambda p: int(p.stem.split("-")[1]))]
         return _report(results, args)
     with study_client(args.scheduler, args.workers) as client:
+        if args.false_alarms:
+            missing = [i for i in range(args.profiles)
+                       if not (args.out / f"rig-{i}.pickle").exists()]
+            if missing:
+                raise SystemExit(f"--false-alarms: rigs {missing} of --profiles "
+                                 f"{args.profiles} were not played into {args.out}")
+            results = stored_campaign(args.out, nominal_task, args.profiles, args.seed, client,
+                                      configuration, base, args.false_alarms,
+                                      str(args.out.resolve()), progress=note)
+            table = false_alarm_summary(results)
+            (args.out / "false_alarms.json").write_text(dumps(table, indent=1) + "\n",
+                                                        encoding="utf-8")
+            print(dumps(table, indent=1))
+            return 0
         if args.model_error:
             results = stored_campaign(args.out, model_error_task, args.profiles, args.seed,
                                       client, configuration, base, args.commission,

@@ -373,6 +373,47 @@ def profile_campaign(configuration: Configuration, base: RigProfile, index: int,
     return score_rig(configuration, played)
 
 
+def nominal_task(configuration: Configuration, base: RigProfile, index: int, seed: int,
+                 nominal_s: float, keep: str) -> dict:
+    """False alarms on a long nominal run of a campaign's rig: rig ``index`` of ``seed``
+    (its draw, and its commissioned spec from ``keep/rig-INDEX.pickle``, which
+    :func:`profile_campaign` left) plays ``nominal_s`` of the lockstep reference unpaced with
+    noise of a seed of its own; the frames go through the twin and its monitor on the base and
+    on the commissioned spec.  Every event other than the model-mismatch report is a false
+    alarm; the nominal time counts from the mismatch window's end."""
+    import pickle
+    from pathlib import Path
+    played: PlayedRig = pickle.loads((Path(keep) / f"rig-{index}.pickle").read_bytes())
+    drawn = draw_rig(np.random.default_rng([seed, index]), base, configuration.linkage, index)
+    rig = EmulatedRig(configuration.linkage, drawn.profile, configuration.signals,
+                      seed=int(np.random.default_rng([seed, index, 11]).integers(2**31)))
+    frames = unpaced_frames(configuration, rig, LOCKSTEP_REFERENCE, nominal_s)
+    specs = {"uncalibrated": configuration, "commissioned": configuration_from_text(
+        played.commissioned_text, f"commissioned drawn-{index}")}
+    out = {"index": index, "duration_s": nominal_s, "specs": {}}
+    for name, spec_configuration in specs.items():
+        events = _events(frames, spec_configuration)
+        out["specs"][name] = {
+            "nominal_s": max(0.0, nominal_s - configuration.monitor.mismatch_s),
+            "false_alarms": [e.summary for e in events if e.kind != "model-mismatch"],
+            "mismatch": [e.summary for e in events if e.kind == "model-mismatch"]}
+    return out
+
+
+def false_alarm_summary(results: list[dict]) -> dict:
+    """Per spec, the hours of long nominal running (:func:`nominal_task`) and the false alarms
+    in them."""
+    out = {"rigs": len(results), "specs": {}}
+    for spec in ("uncalibrated", "commissioned"):
+        hours = sum(r["specs"][spec]["nominal_s"] for r in results) / 3600.0
+        alarms = [f"rig {r['index']}: {a}" for r in results for a in r["specs"][spec]
+                  ["false_alarms"]]
+        out["specs"][spec] = {"nominal_hours": hours, "false_alarms": len(alarms),
+                              "false_alarms_per_hour": len(alarms) / hours if hours
+                              else math.nan, "alarms": alarms}
+    return out
+
+
 def _profile_dict(profile: RigProfile) -> dict:
     return {"ej_scales": list(profile.ej_scales), "mass_b_delta_kg": profile.mass_b_delta_kg,
             "mass_c_delta_kg": profile.mass_c_delta_kg,
