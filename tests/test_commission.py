@@ -23,7 +23,8 @@ from twin.calibration.commission import HOLD_S, commissioning_reference
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE
 from validation.fault_campaign import (FAULT_KINDS, FIRST_ONSET_S, MOVE_S, draw_faults,
-                                       draw_rig, moves_of, profile_campaign)
+                                       draw_rig, false_alarm_summary, moves_of,
+                                       profile_campaign)
 
 CONFIG = load_configuration()
 SPEC = CONFIG.linkage
@@ -121,6 +122,30 @@ def test_commissioning_the_issues_rig_end_to_end(tmp_path):
         assert (out / "check" / "run.mcap").is_file()
     judge_timing(check["passed"], f"the check failed: {check['reasons']}",
                  run_too_busy(check) if check.get("real_time") else None)
+
+
+def test_false_alarms_per_hour_count_each_spec_over_its_own_nominal_time():
+    """Two rigs' long nominal runs (``nominal_task``'s results, by hand): per spec the hours are
+    the sum of the runs' nominal time (each 600 s run less the 2.8 s mismatch window) and every
+    false alarm of that spec is counted once, named by its rig; a spec with none reads 0 per
+    hour, not NaN."""
+    nominal_s = 600.0 - CONFIG.monitor.mismatch_s
+    alarm = "t = 12.000 s  torque disturbance +0.19  actuator (drive, torque_gain 1.3)"
+    results = [{"index": i, "duration_s": 600.0, "specs": {
+        "uncalibrated": {"nominal_s": nominal_s, "false_alarms": [alarm] * (i + 1),
+                         "mismatch": []},
+        "commissioned": {"nominal_s": nominal_s, "false_alarms": [], "mismatch": []}}}
+        for i in (3, 7)]
+    table = false_alarm_summary(results)
+    hours = 2 * nominal_s / 3600.0
+    uncalibrated, commissioned = table["specs"]["uncalibrated"], table["specs"]["commissioned"]
+    assert table["rigs"] == 2
+    assert uncalibrated["nominal_hours"] == pytest.approx(hours)
+    assert uncalibrated["false_alarms"] == 4 + 8
+    assert uncalibrated["false_alarms_per_hour"] == pytest.approx(12 / hours)
+    assert uncalibrated["alarms"][0].startswith("rig 3: ") and uncalibrated["alarms"][-1] \
+        .startswith("rig 7: ")
+    assert commissioned["false_alarms"] == 0 and commissioned["false_alarms_per_hour"] == 0.0
 
 
 @pytest.mark.slow
