@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from model_builder.jit import njit
-from model_builder.kinematics import closure_rates, point_rates
+from model_builder.kinematics import closure_derivatives, closure_trig, point_rates_trig
 from model_builder.rigid import weight_points
 from model_builder.spec import LinkageSpec
 
@@ -80,13 +80,17 @@ def detrend_reset(window, c):
 @njit
 def gravity_torque(params, alpha):
     """Rigid kinetostatic holding torque (N m) at crank angle ``alpha`` (section 4.3.1): the
-    weight points' g * sum(m dy/dq); NaN where the linkage cannot close."""
+    weight points' g * sum(m dy/dq); NaN where the linkage cannot close.  The link angles'
+    cosines and sines are taken once for every point (six of the loop's trigonometric calls
+    per point otherwise: most of the controller's time)."""
     g = params[P_GEOM:P_GEOM + 6]
-    th, d1, d2 = closure_rates(alpha, g[0], g[1], g[2], g[3], g[4], g[5])
+    _, c, sn = closure_trig(alpha, g[0], g[1], g[2], g[3], g[4], g[5])
+    d1, d2 = closure_derivatives(c, sn, g[0], g[1], g[2])
     total = 0.0
     k = P_WEIGHTS
     while k + 2 < params.size:
-        r = point_rates(int(params[k]), params[k + 1], g[0], g[1], g[2], g[3], g[4], th, d1, d2)
+        r = point_rates_trig(int(params[k]), params[k + 1], g[0], g[1], g[2], g[3], g[4], c,
+                             sn, d1, d2)
         total += params[k + 2] * r[3]
         k += 3
     return params[P_GRAVITY] * total

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 # Tolerance on t >= t_step against round-off in k * T (s).
 TIME_EPS_S = 1e-9
 
@@ -23,6 +25,10 @@ class StepReference:
 
     def __call__(self, t_s: float) -> float:
         return self.final_rad if t_s >= self.step_time_s - TIME_EPS_S else self.initial_rad
+
+    def samples(self, t_s: np.ndarray) -> np.ndarray:
+        """The reference (rad) at every time of ``t_s`` (s), as the call gives it."""
+        return np.where(t_s >= self.step_time_s - TIME_EPS_S, self.final_rad, self.initial_rad)
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,12 @@ class BackAndForth:
             return self.initial_rad
         n = math.floor((t_s - self.first_step_s + TIME_EPS_S) / self.hold_s)
         return self.final_rad if n % 2 == 0 else self.initial_rad
+
+    def samples(self, t_s: np.ndarray) -> np.ndarray:
+        """The reference (rad) at every time of ``t_s`` (s), as the call gives it."""
+        n = np.floor((t_s - self.first_step_s + TIME_EPS_S) / self.hold_s)
+        return np.where((t_s >= self.first_step_s - TIME_EPS_S) & (n % 2 == 0),
+                        self.final_rad, self.initial_rad)
 
 
 @dataclass(frozen=True)
@@ -61,3 +73,19 @@ class Staircase:
                 break
             angle = step_rad
         return angle
+
+    def samples(self, t_s: np.ndarray) -> np.ndarray:
+        """The reference (rad) at every time of ``t_s`` (s), as the call gives it."""
+        out = np.full(np.shape(t_s), self.initial_rad)
+        for time_s, step_rad in zip(self.times_s, self.angles_rad):
+            out[t_s >= time_s - TIME_EPS_S] = step_rad
+        return out
+
+
+def sampled(reference, t_s: np.ndarray) -> np.ndarray:
+    """Any reference -- a callable of time (s) giving rad -- at every time of ``t_s``: by its
+    ``samples`` method where it has one (the references above), else call by call."""
+    samples = getattr(reference, "samples", None)
+    if samples is not None:
+        return np.asarray(samples(t_s), dtype=float)
+    return np.array([reference(t) for t in t_s.tolist()], dtype=float)

@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from controller.laws import controller_step
+from controller.references import sampled
 from controller.scheme import TorqueTerms
 from hil.sensors import SimulatedSensors
 from hil.signals import (D_SECTORS, O_ADC1, O_ADC3, O_ALPHA, O_C1, O_C3, O_COUNT, O_DRIVE,
@@ -150,7 +151,7 @@ def run(loop: ControlLoop, n_ticks: int, stop: Callable[[], bool] = lambda: Fals
     else:
         arrays = plant.kernel_arrays()
         friction = plant.friction_parameters(T)
-    references = np.array([loop.reference(k * T) for k in range(loop.k + n_ticks)])
+    references = sampled(loop.reference, np.arange(loop.k + n_ticks) * T)
     rows = np.zeros((loop.k + n_ticks, N_COLUMNS))
     m = loop.measurement
     signals = np.array([m.alpha_rad, m.c1_per_m, m.c2_per_m, m.c3_per_m])
