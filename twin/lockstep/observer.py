@@ -157,6 +157,7 @@ class LockstepTwin:
         self.n_reinit = 0
         self.messages: list[str] = []
         self._offset = np.zeros(3)          # known sensor offsets: alpha (rad), C1, C3 (1/m)
+        self._offset_taken = False           # whether any was taken out
         self._torque_gain = 1.0              # known drive gain: delivered / commanded
         self._t = 0.0
         self._obs = np.zeros(3)              # OB_* slots
@@ -172,6 +173,13 @@ class LockstepTwin:
         self.gate = np.full((2, 3), np.inf)
         sch = self.schedule
         self._schedule = (sch.alpha_rad, sch.gain, sch.innovation_cov, sch.frequencies_hz)
+        # The compiled call's arrays, all owned for the twin's life and changed in place: put
+        # together once, not on every frame (a third of the frame's Python otherwise).
+        plant = self.plant
+        head = (*plant.kernel_arrays(), plant.settings(self.T) if isinstance(
+            plant, ModalErlsPlant) else plant.friction_parameters(self.T))
+        self._kernel_args = (head, (self._lowpass, self._obs, self._measured, *self._schedule,
+                                    self._quant, self.gate, self._out))
 
     @property
     def torque_disturbance_nm(self) -> float:
@@ -259,6 +267,7 @@ class LockstepTwin:
         j = CHANNELS.index(channel)
         scale = 1.0 / rad_to_sectors(1.0, self.signals) if j == 0 else 1.0
         self._offset[j] += offset * scale
+        self._offset_taken = True
         return self._offset[j] / scale
 
     def reset(self, measured: DecodedSensors, applied_torque_nm: float, t_s: float = 0.0
@@ -305,16 +314,13 @@ class LockstepTwin:
             return self._reinitialise(measured, applied_torque_nm,
                                       f"torque {torque!r} N m is not finite")
         out = self._out
+        self._frame(measured)
+        head, tail = self._kernel_args
         if isinstance(plant, ModalErlsPlant):
-            done = observe_modal_k(*plant.kernel_arrays(), plant.settings(self.T), torque,
-                                   self.T, n_ticks, self._lowpass, self._obs,
-                                   self._frame(measured), *self._schedule, self._quant,
-                                   self.gate, out)
+            done = observe_modal_k(*head, torque, self.T, n_ticks, *tail)
             plant.account(done, self.T, int(out[K_STEPS]), torque)
         else:
-            done = observe_k(*plant.kernel_arrays(), plant.friction_parameters(self.T), torque,
-                             self.T, n_ticks, self._lowpass, self._obs, self._frame(measured),
-                             *self._schedule, self._quant, self.gate, out)
+            done = observe_k(*head, torque, self.T, n_ticks, *tail)
             plant.account(done, self.T, int(out[K_STEPS]), int(out[K_ITER]))
         if out[K_OK] != 1.0:
             return self._reinitialise(measured, applied_torque_nm,
@@ -337,7 +343,7 @@ class LockstepTwin:
 
     def _compensated(self, measured: DecodedSensors) -> DecodedSensors:
         """The frame with the known sensor offsets taken out."""
-        if not self._offset.any():
+        if not self._offset_taken:
             return measured
         to_sectors = rad_to_sectors(1.0, self.signals)
         return DecodedSensors(measured.sectors - round(self._offset[0] * to_sectors),
