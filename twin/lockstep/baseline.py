@@ -64,16 +64,20 @@ class Regressors:
     def __init__(self, tick_s: float) -> None:
         self.a = math.exp(-tick_s / LOWPASS_S)
         self.x = np.full(4, np.nan)
+        self._last: list[float] | None = None      # self.x as floats, None before a frame
 
     def update(self, applied_torque_nm: float, twin_c1: float, twin_c3: float,
                n_ticks: int = 1) -> np.ndarray:
-        """This frame's regressors (``n_ticks`` ticks after the last frame seen)."""
-        now = np.array([applied_torque_nm, twin_c1, twin_c3, applied_torque_nm])
-        if np.isnan(self.x).any():
-            self.x = now
-        else:
+        """This frame's regressors (``n_ticks`` ticks after the last frame seen), a new array
+        (the filter runs on floats: four numpy operations a frame cost more than the rest of
+        the update)."""
+        now = [applied_torque_nm, twin_c1, twin_c3, applied_torque_nm]
+        if self._last is not None and not any(map(math.isnan, self._last)):
             a = self.a ** n_ticks
-            self.x = a * self.x + (1.0 - a) * now
+            b = 1.0 - a
+            now = [a * x + b * y for x, y in zip(self._last, now)]
+        self._last = now
+        self.x = np.array(now)
         return self.x.copy()
 
 
