@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from controller.config import load_controller_config
@@ -11,7 +12,7 @@ from model_builder.errors import PlantStateError, SolverError
 from model_builder.rigid import gravity_torque_nm
 from model_builder.plant import Measurement, SteppedPlant
 from model_builder.spec import DEFAULT_SPEC_PATH, load_spec
-from controller.references import StepReference
+from controller.references import BackAndForth, Staircase, StepReference, sampled
 from twin.loop.discrete import ControlLoop, ticks_for
 
 SPEC = load_spec()
@@ -149,3 +150,18 @@ def test_closed_loop_on_a_rigid_crank_reaches_the_reference():
     assert abs(records[-1].sensed.sectors - 2048) <= 20        # 0.44 deg
     row = records[-1].as_row()
     assert row["alpha_rad"] == pytest.approx(math.radians(45.0), abs=math.radians(0.5))
+
+
+@pytest.mark.parametrize("reference", [
+    StepReference(0.0, 0.785, 0.1), BackAndForth(0.0, 0.785, 0.1, 2.0),
+    BackAndForth(-0.2, 0.3, 0.05, 0.25), Staircase(0.0, (0.1, 0.5, 0.502), (0.3, -0.2, 0.5))])
+def test_a_reference_sampled_for_a_run_is_its_calls_tick_by_tick(reference):
+    """The compiled loop samples the reference once per run (``sampled``) where the Python
+    loop calls it every tick: the same value at every k T, the steps' own ticks included
+    (their times are whole ticks, where k T's round-off decides the side), and any callable
+    without ``samples`` is called."""
+    T = 2e-3
+    times = np.arange(5001) * T
+    calls = [reference(k * T) for k in range(5001)]
+    assert sampled(reference, times).tolist() == calls
+    assert sampled(lambda t: reference(t), times).tolist() == calls
