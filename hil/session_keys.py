@@ -13,7 +13,6 @@ Standard library only (``hmac``, ``hashlib``).
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 from dataclasses import dataclass
 from typing import Protocol

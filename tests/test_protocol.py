@@ -6,7 +6,6 @@ formats, layout texts, constants and key derivation written in the document (HKD
 below from RFC 5869), not with the module's own tables.
 """
 
-import errno
 import hashlib
 import hmac
 import ipaddress
@@ -33,7 +32,7 @@ from hil.protocol import (ANSWER_TYPE, CHALLENGE_TYPE, COMMAND_TYPE, FRAME_TYPE,
                           datagram_bytes, decode, decode_command, decode_frame, encode,
                           encode_command, encode_frame)
 from hil.replay import Accepted, ReplayGuard
-from hil.session_keys import MacKey, handshake_key, hkdf_sha256, session_keys
+from hil.session_keys import handshake_key, hkdf_sha256, session_keys
 from hil.signals import load_signal_config
 from model_builder.errors import SpecError, TwinError
 from model_builder.spec import DEFAULT_SPEC_PATH

@@ -15,12 +15,10 @@ import pytest
 
 from hil.emulator_intake import PEER_TIMEOUT_S, CommandIntake
 from hil.endpoints import AuthKey
-from hil.protocol import (ANSWER_TYPE, CHALLENGE_TYPE, COMMAND_TYPE, FRAME_TYPE, HELLO_TYPE,
-                          HOST_READS, REFUSE_TYPE, REJECT_REASONS, RIG_READS, Answer, Challenge,
+from hil.protocol import (CHALLENGE_TYPE, COMMAND_TYPE, HOST_READS, REFUSE_TYPE, REJECT_REASONS, RIG_READS, Challenge,
                           Command, CommandBits, Frame, FrameStatus, Hello, Refuse, RefuseReason,
                           Reject, decode, encode, layout_text)
 from hil.session import CHALLENGE_TIMEOUT_S, MAX_PENDING, HostHandshake
-from hil.session_keys import handshake_key
 
 KEY = AuthKey(bytes(range(32)))
 OTHER_KEY = AuthKey(bytes(range(1, 33)))
@@ -190,7 +188,7 @@ def test_a_recorded_session_replayed_after_a_pause_changes_nothing(pause_s, hell
     for i, data in enumerate(recorded):
         assert rig.take(data, source, now + i) is None
     refused = Counter(intake.rejected) - before
-    hello, answer, commands = recorded[0], recorded[1], recorded[2:]
+    commands = recorded[2:]               # after the hello and the answer to the challenge
     if source == ATTACKER:
         expected = Counter({"source": len(commands), "session": 1})   # no challenge for it
         if hello_fate == "busy":

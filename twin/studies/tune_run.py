@@ -16,7 +16,6 @@ import numpy as np
 import pyarrow as pa
 from matplotlib.figure import Figure
 
-from model_builder.spec_text import text_sha256
 from twin.loop.experiments import Stop, never
 from twin.studies.document import toml_text, with_numbers
 from twin.studies.plan import RunSpec
