@@ -343,14 +343,20 @@ def test_silence_the_host_commands_the_safe_state_and_the_rig_resumes():
     busy = either(too_busy(run_queue_wait(os.getpid(), scheduling), "the host's process"),
                   emulator_too_busy(summary))
     # the silence: no frame from 0.5 s to 1.0 s of rig time (frames 249 and 500 the last
-    # before and the first after it), the host's safe state answering the last frame before it
-    silent = next(e for e in adapter.events if e.kind == "rig-silent"
-                  and e.frame_sequence == round(0.5 / T) - 1)
+    # before and the first after it), the host's safe state answering the last frame before it;
+    # the host ticks on the newest frame it reads: 249 and 500 unless it was held up past the
+    # next frame
+    silent = [e for e in adapter.events if e.kind == "rig-silent"
+              and e.frame_sequence < round(0.5 / T)][-1]
     resumed = next(e for e in adapter.events if e.kind == "rig-resumed"
-                   and e.frame_sequence == round(1.0 / T))
+                   and e.frame_sequence >= round(1.0 / T))
     first_frame = adapter.first_sequence             # on the rig's time, from the first frame
-    assert (silent.t_s, resumed.t_s) == ((249 - first_frame) * T_NS / 1e9,
-                                         (500 - first_frame) * T_NS / 1e9)
+    assert (silent.t_s, resumed.t_s) == ((silent.frame_sequence - first_frame) * T_NS / 1e9,
+                                         (resumed.frame_sequence - first_frame) * T_NS / 1e9)
+    judge_timing((silent.frame_sequence, resumed.frame_sequence) == (249, 500),
+                 f"the host's silence between frames {silent.frame_sequence} and "
+                 f"{resumed.frame_sequence} (249 and 500; events "
+                 f"{[(e.kind, e.frame_sequence) for e in adapter.events]})", busy)
     stops = [c for c in link.commands if c.frame_sequence == silent.frame_sequence][1:]
     assert stops and all(c.dac_code == 0 and c.command_bits == C.STOP for c in stops)
     after = [c for c in link.commands if c.frame_sequence >= resumed.frame_sequence]
