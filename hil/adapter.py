@@ -30,7 +30,8 @@ from model_builder.plant import Measurement, SteppedPlant
 from hil.link import (COMMAND_DEADLINE_S, HELLO_INTERVAL_S, TICK_S, LinkCounters, RigError,
                       RigLink)
 from hil.protocol import CommandBits, Frame, FrameStatus
-from hil.signals import SensorFrame, SignalConfig, dac_to_torque, decode_sensors, torque_to_dac
+from hil.signals import (SensorFrame, SignalConfig, dac_to_torque, decode_sensors, torque_to_dac,
+                         warm_host_chain)
 HOST_SILENCE_S = 10e-3
 """No valid frame for this long (s): the host commands zero torque and records ``rig-silent``."""
 RESET_TIMEOUT_S = 2.0
@@ -198,6 +199,7 @@ class RigAdapter(SteppedPlant):
         self.sensors = RigSensors(self)
         self._compute_ns: deque[int] = deque(maxlen=timing_window)
         self._clear()
+        warm_host_chain(signals)     # compiled now, not at the first frame (hil.signals)
 
     def _clear(self) -> None:
         self._events: list[RigEvent] = []

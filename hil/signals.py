@@ -366,6 +366,17 @@ def decode_sensors(frame: SensorFrame, previous_sectors: int, cfg: SignalConfig
                           adc_to_curvature(frame.adc_c3, 3, cfg))
 
 
+def warm_host_chain(cfg: SignalConfig) -> None:
+    """Run the host's side of the chain once (decode a frame, a torque to a code and back), so
+    its kernels are compiled, or read from numba's cache, before a rig session opens.
+
+    Cold, they take 0.5-1 s on this machine at the first frame: a real drive's 20 ms watchdog
+    would trip on the first answer, and a lockstep rig would tick on without it.
+    """
+    decode_sensors(SensorFrame(cfg.counter_at_start, 0, 0), 0, cfg)
+    dac_to_torque(torque_to_dac(0.0, cfg), cfg)
+
+
 # --- the whole chain, compiled ------------------------------------------------------------------
 
 (C_SPR, C_START, C_SPAN, C_LP_A, C_LP_B0, C_LP_B1, C_ADC_BITS, C_ADC_V, C_C1_FS, C_C3_FS,

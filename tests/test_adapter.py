@@ -12,6 +12,8 @@ import random
 import select
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 import zlib
@@ -307,10 +309,11 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
         adapter = RigAdapter(link, SIGNALS, silence_s=PATIENT_S, reset_timeout_s=PATIENT_RESET_S)
         assert isinstance(adapter, Plant)
         # the heap frozen as the host's paced loop runs it (hil.realtime), from before the rig's
-        # first frame: the collection that precedes the freeze takes over a second of a loaded
-        # runner, and the lockstep rig waits 1 s for each answer before it sends its next frame
-        # (a collection between the reset and the first answer made CI's frame 1 show the drive
-        # still disabled, and the host rightly repeated its ENABLE)
+        # first frame: the lockstep rig waits 1 s for each answer before it sends its next
+        # frame, and neither the collection before the freeze (0.2-1 s of the suite's heap) nor
+        # a compile of the signal chain (the adapter warms it when built) may fall between the
+        # reset and the first answer -- frame 1 would show the drive still disabled, and the
+        # host would rightly repeat its ENABLE
         with frozen_heap():
             rig.start()
             m0 = adapter.reset(0.0)
@@ -351,6 +354,25 @@ def test_control_mode_answers_every_frame_with_the_commanded_code():
     assert timing.compute_p50_us <= timing.compute_p99_us <= timing.compute_max_us
     assert adapter.events == ()
     assert math.isnan(adapter.sensors.drive_alpha_rad)
+
+
+def test_the_adapter_compiles_its_signal_chain_when_built_not_at_the_first_frame():
+    """Built, the adapter has its host-side kernels compiled (in a fresh process, so nothing
+    else compiled them): cold, they took 0.74-0.98 s at the rig's first frame (a real drive's
+    20 ms watchdog trips on such a first answer; a lockstep rig ticks on without it)."""
+    code = ("from hil.adapter import RigAdapter\n"
+            "from hil.link import RigLink\n"
+            "from hil import signals as s\n"
+            "from model_builder.spec_text import DEFAULT_SPEC_PATH\n"
+            "kernels = (s.unwrap_count_k, s.adc_to_curvature_k, s.torque_to_dac_k, "
+            "s.dac_to_torque_k)\n"
+            "before = [len(k.signatures) for k in kernels]\n"
+            "with RigLink('udp://127.0.0.1:9') as link:\n"
+            "    RigAdapter(link, s.load_signal_config(DEFAULT_SPEC_PATH))\n"
+            "print(before, [len(k.signatures) for k in kernels])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.split() == "[0, 0, 0, 0] [1, 1, 1, 1]".split(), out
 
 
 def test_the_control_loop_runs_on_the_adapter():
