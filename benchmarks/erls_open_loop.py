@@ -101,8 +101,8 @@ def main() -> int:
         json.dump(result, sys.stdout)
         print()
         return 0
-    print(f"1.5 s open loop, holding torque + 0.2 N m at 2 Hz; converged = largest step whose first "
-          f"three response frequencies change < 0.5 % at half the step")
+    print("1.5 s open loop, holding torque + 0.2 N m at 2 Hz; converged = largest step whose first "
+          "three response frequencies change < 0.5 % at half the step")
     print(f"{'engine':<8} {'mesh':<9} {'setting':<10} {'step (ms)':>9} {'wall (s)':>9} "
           f"{'x real time':>12}")
     for name, label, h, wall in rows:

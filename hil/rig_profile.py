@@ -24,8 +24,8 @@ from pathlib import Path
 from model_builder.errors import ArgumentError, SpecError
 from model_builder.friction import MotorFriction
 from model_builder.link_mesh import check_mesh
-from model_builder.spec import DEFAULT_SPEC_PATH, LINKAGES_DIR, LinkageSpec, load_spec
-from model_builder.spec_text import edited_spec_text
+from model_builder.spec import DEFAULT_SPEC_PATH, LinkageSpec, load_spec
+from model_builder.spec_text import LINKAGES_DIR, edited_spec_text
 from model_builder.tables import TableReader, read_toml
 
 PROFILES_DIR = Path(__file__).parent / "profiles"

@@ -20,7 +20,7 @@ from model_builder.errors import ArgumentError, SpecError
 from model_builder.friction import MotorFriction
 from model_builder.kinematics import FourBarGeometry, can_assemble, dx_c_dq
 from model_builder.link_mesh import check_mesh
-from model_builder.spec_text import DEFAULT_SPEC_PATH, LINKAGES_DIR
+from model_builder.spec_text import DEFAULT_SPEC_PATH
 from model_builder.tables import TableReader, read_table, read_toml
 
 # Tables other packages read from the same file (controller gains, rig signal chain).

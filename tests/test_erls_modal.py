@@ -16,7 +16,7 @@ from model_builder.erls_modal import ModalErlsPlant, build_modal, modal_modes
 from model_builder.erls_modal.basis import elastic_block
 from model_builder.erls_modal.reduction import equation_parts
 from model_builder.errors import ArgumentError, PlantStateError, SolverError, SpecError
-from model_builder.spec import DEFAULT_SPEC_PATH, load_spec, spec_from_dict
+from model_builder.spec import DEFAULT_SPEC_PATH, spec_from_dict
 from twin.cli import main
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import TorqueStep, open_loop, run_step

@@ -17,7 +17,7 @@ import numpy as np
 from model_builder.engines import CRANK_CASES
 from model_builder.erls.mesh import ErlsModel, build_erls
 from model_builder.erls.statics import link_strain_shares
-from model_builder.erls_modal.basis import STATIC_LOADS, pose_bases, pose_grid
+from model_builder.erls_modal.basis import pose_bases, pose_grid
 from model_builder.erls_modal.kernels import (N_SETTINGS, S_BETA, S_DQ, S_GAMMA, S_M,
                                               S_MAX_STEP, S_MS, S_POSES, S_Q0, S_TRANSPORT,
                                               load_vector, pose_index)
@@ -166,7 +166,6 @@ def modal_modes(model: ModalModel, alpha_rad: float, crank: str = "free") -> Mod
     rows, settings = model.rows, model.settings()
     st = static_equilibrium(rows, settings, alpha_rad)
     mass, _, stiffness = linearized(rows, settings, st)
-    n = st.x.size
     if crank == "locked":
         # alpha = q + phi_A(q) eta held: motions in the null space of d alpha / dx; the torque's
         # reaction acts along the generalised force b of eq. (M6), which the test space removes.
