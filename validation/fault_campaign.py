@@ -23,7 +23,9 @@ the model-mismatch reports, the calibration's errors.
 from __future__ import annotations
 
 import math
+import pickle
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -366,10 +368,7 @@ def profile_campaign(configuration: Configuration, base: RigProfile, index: int,
     (``rig-INDEX.pickle``) for scoring again."""
     played = play_rig(configuration, base, index, seed, nominal_s, commission_s)
     if keep is not None:
-        import pickle
-        from pathlib import Path
-        with open(Path(keep) / f"rig-{index}.pickle", "wb") as f:
-            pickle.dump(played, f)
+        _kept_rig(keep, index).write_bytes(pickle.dumps(played))
     return score_rig(configuration, played)
 
 
@@ -381,9 +380,7 @@ def nominal_task(configuration: Configuration, base: RigProfile, index: int, see
     noise of a seed of its own; the frames go through the twin and its monitor on the base and
     on the commissioned spec.  Every event other than the model-mismatch report is a false
     alarm; the nominal time counts from the mismatch window's end."""
-    import pickle
-    from pathlib import Path
-    played: PlayedRig = pickle.loads((Path(keep) / f"rig-{index}.pickle").read_bytes())
+    played: PlayedRig = pickle.loads(_kept_rig(keep, index).read_bytes())
     drawn = draw_rig(np.random.default_rng([seed, index]), base, configuration.linkage, index)
     rig = EmulatedRig(configuration.linkage, drawn.profile, configuration.signals,
                       seed=int(np.random.default_rng([seed, index, 11]).integers(2**31)))
@@ -412,6 +409,11 @@ def false_alarm_summary(results: list[dict]) -> dict:
                               "false_alarms_per_hour": len(alarms) / hours if hours
                               else math.nan, "alarms": alarms}
     return out
+
+
+def _kept_rig(keep: str, index: int) -> Path:
+    """Where :func:`profile_campaign` keeps played rig ``index`` in the folder ``keep``."""
+    return Path(keep) / f"rig-{index}.pickle"
 
 
 def _profile_dict(profile: RigProfile) -> dict:

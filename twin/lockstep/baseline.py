@@ -64,7 +64,6 @@ class Regressors:
     def __init__(self, tick_s: float) -> None:
         self.a = math.exp(-tick_s / LOWPASS_S)
         self.x = np.full(4, np.nan)
-        self._last: list[float] | None = None      # self.x as floats, None before a frame
 
     def update(self, applied_torque_nm: float, twin_c1: float, twin_c3: float,
                n_ticks: int = 1) -> np.ndarray:
@@ -72,11 +71,11 @@ class Regressors:
         (the filter runs on floats: four numpy operations a frame cost more than the rest of
         the update)."""
         now = [applied_torque_nm, twin_c1, twin_c3, applied_torque_nm]
-        if self._last is not None and not any(map(math.isnan, self._last)):
+        last = self.x.tolist()
+        if not any(map(math.isnan, last)):
             a = self.a ** n_ticks
             b = 1.0 - a
-            now = [a * x + b * y for x, y in zip(self._last, now)]
-        self._last = now
+            now = [a * x + b * y for x, y in zip(last, now)]
         self.x = np.array(now)
         return self.x.copy()
 
