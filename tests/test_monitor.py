@@ -46,6 +46,7 @@ class Stream:
     measured_c3: object = None       # t, since the last kick, the kick's sign -> C3 (1/m)
     silence: tuple[float, float] | None = None   # no frames in [a, b); the drive re-enabled
                                                  # over the first 3 frames after it
+    alpha: object = None             # t -> the twin's crank angle (rad); default at rest, 0
 
 
 def pose_at(t: float) -> int:
@@ -91,8 +92,9 @@ def run(duration_s: float, stream: Stream = Stream(), settings=SETTINGS) -> Dive
         if since >= 0.0 and math.isfinite(since):
             f_hz = (stream.measured_c3(t) if stream.measured_c3 else 1.0) * RINGING_RATIO * 36.0
             ringing = 1e-3 * math.exp(-since / 0.1) * math.sin(2 * math.pi * f_hz * since)
-        tick = TwinTick(t, (0.0, c1, c3), 0.0, (0.0, 0.0, 0.0), tuple(residual[:3]),
-                        (1.0, 1e-4, 1e-4), float(residual[3]), torque + kick_at(t), 0.0, c1,
+        alpha = stream.alpha(t) if stream.alpha else 0.0
+        tick = TwinTick(t, (alpha, c1, c3), 0.0, (0.0, 0.0, 0.0), tuple(residual[:3]),
+                        (1.0, 1e-4, 1e-4), float(residual[3]), torque + kick_at(t), alpha, c1,
                         0.0, c3, TWIN_HZ, tracking)
         for event in monitor.update(tick, c1, c3 + ringing):
             if event.kind == "spike":
@@ -268,7 +270,8 @@ def test_a_mismatch_slopes_standard_error_is_its_scatter_over_noise_draws():
         model = ResidualModel()
         r = np.zeros((n, 4))
         r[:, 1] = -0.01 * x + e
-        X = np.column_stack([np.full(n, 1.0), x, np.zeros(n), np.full(n, 1.0)])
+        X = np.column_stack([np.full(n, 1.0), x, np.zeros(n), np.full(n, 1.0),
+                             np.zeros((n, 2))])
         model.fit(r, X, quiet)
         slopes.append(model.slope[1])
         stated.append(model.slope_std[1])
@@ -294,6 +297,89 @@ def test_a_fault_after_the_mismatch_is_flagged_with_its_own_cause():
     kinds = [(e.kind, e.cause) for e in monitor.events]
     assert kinds == [("model-mismatch", "model"), ("disturbance", "actuator")]
     assert monitor.events[1].t - 5.0 <= 0.5
+
+
+# --- a drive friction the spec lacks is a mismatch, not a fault --------------------------------
+
+MOVE_S = 0.3                      # the crank's travel between the poses (peak 4.1 rad/s)
+COULOMB_NM = 0.08                 # beyond the torque threshold: a fault at every move if judged
+OBSERVER_LAG_S = 0.02             # d follows a torque step of the shaft within ~20 ms
+
+
+def moving_crank(t: float) -> float:
+    """The twin's crank angle (rad): from one pose to the other over ``MOVE_S`` after each
+    reference change (its rate a half sine, 4.1 rad/s at its peak), at rest between."""
+    since = t - last_kick(t)
+    start, end = (0.0, math.pi / 4) if pose_at(t) == 45 else (math.pi / 4, 0.0)
+    if not math.isfinite(since):
+        return 0.0
+    return start + (end - start) * 0.5 * (1.0 - math.cos(math.pi * min(1.0, since / MOVE_S)))
+
+
+def crank_rate(t: float) -> float:
+    """The rate of :func:`moving_crank` (rad/s)."""
+    since = t - last_kick(t)
+    if not math.isfinite(since) or since >= MOVE_S:
+        return 0.0
+    sign = 1.0 if pose_at(t) == 45 else -1.0
+    return sign * math.pi / 4 * math.pi / (2 * MOVE_S) * math.sin(math.pi * since / MOVE_S)
+
+
+class Coulomb:
+    """The torque disturbance of a Coulomb friction the spec lacks, as the observer estimates
+    it: the shaft's -Tc tanh(w / w_s) (the spec's smoothing w_s = 0.2 rad/s; the rate beyond
+    twice it over all but a move's first and last 10 ms) followed at first order over
+    ``OBSERVER_LAG_S``.  Called frame after frame (it keeps the lag's state)."""
+
+    def __init__(self, coulomb_nm: float = COULOMB_NM) -> None:
+        self.coulomb_nm = coulomb_nm
+        self.d = 0.0
+
+    def __call__(self, t: float, pose: int) -> np.ndarray:
+        shaft = -self.coulomb_nm * math.tanh(crank_rate(t) / 0.2)
+        a = math.exp(-T / OBSERVER_LAG_S)
+        self.d = a * self.d + (1.0 - a) * shaft
+        return np.array([0.0, 0.0, 0.0, self.d])
+
+
+def test_a_friction_the_spec_lacks_is_one_mismatch_and_raises_nothing_at_later_moves():
+    """A Coulomb friction of 0.08 N m the spec lacks: d at -+0.08 N m through every move (beyond
+    the 0.06 N m torque threshold for 0.3 s: a drive fault at each move if judged as before).
+    Fitted over the first 2.8 s (a move up and a move down), it is reported once, at 2.8 s, as
+    a ``model-mismatch`` naming ``motor.coulomb_friction_nm`` with its size (to 3 %: the
+    monitor differences the twin's crank angle over a frame, half a frame behind the rate the
+    friction follows) and the advice to calibrate; the eight moves of the next 17 s raise
+    nothing."""
+    monitor = run(20.0, Stream(residual=Coulomb(), alpha=moving_crank))
+    (event,) = monitor.events
+    assert (event.kind, event.cause, event.where, event.channel) == (
+        "model-mismatch", "model", "drive", "torque")
+    assert event.t == pytest.approx(SETTINGS.mismatch_s, abs=T)
+    assert event.estimate["coulomb_friction_nm_change"] == pytest.approx(COULOMB_NM, rel=0.03)
+    assert "motor.coulomb_friction_nm" in event.detail
+    assert "twin calibrate" in event.detail
+
+
+@pytest.mark.parametrize("onset_s", [4.8, 6.15])
+def test_a_torque_gain_change_after_the_friction_mismatch_is_a_drive_fault(onset_s):
+    """On the same friction, the drive's gain drops by 15 % at rest 2 s after the mismatch
+    report (4.8 s), or during the move of 6.1 s: d moves by -0.15 times the applied torque
+    (-0.12 N m at 45 deg, -0.18 N m at 0 deg), which the friction does not explain (it follows
+    the rate, not the torque, and is zero at rest): flagged within 1 s as ``actuator (drive)``
+    on the torque, its gain 0.85 to 2 %."""
+    friction = Coulomb()
+
+    def both(t, pose):
+        out = friction(t, pose)
+        if t >= onset_s:
+            out[3] += -0.15 * (POSES[pose][0] + kick_at(t))
+        return out
+    monitor = run(onset_s + 1.5, Stream(residual=both, alpha=moving_crank))
+    assert [e.kind for e in monitor.events][0] == "model-mismatch"
+    first = faults(monitor)[0]
+    assert (first.cause, first.where, first.channel) == ("actuator", "drive", "torque")
+    assert onset_s <= first.t <= onset_s + 1.0
+    assert first.estimate["torque_gain"] == pytest.approx(0.85, abs=0.02)
 
 
 # --- re-baselining keeps the monitor sighted ------------------------------------------------------

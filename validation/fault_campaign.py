@@ -65,6 +65,9 @@ FIRST_ONSET_S = 3.2
 is the twin's model, not a fault."""
 MOVE_S = 0.4
 """A fault within this long after a reference change is during a move (s)."""
+FRICTION_NAMED_NM = 0.03
+"""A Coulomb friction this far off the spec is one the mismatch report must name: half the
+torque threshold (:func:`twin.lockstep.baseline.mismatches`)."""
 SPREAD = {"ej": 0.05, "mass": 0.03, "coulomb_nm": (0.005, 0.05),
           "viscous_nm_s_per_rad": (0.0, 5e-4), "noise": (0.7, 1.5)}
 
@@ -500,6 +503,19 @@ def summarise(results: list[dict]) -> dict:
             for r in res["runs"]:
                 if r["spec"] == spec and abs(truth[dominant]) >= 0.03 and r["mismatch"]:
                     named.append(r["mismatch"][0]["where"] == dominant)
+        friction = []
+        for res in results:
+            spec_nm = 0.0 if spec == "uncalibrated" else next(
+                (e["estimate"] for e in res["calibration"]
+                 if e["path"] == "motor.coulomb_friction_nm"), 0.0)
+            if abs(res["truth"]["motor.coulomb_friction_nm"] - spec_nm) >= FRICTION_NAMED_NM:
+                friction += [any("coulomb_friction_nm_change" in m["estimate"]
+                                 for m in r["mismatch"])
+                             for r in res["runs"] if r["spec"] == spec]
+        names: dict[str, int] = {}
+        for r in runs:
+            for key in {k for m in r["mismatch"] for k in m["estimate"]}:
+                names[key] = names.get(key, 0) + 1
         all_scores = [f for r in runs for f in r["faults"]]
         out["specs"][spec] = {
             "kinds": kinds,
@@ -509,7 +525,9 @@ def summarise(results: list[dict]) -> dict:
             "false_alarms_per_hour": false / hours if hours else math.nan,
             "runs": len(runs), "runs_with_one_mismatch": sum(n == 1 for n in mismatch_runs),
             "runs_with_a_mismatch": sum(n >= 1 for n in mismatch_runs),
-            "mismatch_names_dominant_link": (sum(named), len(named))}
+            "mismatch_names_dominant_link": (sum(named), len(named)),
+            "mismatch_names_coulomb_friction": (sum(friction), len(friction)),
+            "mismatch_parameters": dict(sorted(names.items()))}
     out["calibration_leave_one_out"] = leave_one_out(results)
     errors: dict[str, list] = {}
     for res in results:
@@ -558,6 +576,12 @@ def markdown(summary: dict) -> str:
     lines.append("| ... naming the link furthest off (by 3 % or more) | " + " | ".join(
         f"{x['mismatch_names_dominant_link'][0]} of {x['mismatch_names_dominant_link'][1]}"
         for x in s) + " |")
+    lines.append(f"| ... naming the Coulomb friction (where {FRICTION_NAMED_NM} N m or more off "
+                 "the spec) | " + " | ".join(
+                     "{} of {}".format(*x["mismatch_names_coulomb_friction"]) for x in s) + " |")
+    lines.append("| what the reports name (runs) | " + " | ".join(
+        ", ".join(f"{k} {v}" for k, v in x["mismatch_parameters"].items()) or "-" for x in s)
+        + " |")
     lines += ["", "| parameter | fitted | within 2 s.d. (model-form part measured on the other "
               "rigs) | relative error RMS / max | largest error in statistical s.d. |",
               "| --- | --- | --- | --- | --- |"]

@@ -10,10 +10,12 @@ log of frames.  A run has three phases:
 1. **Noise** (the first ``learn_s``): each residual's noise level and how far model error widens
    it with the excitation (:mod:`twin.lockstep.noise`).
 2. **Mismatch** (up to ``mismatch_s``): what the residuals are when nothing has changed, as a
-   function of the pose (:mod:`twin.lockstep.baseline`).  A divergence present from the start
-   is the twin's *model*, not a fault: it is reported once, as ``kind: "model-mismatch"``, with
-   the parameter it points to and its size and the advice to calibrate, and it becomes the
-   expected value the detectors judge against.  One-frame spikes are flagged from ``learn_s``
+   function of the pose and, for the torque disturbance, of the crank's rate (a drive friction
+   the spec lacks or mis-states; :mod:`twin.lockstep.baseline`).  A divergence present from the
+   start is the twin's *model*, not a fault: it is reported once, as ``kind:
+   "model-mismatch"``, with the parameter it points to (a link's EJ, ``motor.coulomb_friction_nm``,
+   ``motor.viscous_friction_nm_s_per_rad``) and its size and the advice to calibrate, and it
+   becomes the expected value the detectors judge against.  One-frame spikes are flagged from ``learn_s``
    on.
 3. **Detection**: on each residual minus its expected value, a *spike* detector (one frame far
    out: a miscount, a glitch), *CUSUM* (Page 1954) on an average over ``average_ticks`` frames
@@ -48,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from model_builder.friction import MotorFriction
 from twin.lockstep.baseline import (QUIET_AFTER_S, RESIDUALS, Regressors, ResidualModel,
                                     mismatches)
 from twin.lockstep.detectors import Cusum, SpikeDetector, TorqueDetector
@@ -109,6 +112,9 @@ class DivergenceMonitor:
         The share of a constant error of C1 and C3 that stays in their residuals once the
         twin's filter has absorbed the rest
         (:meth:`~twin.lockstep.observer.LockstepTwin.gauge_response`); default 1 (none absorbed).
+    friction : MotorFriction, optional
+        The twin's spec's drive friction (its smoothing is the friction regressors', its
+        values what a friction mismatch is reported against); default none, smoothing 0.2 rad/s.
 
     Attributes
     ----------
@@ -120,7 +126,8 @@ class DivergenceMonitor:
     """
 
     def __init__(self, settings: MonitorSettings, tick_s: float,
-                 gauge_response: np.ndarray | None = None) -> None:
+                 gauge_response: np.ndarray | None = None,
+                 friction: MotorFriction | None = None) -> None:
         self.settings = settings
         self.tick_s = tick_s
         self.gauge_response = (np.ones(2) if gauge_response is None
@@ -130,7 +137,8 @@ class DivergenceMonitor:
         self.events: list[Event] = []
         self.corrections: list[OffsetCorrection] = []
         self._excitation = Excitation(settings.excitation_memory_s, tick_s)
-        self._regressors = Regressors(tick_s)
+        self.friction = MotorFriction(0.0, 0.0, 0.2) if friction is None else friction
+        self._regressors = Regressors(tick_s, self.friction.smoothing_rad_per_s)
         self._samples: list[np.ndarray] = []
         self._avg = [deque(maxlen=n) for n in settings.average_ticks]
         self._cusum = [Cusum(settings.cusum_drift, settings.cusum_threshold) for _ in CHANNELS]
@@ -189,7 +197,7 @@ class DivergenceMonitor:
                     tracker.excite()
         raw = np.array([*tick.residual, tick.torque_disturbance_nm])
         x = self._regressors.update(tick.applied_torque_nm, tick.twin_c1_per_m,
-                                    tick.twin_c3_per_m, n_ticks)
+                                    tick.twin_c3_per_m, tick.twin_alpha_rad, n_ticks)
         if not tick.tracking:
             if self._tracked:                  # not the drive's first enabling at the start
                 for tracker in self._trackers.values():
@@ -251,22 +259,22 @@ class DivergenceMonitor:
     def _learn_noise(self) -> None:
         data = np.array(self._samples)
         self._provisional = np.median(data[:, :4], axis=0)
-        self.noise = learn_noise(data[:, :4] - self._provisional, data[:, 8], self.settings)
+        self.noise = learn_noise(data[:, :4] - self._provisional, data[:, 10], self.settings)
 
     def _fit_model(self, t: float) -> list[Event]:
         """Fit the residuals' expected values on the first seconds; the mismatch they show."""
         if not self.noise.learned:
             self._learn_noise()
         data = np.array(self._samples)
-        self.model.fit(data[:, :4], data[:, 4:8], data[:, 9] > 0.5)
+        self.model.fit(data[:, :4], data[:, 4:10], data[:, 11] > 0.5)
         self._samples.clear()
         found = mismatches(self.model, self.settings.mismatch_tolerance,
-                           self.settings.torque_threshold_nm, self.gauge_response)
+                           self.settings.torque_threshold_nm, self.gauge_response,
+                           (self.friction.coulomb_nm, self.friction.viscous_nm_s_per_rad))
         if not found:
             return []
         first = found[0]
-        estimate = {(f"{m.parameter}_change" if m.relative else f"{m.parameter}_nm"): m.change
-                    for m in found}
+        estimate = {m.key: m.change for m in found}
         return [Event(t, first.channel, "model-mismatch", first.change, "model", first.where,
                       estimate,
                       "from the start of the run, the twin's spec differs from the rig: "

@@ -134,7 +134,8 @@ class LockstepWatch:
                                  configuration.observer)
         self.twin.warm_up(DecodedSensors(0, 0.0, 0.0, 0.0), 0.0)
         self.monitor = DivergenceMonitor(configuration.monitor, T,
-                                         self.twin.gauge_response(0.0))
+                                         self.twin.gauge_response(0.0),
+                                         configuration.linkage.motor_friction)
         self.events: list[Event] = []
         self.accommodations: list[str] = []
         self._n_corrections = 0
