@@ -133,9 +133,11 @@ def main() -> int:
         print(message, file=sys.stderr, flush=True)
 
     if args.rescore:
-        results = [score_rig(configuration, pickle.loads(path.read_bytes()))
-                   for path in sorted(args.out.glob("rig-*.pickle"),
-                                      key=lambda p: int(p.stem.split("-")[1]))]
+        paths = sorted(args.out.glob("rig-*.pickle"), key=lambda p: int(p.stem.split("-")[1]))
+        results = []
+        for path in paths:
+            results.append(score_rig(configuration, pickle.loads(path.read_bytes())))
+            note(f"{path.stem} scored ({len(results)} of {len(paths)})")
         return _report(results, args)
     with study_client(args.scheduler, args.workers) as client:
         if args.false_alarms:

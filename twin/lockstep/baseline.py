@@ -69,6 +69,16 @@ softer than they are (two runs of the lockstep reference, the issue's friction a
 model-form error of :mod:`twin.calibration.model_error` seen through the residuals.  Without
 it the default profile (crank +1.145 %, Table 2's) reads +1.9-2.0 % +- 0.3 %: a model mismatch
 named for the engines' difference."""
+MODEL_FORM_FRICTION = (0.0, 3.7e-3)
+"""The twin's own error in reading the drive friction's two coefficients from ``d`` over the
+first seconds (Coulomb N m, viscous N m s/rad), carried as a standard deviation in quadrature
+with the noise's: on the campaign's 20 rigs (seed 21, their nominal runs' first 2.8 s) the
+Coulomb friction read within 2.4e-3 N m of the truth, within 1.1 of its standard errors (none
+carried); the viscous coefficient scattered by 3.9e-3 rms (-7.5e-3 to +6.4e-3, both signs; the
+truth 0-4.8e-4), 3.7e-3 beyond its standard errors: on two moves of one speed profile it trades
+against the rest-torque slope and the links' dynamics.  So a viscous error is named only beyond
+~1.1e-2 N m s/rad, twenty times the drawn spread; its fitted value still enters the expected
+``d``."""
 HAC_LAGS = 50
 """Lags (frames) over which the slopes' standard errors count the residuals' correlation
 (Newey-West, Bartlett weights): twice the regressors' low-pass (:data:`LOWPASS_S`, 25 frames at
@@ -325,7 +335,7 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
     curvature is (1 + s / response) times the twin's, its EJ 1 / (1 + s / response) times; its
     standard error is the slope's (:func:`_sandwich`) with the twin's own reading of a rig
     equal to its spec (:data:`MODEL_FORM_EJ`) in quadrature.  The friction's coefficients are
-    minus its errors (d is the torque the shaft gets beyond the DAC's: a rig with more
+    minus its errors (their standard errors with :data:`MODEL_FORM_FRICTION` in quadrature) (d is the torque the shaft gets beyond the DAC's: a rig with more
     friction than ``spec_friction``, (Coulomb N m, viscous N m s/rad), gives less).  The
     torque the twin lacks at rest, beyond the friction, is what a mass or a drive's gain
     changes from one pose to the other: not told apart here (``twin commission`` does), the
@@ -345,7 +355,8 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
     out.sort(key=lambda m: -abs(m.change))
     for k, (parameter, scale) in enumerate((("coulomb_friction", 1.0),
                                             ("viscous_friction", model.peak_rate_rad_per_s))):
-        change, std = -float(model.friction[k]), float(model.friction_std[k])
+        change = -float(model.friction[k])
+        std = math.hypot(float(model.friction_std[k]), MODEL_FORM_FRICTION[k])
         if (math.isfinite(std) and abs(change) * scale >= 0.5 * torque_nm
                 and abs(change) >= SIGNIFICANCE * std):
             out.append(Mismatch(parameter, "drive", "torque", change, std,
