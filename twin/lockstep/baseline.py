@@ -102,8 +102,8 @@ class Regressors:
     def __init__(self, tick_s: float, smoothing_rad_per_s: float = 0.2) -> None:
         self.tick_s = tick_s
         self.smoothing_rad_per_s = smoothing_rad_per_s
-        self.a = math.exp(-tick_s / LOWPASS_S)
-        self.a_friction = math.exp(-tick_s / FRICTION_LOWPASS_S)
+        self.decay = (math.exp(-tick_s / LOWPASS_S),) * 4 + (
+            math.exp(-tick_s / FRICTION_LOWPASS_S),) * 2
         self.x = np.full(6, np.nan)
         self._alpha_rad = math.nan
 
@@ -115,15 +115,14 @@ class Regressors:
         update)."""
         rate = (twin_alpha_rad - self._alpha_rad) / (n_ticks * self.tick_s)
         self._alpha_rad = twin_alpha_rad
-        if math.isnan(rate):
+        if rate != rate:                                   # NaN: the first frame
             rate = 0.0
-        now = [applied_torque_nm, twin_c1, twin_c3, applied_torque_nm,
-               math.tanh(rate / self.smoothing_rad_per_s), rate]
+        now = (applied_torque_nm, twin_c1, twin_c3, applied_torque_nm,
+               math.tanh(rate / self.smoothing_rad_per_s), rate)
         last = self.x.tolist()
-        if not any(map(math.isnan, last)):
-            a, f = self.a ** n_ticks, self.a_friction ** n_ticks
-            now = [a * x + (1.0 - a) * y for x, y in zip(last[:4], now[:4])] + [
-                f * x + (1.0 - f) * y for x, y in zip(last[4:], now[4:])]
+        if last[0] == last[0]:                             # not the first frame
+            decay = self.decay if n_ticks == 1 else [d ** n_ticks for d in self.decay]
+            now = [d * x + (1.0 - d) * y for d, x, y in zip(decay, last, now)]
         self.x = np.array(now)
         return self.x.copy()
 
