@@ -404,3 +404,21 @@ def test_a_second_and_a_third_fault_after_the_first_are_flagged():
         ("stiffness", "follower"), ("actuator", "drive"), ("sensor", "C3")]
     for event, onset in zip(events, (5.0, 5.5, 6.0)):
         assert onset <= event.t <= onset + 1.0, event
+
+
+def test_a_load_seen_again_does_not_hold_the_next_one_beyond_the_first_reports_window():
+    """A tip mass at 5.0 s (45 deg: the crank sags 3 sectors, C1 -1e-3 1/m, d -0.03 N m; at
+    0 deg half as much again, as the pose changes the sag) is reported once; seen again at the
+    move to 0 deg (6.1 s) it is the same change, not reported.  A second tip mass at 7.9 s,
+    2.9 s after the first report (beyond the 2.5 s hold), is a load of its own: flagged
+    within 1 s (the re-sighting must not restart the hold; it did, and every re-sighting
+    after it: rig 11 of the campaign held a 57 g tip mass 2.3 s after a follower change)."""
+    load = np.array([-3.0, -1e-3, 0.0, -0.03])
+
+    def two_masses(t, pose):
+        scale = 1.0 if pose == 45 else 1.5
+        return load * scale * ((t >= 5.0) + (t >= 7.9))
+    events = faults(run(9.5, Stream(residual=two_masses)))
+    loads = [e for e in events if (e.cause, e.where) == ("load", "tip")]
+    assert 5.0 <= loads[0].t <= 6.0
+    assert any(7.9 <= e.t <= 8.9 for e in loads), [e.summary for e in events]

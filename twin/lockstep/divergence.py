@@ -427,10 +427,11 @@ class DivergenceMonitor:
         moved = (frozenset(RESIDUALS) if cause == "load" else
                  frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= ALONG)))
         strong = frozenset(RESIDUALS[i] for i in np.flatnonzero(np.abs(z) >= SHOWN))
-        explained = self._explained(cause, where, strong, t)
+        if self._explained(cause, where, strong, t):
+            # the same change, still standing; not a diagnosis of its own, so it does not
+            # restart the hold (a chain of re-sightings held a second tip mass blind)
+            return []
         self._diagnoses.append((t, cause, where, moved))
-        if explained:
-            return []                                   # the same change, still standing
         return [Event(t, channel, alarm["kind"] if channel == alarm["channel"] else "shift",
                       float(shift[j]), cause, where, estimate,
                       f"shifts since the alarm at {alarm['t']:.3f} s: " + ", ".join(
