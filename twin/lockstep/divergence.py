@@ -29,9 +29,9 @@ gain in (:meth:`~twin.lockstep.observer.LockstepTwin.accommodate`), and every ot
 re-baselines the channels it moved (a stiffness change rescales that gauge's expected value by
 its EJ factor, every other shift is added to the expected value it moved); the detectors re-arm
 at once on every channel, so a second fault is flagged with its own cause.  The same change is
-not reported again within ``hold_s``: the same diagnosis, or a load or stiffness change seen
-again on residuals it moved (at the next pose; a load the controller's integral action works
-off).  A spike's offset is confirmed over the next ``classify_s``: the median of that channel's
+not reported again within ``hold_s`` of its report: the same diagnosis, or a load or stiffness
+change seen again on residuals it moved (at the next pose; a load the controller's integral
+action works off); a re-sighting is re-baselined but does not restart the hold.  A spike's offset is confirmed over the next ``classify_s``: the median of that channel's
 residual then (the gauge's noise on the spike's frame, or all of it for a glitch that went
 away) is an :class:`OffsetCorrection` the twin adds (:attr:`DivergenceMonitor.corrections`).
 The twin's filter never corrects itself with a frame the monitor calls a spike
