@@ -4,7 +4,8 @@ a paced subset that shows the unpaced path gives the same events.
 
     .venv/bin/python benchmarks/fault_campaign.py [--profiles 20] [--seed 21] [--workers 2]
         [--nominal 60] [--out runs/campaign] [--json]
-    .venv/bin/python benchmarks/fault_campaign.py --model-error --profiles 8 --seed 2021
+    .venv/bin/python benchmarks/fault_campaign.py --model-error --profiles 14 --rigs 22,24,25
+        --seed 2021
     .venv/bin/python benchmarks/fault_campaign.py --paced 3 --out runs/campaign
     .venv/bin/python benchmarks/fault_campaign.py --false-alarms 600 --out runs/campaign
 
@@ -38,8 +39,9 @@ from twin.loop.jsonio import dumps
 from twin.studies.runner import study_client
 from validation.fault_campaign import (FAULT_KINDS, draw_faults, draw_rig,
                                        false_alarm_summary, markdown, model_error_task,
-                                       model_form_table, moves_of, nominal_task,
-                                       profile_campaign, score_rig, stored_campaign, summarise)
+                                       moves_of, nominal_task, profile_campaign, score_rig,
+                                       stored_campaign, summarise)
+from validation.model_form import model_form_table
 
 
 def profile_text(profile, base_text: str) -> str:
@@ -116,6 +118,9 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=Path("runs/campaign"))
     p.add_argument("--model-error", action="store_true",
                    help="measure the calibration's model-form error instead")
+    p.add_argument("--rigs", default="", metavar="I,J,...",
+                   help="with --model-error: these rigs of the seed too (e.g. those drawn near "
+                        "the top of the Coulomb spread)")
     p.add_argument("--paced", type=int, default=0, metavar="K",
                    help="also play K rigs paced (a gauge bias and a follower stiffness change)")
     p.add_argument("--false-alarms", type=float, default=0.0, metavar="S",
@@ -153,9 +158,10 @@ def main() -> int:
             print(dumps(table, indent=1))
             return 0
         if args.model_error:
+            extra = tuple(int(i) for i in args.rigs.split(",") if i.strip())
             results = stored_campaign(args.out, model_error_task, args.profiles, args.seed,
                                       client, configuration, base, args.commission,
-                                      progress=note)
+                                      progress=note, extra=extra)
             table = model_form_table(results)
             (args.out / "model_error.json").write_text(dumps(table, indent=1) + "\n",
                                                        encoding="utf-8")

@@ -42,6 +42,7 @@ from twin.logs.unpaced import unpaced_frames
 from twin.loop.configuration import Configuration
 from twin.loop.experiments import LOCKSTEP_REFERENCE
 from twin.studies.document import configuration_from_text
+from validation.model_form import leave_one_out
 
 FAULT_KINDS = ("gauge-bias", "encoder-glitch", "torque-gain", "follower-stiffness", "tip-mass")
 """The README's faults (its network faults are not divergences: they raise nothing)."""
@@ -242,28 +243,6 @@ def commission_unpaced(configuration: Configuration, profile: RigProfile, durati
     return finish(prepared, result, "twin commission")
 
 
-def leave_one_out(results: list[dict]) -> dict[str, dict]:
-    """The calibration's errors in units of a standard deviation whose model-form part is
-    measured on the *other* rigs (:func:`model_form_table` without this one): what a rig whose
-    truth the table never saw would be told.  Per parameter: the rigs within 2 s.d., the
-    largest error in s.d."""
-    out: dict[str, dict] = {}
-    for i, res in enumerate(results):
-        table = model_form_table(results[:i] + results[i + 1:])
-        for e in res["calibration"]:
-            if not e["fitted"] or e["path"] not in table:
-                continue
-            row = table[e["path"]]
-            model = row["model_form"] * (abs(e["estimate"]) if row["kind"] == "relative"
-                                         else 1.0)
-            z = (e["estimate"] - e["truth"]) / math.hypot(e["std_statistical"], model)
-            entry = out.setdefault(e["name"], {"within_2_std": 0, "of": 0, "largest": 0.0})
-            entry["of"] += 1
-            entry["within_2_std"] += abs(z) <= 2.0
-            entry["largest"] = max(entry["largest"], abs(z))
-    return out
-
-
 def model_error_task(configuration: Configuration, base: RigProfile, index: int, seed: int,
                      commission_s: float = 20.0) -> dict:
     """One rig of the model-form measurement: drawn (another seed than the campaign's),
@@ -273,30 +252,6 @@ def model_error_task(configuration: Configuration, base: RigProfile, index: int,
     _, report = commission_unpaced(configuration, drawn.profile, commission_s,
                                    drawn.profile.seed)
     return {"index": index, "calibration": calibration_errors(report, drawn.truth)}
-
-
-def model_form_table(results: list[dict]) -> dict[str, dict]:
-    """Per fitted parameter, what the statistical standard deviation leaves of its error on
-    rigs of known truth (:mod:`twin.calibration.model_error`): s_model^2 = mean(error^2) -
-    mean(std_statistical^2), relative to the truth for a number with a scale of its own, in its
-    unit for the friction."""
-    out = {}
-    for path in {e["path"] for r in results for e in r["calibration"]}:
-        es = [e for r in results for e in r["calibration"] if e["path"] == path and e["fitted"]]
-        if not es:
-            continue
-        relative = not path.startswith("motor.")
-        error = np.array([(e["estimate"] - e["truth"]) / (e["truth"] if relative else 1.0)
-                          for e in es])
-        std = np.array([e["std_statistical"] / (abs(e["estimate"]) if relative else 1.0)
-                        for e in es])
-        excess = float(np.mean(error ** 2) - np.mean(std ** 2))
-        out[path] = {"kind": "relative" if relative else "absolute", "n": len(es),
-                     "error_rms": float(np.sqrt(np.mean(error ** 2))),
-                     "error_mean": float(np.mean(error)),
-                     "statistical_rms": float(np.sqrt(np.mean(std ** 2))),
-                     "model_form": math.sqrt(max(0.0, excess))}
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,11 +382,12 @@ def _profile_dict(profile: RigProfile) -> dict:
 # --- the campaign over drawn rigs ---------------------------------------------------------------
 
 def stored_campaign(folder, task, n_profiles: int, seed: int, client, *args,
-                    progress=print, stop=lambda: False) -> list[dict]:
-    """``task(configuration..., index, seed, ...)`` for rigs 0 .. ``n_profiles`` - 1 on
-    ``client``'s cluster (``task(*args[:2], index, seed, *args[2:])``), each result appended to
-    ``folder/<task>.jsonl`` as it finishes: a stopped campaign resumes with the rigs it had (same
-    seed).  Returns every result in rig order."""
+                    progress=print, stop=lambda: False, extra: tuple[int, ...] = ()
+                    ) -> list[dict]:
+    """``task(configuration..., index, seed, ...)`` for rigs 0 .. ``n_profiles`` - 1 and the
+    rigs ``extra`` on ``client``'s cluster (``task(*args[:2], index, seed, *args[2:])``), each
+    result appended to ``folder/<task>.jsonl`` as it finishes: a stopped campaign resumes with
+    the rigs it had (same seed).  Returns every result in rig order."""
     import json
 
     from distributed import as_completed
@@ -445,7 +401,7 @@ def stored_campaign(folder, task, n_profiles: int, seed: int, client, *args,
             result = json.loads(line)
             if result.get("seed") == seed:
                 done[result["index"]] = result
-    todo = [i for i in range(n_profiles) if i not in done]
+    todo = [i for i in sorted(set(range(n_profiles)) | set(extra)) if i not in done]
     futures = [client.submit(task, *args[:2], i, seed, *args[2:], pure=False) for i in todo]
     try:
         for future in as_completed(futures):

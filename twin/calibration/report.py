@@ -11,8 +11,8 @@ import numpy as np
 from twin.calibration.evaluate import CHANNEL_UNITS, CHANNELS, FitProblem, row_labels
 from twin.calibration.fit import FitResult
 from twin.calibration.logs import CalibrationData
-from twin.calibration.model_error import (FIXED, MEASURED_ON, NOT_OBSERVABLE, model_form_std,
-                                          with_model_error)
+from twin.calibration.model_error import (COULOMB_PATH, FIXED, MEASURED_ON, NOT_OBSERVABLE,
+                                          model_form_std, with_model_error)
 
 
 def channel_rms(data: CalibrationData, r: np.ndarray) -> dict[str, float]:
@@ -38,20 +38,21 @@ def segment_rms(data: CalibrationData, r: np.ndarray) -> list[dict[str, float]]:
 def estimates(problem: FitProblem, result: FitResult) -> list[dict]:
     """One dict per requested parameter: start, estimate, uncertainty (1 s.d.: the statistical
     one, from the fit's Jacobian and the scatter between segments, with the twin's model-form
-    error in quadrature, :mod:`twin.calibration.model_error`), whether it was fitted, whether
-    the gauges can see it, and why not."""
+    error in quadrature, :mod:`twin.calibration.model_error`, at the calibration's own Coulomb
+    friction), whether it was fitted, whether the gauges can see it, and why not."""
     out = []
     after = result.after
+    coulomb_nm = calibrated_coulomb_nm(problem, result)
     for i, p in enumerate(problem.parameters):
         value = p.value(result.x[i])
         statistical = float(after.uncertainty_x[i] * p.scale)
-        std = with_model_error(p.path, value, statistical)
+        std = with_model_error(p.path, value, statistical, coulomb_nm)
         out.append({
             "name": p.name, "path": p.path, "start": p.start, "estimate": value,
             "change": (value / p.start - 1.0) if p.start else math.nan,
             "std": std if math.isfinite(std) else math.nan,
             "std_statistical": statistical if math.isfinite(statistical) else math.nan,
-            "std_model_form": model_form_std(p.path, value),
+            "std_model_form": model_form_std(p.path, value, coulomb_nm),
             "std_jacobian": float(after.std_x[i] * p.scale),
             "std_between_segments": float(after.std_jackknife_x[i] * p.scale),
             "mesh_shift": (float(after.mesh_shift_x[i] * p.scale)
@@ -63,6 +64,15 @@ def estimates(problem: FitProblem, result: FitResult) -> list[dict]:
             or after.reasons.get(p.name, ""),
         })
     return out
+
+
+def calibrated_coulomb_nm(problem: FitProblem, result: FitResult) -> float:
+    """The Coulomb friction of the calibrated spec (N m): the estimate where the fit asked for
+    it, else the base spec's."""
+    for i, p in enumerate(problem.parameters):
+        if p.path == COULOMB_PATH:
+            return p.value(result.x[i])
+    return problem.spec_at(np.zeros(len(problem.parameters))).motor_friction.coulomb_nm
 
 
 def fixed_numbers(problem: FitProblem) -> dict[str, dict]:
@@ -81,7 +91,8 @@ def report(problem: FitProblem, result: FitResult) -> dict:
         "status": result.status, "message": result.message,
         "parameters": estimates(problem, result),
         "fixed": fixed_numbers(problem),
-        "model_form_error": {"measured_on": MEASURED_ON},
+        "model_form_error": {"measured_on": MEASURED_ON,
+                             "coulomb_friction_nm": calibrated_coulomb_nm(problem, result)},
         "identifiability": {"before": result.before.as_dict(),
                             "after": result.after.as_dict()},
         "residual_rms": {"before": channel_rms(data, result.residuals_start),
