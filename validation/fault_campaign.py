@@ -401,7 +401,8 @@ def stored_campaign(folder, task, n_profiles: int, seed: int, client, *args,
             result = json.loads(line)
             if result.get("seed") == seed:
                 done[result["index"]] = result
-    todo = [i for i in sorted(set(range(n_profiles)) | set(extra)) if i not in done]
+    wanted = sorted(set(range(n_profiles)) | set(extra))
+    todo = [i for i in wanted if i not in done]
     futures = [client.submit(task, *args[:2], i, seed, *args[2:], pure=False) for i in todo]
     try:
         for future in as_completed(futures):
@@ -410,7 +411,7 @@ def stored_campaign(folder, task, n_profiles: int, seed: int, client, *args,
             with store.open("a", encoding="utf-8") as f:
                 f.write(dumps(result) + "\n")
             done[result["index"]] = result
-            progress(f"rig {result['index']} done ({len(done)} of {n_profiles})")
+            progress(f"rig {result['index']} done ({len(done)} of {len(wanted)})")
             if stop():
                 break
     finally:
