@@ -7,7 +7,9 @@
   0.05)^n``), never below its constant, and where the carried table has a growth, it grows;
 * the maximum-likelihood fit of the form recovers a known growth from synthetic errors drawn
   from it, and a constant alone where the errors do not depend on the friction;
-* the coverage count: a truth within 2 reported s.d. or not, on hand-made results.
+* the coverage count: a truth within 2 reported s.d. or not, on hand-made results;
+* the report says when the rig's Coulomb friction lies beyond the range the terms were measured
+  on (their growth extrapolated).
 """
 
 from __future__ import annotations
@@ -22,10 +24,11 @@ import pytest
 from model_builder.spec import DEFAULT_SPEC_PATH
 from twin.calibration.fit import FitResult
 from twin.calibration.identifiability import assess
-from twin.calibration.model_error import (COULOMB_PATH, COULOMB_REFERENCE_NM, MODEL_FORM,
+from twin.calibration.model_error import (COULOMB_PATH, COULOMB_REFERENCE_NM,
+                                          MEASURED_COULOMB_NM, MEASURED_ON, MODEL_FORM,
                                           ModelForm, model_form_std, with_model_error)
 from twin.calibration.parameters import DEFAULT_PARAMETERS, fit_parameters
-from twin.calibration.report import estimates
+from twin.calibration.report import estimates, model_form_note
 from validation.model_form import coverage, fit_form
 
 DOCUMENT = tomllib.loads(DEFAULT_SPEC_PATH.read_text(encoding="utf-8"))
@@ -142,3 +145,10 @@ def test_coverage_counts_the_truth_within_two_reported_std():
     assert [b["rig"] for b in out["crank_ej"]["beyond"]] == [1]
     z = 0.2 / math.hypot(0.02, 0.001 * 20.2)
     assert out["crank_ej"]["largest"] == pytest.approx(z)
+
+
+def test_the_report_says_when_the_coulomb_friction_is_beyond_the_range_measured():
+    lo, hi = MEASURED_COULOMB_NM
+    inside, beyond = model_form_note(0.5 * (lo + hi)), model_form_note(2.0 * hi)
+    assert inside["coulomb_within_measured_range"] and not beyond["coulomb_within_measured_range"]
+    assert inside["measured_on"] == MEASURED_ON and beyond["coulomb_friction_nm"] == 2.0 * hi

@@ -11,8 +11,8 @@ import numpy as np
 from twin.calibration.evaluate import CHANNEL_UNITS, CHANNELS, FitProblem, row_labels
 from twin.calibration.fit import FitResult
 from twin.calibration.logs import CalibrationData
-from twin.calibration.model_error import (COULOMB_PATH, FIXED, MEASURED_ON, NOT_OBSERVABLE,
-                                          model_form_std, with_model_error)
+from twin.calibration.model_error import (COULOMB_PATH, FIXED, MEASURED_COULOMB_NM, MEASURED_ON,
+                                          NOT_OBSERVABLE, model_form_std, with_model_error)
 
 
 def channel_rms(data: CalibrationData, r: np.ndarray) -> dict[str, float]:
@@ -75,6 +75,15 @@ def calibrated_coulomb_nm(problem: FitProblem, result: FitResult) -> float:
     return problem.spec_at(np.zeros(len(problem.parameters))).motor_friction.coulomb_nm
 
 
+def model_form_note(coulomb_nm: float) -> dict:
+    """The report's ``model_form_error``: what the model-form terms were measured on, the
+    Coulomb friction (N m) they were taken at, and whether it lies in the range measured."""
+    lo, hi = MEASURED_COULOMB_NM
+    return {"measured_on": MEASURED_ON, "coulomb_friction_nm": coulomb_nm,
+            "coulomb_within_measured_range": lo <= coulomb_nm <= hi,
+            "measured_coulomb_range_nm": [lo, hi]}
+
+
 def fixed_numbers(problem: FitProblem) -> dict[str, dict]:
     """The friction law's numbers the fit holds at the spec's value, with the reason
     (:data:`~twin.calibration.model_error.FIXED`)."""
@@ -91,8 +100,7 @@ def report(problem: FitProblem, result: FitResult) -> dict:
         "status": result.status, "message": result.message,
         "parameters": estimates(problem, result),
         "fixed": fixed_numbers(problem),
-        "model_form_error": {"measured_on": MEASURED_ON,
-                             "coulomb_friction_nm": calibrated_coulomb_nm(problem, result)},
+        "model_form_error": model_form_note(calibrated_coulomb_nm(problem, result)),
         "identifiability": {"before": result.before.as_dict(),
                             "after": result.after.as_dict()},
         "residual_rms": {"before": channel_rms(data, result.residuals_start),
@@ -122,6 +130,12 @@ def report_table(summary: dict) -> str:
     for path, fixed in summary.get("fixed", {}).items():
         lines.append(f"{path.split('.')[-1]:<20}{fixed['value']:>12.5g}{'fixed':>12}")
         lines.append(f"    {fixed['reason']}")
+    note = summary.get("model_form_error", {})
+    if note and not note.get("coulomb_within_measured_range", True):
+        lo, hi = note["measured_coulomb_range_nm"]
+        lines.append(f"the model-form s.d. was measured on rigs of {lo:g}-{hi:g} N m Coulomb "
+                     f"friction; at this rig's {note['coulomb_friction_nm']:.4g} N m it is "
+                     "extrapolated")
     ident = summary["identifiability"]["after"]
     lines.append(f"collinearity index {ident['collinearity_index']:.3g}, residual / noise "
                  f"(Birge ratio) {ident['birge_ratio']:.3g}")
