@@ -62,7 +62,10 @@ def main() -> int:
               f"/ {cov['carried'][name]['within_2_std']} / "
               f"{cov['statistical_only'][name]['within_2_std']};  "
               f"{loo['within_2_std']}/{loo['of']}  beyond: "
-              + ", ".join(f"rig {b['rig']} {b['error_in_std']:+.2f}" for b in row["beyond"]))
+              + ", ".join(f"rig {b['rig']} {b['error_in_std']:+.2f}" for b in row["beyond"])
+              + ";  beyond, left out: " + ", ".join(
+                  f"rig {b['rig']} of seed {b['seed']} {b['error_in_std']:+.2f}"
+                  for b in loo["beyond"]))
     return 0
 
 

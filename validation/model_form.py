@@ -127,7 +127,8 @@ def coverage(results: Sequence[Mapping], forms: Mapping[str, ModelForm]) -> dict
             row["within_2_std"] += abs(z) <= WITHIN_STD
             row["largest"] = max(row["largest"], abs(z))
             if abs(z) > WITHIN_STD:
-                row["beyond"].append({"rig": r["index"], "error_in_std": z})
+                row["beyond"].append({"rig": r["index"], "seed": r.get("seed"),
+                                      "error_in_std": z})
     return out
 
 

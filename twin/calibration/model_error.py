@@ -70,30 +70,33 @@ class ModelForm:
         return self.constant + self.growth * ratio ** self.exponent
 
 
-MEASURED_ON = ("17 Exudyn rigs drawn from the physical spread, rigs 0-13, 22, 24, 25 of seed 2021 "
-               "(benchmarks/fault_campaign.py --model-error --profiles 14 --rigs 22,24,25 --seed "
-               "2021: the last three for their Coulomb friction near the spread's top), "
-               "commissioned unpaced, 20 s; checked on the campaign's 20 rigs (seed 21)")
-MEASURED_COULOMB_NM = (0.0071, 0.049)
+MEASURED_ON = ("37 Exudyn rigs drawn from the physical spread, commissioned unpaced on 20 s: rigs "
+               "0-13, 22, 24, 25 of seed 2021 (benchmarks/fault_campaign.py --model-error "
+               "--profiles 14 --rigs 22,24,25 --seed 2021; the last three for their Coulomb "
+               "friction near the spread's top) and the campaign's 20 (seed 21); checked out of "
+               "sample: seed 2021's terms on the campaign's rigs, and each rig against the "
+               "terms of the other 36 (docs/calibration.md)")
+MEASURED_COULOMB_NM = (0.0059, 0.0495)
 """The calibrated Coulomb friction of those rigs, lowest and highest (N m): beyond, the growth is
 extrapolated (the report says so)."""
 MODEL_FORM = {
-    # mean error +0.28 %, rms 0.29 %, statistical 0.18 %, on every rig alike
-    "links.crank.flexural_stiffness_nm2": ModelForm("relative", 0.0023),
-    # rms error 0.22 % within the statistical 0.83 %
+    # (Tc: the calibrated Coulomb friction.)  Crank EJ: +0.29 % mean, rms 0.30 %, statistical
+    # 0.18 %, on every rig alike
+    "links.crank.flexural_stiffness_nm2": ModelForm("relative", 0.0024),
+    # rms error 0.22 % within the statistical 0.84 %
     "links.follower.flexural_stiffness_nm2": ModelForm("relative", 0.0),
-    # (Tc below: the calibrated Coulomb friction) mass B +0.8 to +1.1 %, mass C -1.4 to
-    # -2.1 % on the three rigs above 0.048 N m, within 0.7 % / 1.1 % below 0.04 N m
-    "joints.mass_b_kg": ModelForm("relative", 0.0, 0.0084, 4.0),
-    "joints.mass_c_kg": ModelForm("relative", 0.0, 0.017, 8.0),
-    # +1.7 to +4.8 % below 0.048 N m (statistical 1.7-3.4 %), +7 / +12 / +20 % above it
-    "damping.stiffness_proportional_s": ModelForm("relative", 0.0, 0.14, 8.0),
-    # -8.2e-4 / -6.0e-4 N m on two rigs of 0.049 N m (statistical 0.9e-4 / 1.9e-4), within
-    # the statistical s.d. below 0.048
-    COULOMB_PATH: ModelForm("absolute", 0.0, 6.5e-4, 8.0),
-    # +2.1e-4 N m s/rad at 0.049 N m with a statistical s.d. of 2.4e-6 (collapsed), within
-    # 1.5 statistical s.d. elsewhere
-    "motor.viscous_friction_nm_s_per_rad": ModelForm("absolute", 0.0, 1.7e-4, 8.0),
+    # mass B +0.8 to +1.1 %, mass C -1.4 to -2.1 % on the five rigs above 0.048 N m, within
+    # 0.7 % / 1.1 % below 0.04 N m
+    "joints.mass_b_kg": ModelForm("relative", 0.0, 0.0089, 8.0),
+    "joints.mass_c_kg": ModelForm("relative", 0.0, 0.015, 8.0),
+    # +1.7 to +5.1 % below 0.048 N m (statistical 1.7-4 %), +7 to +20 % above
+    "damping.stiffness_proportional_s": ModelForm("relative", 0.014, 0.13, 8.0),
+    # -9.2e-4 / -8.2e-4 / -6.0e-4 N m on three rigs of 0.049 N m (statistical 0.9-2.6e-4),
+    # within the statistical s.d. (1-5e-4) nearly everywhere below 0.048
+    COULOMB_PATH: ModelForm("absolute", 0.0, 6.8e-4, 8.0),
+    # +1.2e-4 on low-friction rigs against 0.5e-4 statistical; +2.1e-4 and +2.5e-4 N m s/rad
+    # on two rigs of 0.049 N m whose statistical s.d. collapsed to 2e-6
+    "motor.viscous_friction_nm_s_per_rad": ModelForm("absolute", 4.9e-5, 1.5e-4, 8.0),
 }
 """Per parameter path, its :class:`ModelForm` (see the module; the measured figures are in
 docs/calibration.md)."""
