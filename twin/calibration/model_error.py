@@ -85,8 +85,8 @@ MODEL_FORM = {
     "links.crank.flexural_stiffness_nm2": ModelForm("relative", 0.0024),
     # rms error 0.22 % within the statistical 0.84 %
     "links.follower.flexural_stiffness_nm2": ModelForm("relative", 0.0),
-    # mass B +0.8 to +1.1 %, mass C -1.4 to -2.1 % on the five rigs above 0.048 N m, within
-    # 0.7 % / 1.1 % below 0.04 N m
+    # mass B +0.4 to +1.1 %, mass C -0.9 to -2.1 % on the five rigs above 0.048 N m, within
+    # 0.7 % / 1.2 % below 0.045 N m
     "joints.mass_b_kg": ModelForm("relative", 0.0, 0.0089, 8.0),
     "joints.mass_c_kg": ModelForm("relative", 0.0, 0.015, 8.0),
     # +1.7 to +5.1 % below 0.048 N m (statistical 1.7-4 %), +7 to +20 % above
