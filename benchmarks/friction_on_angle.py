@@ -49,7 +49,7 @@ def refit_on_angle(problem, x: np.ndarray, fitted: np.ndarray) -> tuple[np.ndarr
                                                                         np.ndarray]:
     """The friction refitted on the angle rows from ``x``: every coordinate, and the friction's
     s.d. in x with the held numbers' part and without it (NaN elsewhere)."""
-    segments, channels = row_labels(problem.data)
+    _, channels = row_labels(problem.data)
     angle = channels == 0
     friction = fitted & np.array([p.path in FRICTION_PATHS for p in problem.parameters])
     held = fitted & ~friction
