@@ -23,7 +23,7 @@ from twin.logs.reader import read_log
 from twin.logs.replay import logged_events
 
 T_NS = round(CONFIG.sampling_time_s * 1e9)
-TERMS = TorqueTerms(*[0.0] * len(TorqueTerms.__dataclass_fields__))
+TERMS = TorqueTerms(*[0.0] * len(TorqueTerms._fields))
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,7 @@ diverged solver) re-initialises from the rig the same way; it never stops the ri
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -63,9 +63,11 @@ OB_D, OB_ALPHA_F, OB_ALPHA_PREV = range(3)
 N_KERNEL_OUT = 24
 
 
-@dataclass(frozen=True)
-class TwinTick:
+class TwinTick(NamedTuple):
     """One frame seen by the lockstep twin.
+
+    An immutable record built once per frame: a named tuple (see
+    :class:`~controller.scheme.TorqueTerms`); ``TwinTick._fields`` names the fields in order.
 
     Attributes
     ----------

@@ -56,8 +56,6 @@ LOG_NICENESS = 10
 """Added to the log's process's nice value: the loop and the rig first, the log after."""
 FRAME_TOPIC = "/rig/measurement"
 _FRAME_FIELDS = attrgetter(*(f.name for f in fields(Frame)[:8]))   # then the status, an int
-_TICK_FIELDS = attrgetter(*(f.name for f in fields(TwinTick)))
-_TERM_FIELDS = attrgetter(*(f.name for f in fields(TorqueTerms)))
 
 
 class LockstepLog(SideWorker):
@@ -157,8 +155,8 @@ def frame_row(rec: FrameRecord, state) -> tuple:
     f, s, c = rec.frame, rec.sensed, rec.command
     return (rec.t_s, rec.reference_rad, rec.host_ns, _FRAME_FIELDS(f), int(f.status),
             (s.sectors, s.alpha_rad, s.c1_per_m, s.c3_per_m), rec.applied_torque_nm,
-            _TICK_FIELDS(rec.tick),
-            None if c is None else (_TERM_FIELDS(c.terms), c.dac_code, c.torque_nm), state)
+            tuple(rec.tick),
+            None if c is None else (tuple(c.terms), c.dac_code, c.torque_nm), state)
 
 
 def _write_log(messages: Iterator[tuple], path: str | None, configuration: Configuration,

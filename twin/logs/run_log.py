@@ -35,7 +35,7 @@ when there is one).  Log and publish times are epoch nanoseconds of the run's ti
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -77,7 +77,7 @@ PREDICTION_FIELDS = ("t_s", "predicted_sectors", "predicted_alpha_rad", "predict
 RESIDUAL_FIELDS = ("t_s", "residual_alpha_sectors", "residual_c1_per_m", "residual_c3_per_m",
                    "innovation_alpha_sectors", "innovation_c1_per_m", "innovation_c3_per_m",
                    "std_alpha_sectors", "std_c1_per_m", "std_c3_per_m", "torque_disturbance_nm")
-COMMAND_FIELDS = ("t_s", *(f.name for f in fields(TorqueTerms)), "torque_nm")
+COMMAND_FIELDS = ("t_s", *TorqueTerms._fields, "torque_nm")
 
 TOPICS = (
     Topic("/rig/measurement", "fourbar.RigMeasurement", record_schema(
@@ -257,7 +257,7 @@ def _plant_message(rec: TickRecord) -> dict:
 
 
 def _command_message(t_s: float, terms: TorqueTerms, dac_code: int, torque_nm: float) -> dict:
-    return {"t_s": t_s, **asdict(terms), "dac_code": dac_code, "torque_nm": torque_nm}
+    return {"t_s": t_s, **terms._asdict(), "dac_code": dac_code, "torque_nm": torque_nm}
 
 
 def _rig_message(t_s: float, frame, sensed, applied_torque_nm: float,

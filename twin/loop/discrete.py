@@ -84,7 +84,7 @@ class TickRecord:
             "sensed_alpha_rad": self.sensed.alpha_rad, "sensed_c1_per_m": self.sensed.c1_per_m,
             "sensed_c3_per_m": self.sensed.c3_per_m,
         }
-        row.update(vars(self.terms))
+        row.update(self.terms._asdict())
         row["dac_code"] = self.dac_code
         row["torque_nm"] = self.torque_nm
         for i, m in enumerate(self.twins):
