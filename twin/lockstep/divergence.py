@@ -43,6 +43,7 @@ frame times T), the time base of every report of a run.
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from dataclasses import dataclass
 
@@ -70,6 +71,8 @@ RETRACK_SETTLE_S = 0.5
 # and bent quasi-statically by the 45 deg motion in the same window), too much to tell a 10 %
 # stiffness change (-5 % in frequency) from; the crank's stiffness shows in C1's static shift.
 TRACKED_GAUGES = ("C3",)
+# Floats per first-seconds frame the monitor keeps: 4 residuals, 4 regressors, excitation, quiet.
+SAMPLE_WIDTH = 10
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,23 @@ class Learned:
     averaged_sigma: np.ndarray
     baseline: np.ndarray
     frequency_ratio: dict[str, tuple[float, float]]
+
+
+@dataclass(frozen=True)
+class _Levels:
+    """:class:`NoiseLevels` and the provisional baseline (alpha sectors, C1, C3 1/m, torque
+    N m) as floats, for the per-frame arithmetic."""
+
+    learned: bool
+    sigma: list[float]
+    gain: list[float]
+    averaged_sigma: list[float]
+    provisional: list[float]
+
+    @classmethod
+    def of(cls, noise: NoiseLevels, provisional: np.ndarray) -> _Levels:
+        return cls(noise.learned, noise.sigma.tolist(), noise.gain.tolist(),
+                   noise.averaged_sigma.tolist(), provisional.tolist())
 
 
 class DivergenceMonitor:
@@ -131,7 +151,10 @@ class DivergenceMonitor:
         self.corrections: list[OffsetCorrection] = []
         self._excitation = Excitation(settings.excitation_memory_s, tick_s)
         self._regressors = Regressors(tick_s)
-        self._samples: list[np.ndarray] = []
+        # The first seconds' frames, SAMPLE_WIDTH floats each: residuals, regressors,
+        # excitation, quiet (a flat array of doubles, which the garbage collector does not
+        # track: a list of a row per frame triggered collections in the paced loop).
+        self._samples = array("d")
         self._avg = [deque(maxlen=n) for n in settings.average_ticks]
         self._cusum = [Cusum(settings.cusum_drift, settings.cusum_threshold) for _ in CHANNELS]
         self._spike = SpikeDetector(settings.spike_sigma)
@@ -143,6 +166,9 @@ class DivergenceMonitor:
         self._confirming: dict[str, tuple[float, list[float]]] = {}
         self._diagnoses: list[tuple[float, str, str, frozenset]] = []
         self._provisional = np.zeros(4)
+        # The noise levels and the provisional baseline again as floats, for the per-frame
+        # arithmetic (a numpy scalar operation costs ~10x a float's; set by _learn_noise).
+        self._levels = _Levels.of(self.noise, self._provisional)
         self._last_t = math.nan
         self._last_learned_t = math.nan
         self._paused_s = 0.0
@@ -165,14 +191,14 @@ class DivergenceMonitor:
         with a frame the monitor will call a sensor's jump
         (:attr:`~twin.lockstep.observer.LockstepTwin.gate`)."""
         limit = np.full(3, np.inf)
-        if not self.noise.learned or not self._tracked or self._last_t < self._settle_until:
+        if not self._levels.learned or not self._tracked or self._last_t < self._settle_until:
             return np.zeros(3), limit
         x = self._regressors.x
         center = (self.model.expected(x) if self.model.fitted else self._provisional)[:3]
-        model_error = self.noise.gain * self._excitation.level
+        level, sigma, gain = self._excitation.level, self._levels.sigma, self._levels.gain
         for j, name in enumerate(CHANNELS):
             if self._last_t >= self._spike_held[name]:
-                limit[j] = self._spike.limit(self.noise.sigma[j], model_error[j])
+                limit[j] = self._spike.limit(sigma[j], gain[j] * level)
         return center, limit
 
     def update(self, tick: TwinTick, measured_c1: float, measured_c3: float) -> list[Event]:
@@ -187,7 +213,8 @@ class DivergenceMonitor:
             if t >= self._settle_until:
                 for tracker in self._trackers.values():
                     tracker.excite()
-        raw = np.array([*tick.residual, tick.torque_disturbance_nm])
+        residual = tick.residual
+        raw = [residual[0], residual[1], residual[2], tick.torque_disturbance_nm]
         x = self._regressors.update(tick.applied_torque_nm, tick.twin_c1_per_m,
                                     tick.twin_c3_per_m, n_ticks)
         if not tick.tracking:
@@ -203,27 +230,28 @@ class DivergenceMonitor:
         events: list[Event] = []
         if not self.model.fitted:
             learned_t = self._learning_time(t, n_ticks)
-            self._samples.append(np.concatenate([raw, x, [self._excitation.level, quiet]]))
+            self._samples.extend((*raw, *x.tolist(), self._excitation.level, float(quiet)))
             if learned_t >= self.settings.learn_s:
-                if not self.noise.learned:
+                if not self._levels.learned:
                     self._learn_noise()
-                self._confirm(t, raw - self._provisional)
-                events += self._spikes(t, raw - self._provisional)
+                e = [r - b for r, b in zip(raw, self._levels.provisional)]
+                self._confirm(t, e)
+                events += self._spikes(t, e)
             events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
             if learned_t >= self.settings.mismatch_s:
                 events += self._fit_model(t)
             self.events += events
             return events
-        e = raw - self.model.expected(x)
+        e = [r - v for r, v in zip(raw, self.model.expected(x).tolist())]
         self._confirm(t, e)
         events += self._spikes(t, e)
         self._shifts(t, e)
-        since = self._torque.update(t, e[3], self.noise.gain[3] * self._excitation.level)
+        since = self._torque.update(t, e[3], self._levels.gain[3] * self._excitation.level)
         if since is not None:
             self._raise_alarm(t, "torque", "disturbance", since)
         events += self._frequency(tick, measured_c1, measured_c3, t, n_ticks)
         if self._alarm is not None:
-            self._alarm["after"].append(np.append(e, tick.applied_torque_nm))
+            self._alarm["after"].extend((*e, tick.applied_torque_nm))
             if t >= self._alarm["raised"] + self.settings.classify_s:
                 events += self._classify(t, x)
         self.events += events
@@ -249,17 +277,18 @@ class DivergenceMonitor:
         return t - self._paused_s + 0.5 * self.tick_s     # to the frame, whatever the rounding
 
     def _learn_noise(self) -> None:
-        data = np.array(self._samples)
+        data = np.frombuffer(self._samples).reshape(-1, SAMPLE_WIDTH).copy()
         self._provisional = np.median(data[:, :4], axis=0)
         self.noise = learn_noise(data[:, :4] - self._provisional, data[:, 8], self.settings)
+        self._levels = _Levels.of(self.noise, self._provisional)
 
     def _fit_model(self, t: float) -> list[Event]:
         """Fit the residuals' expected values on the first seconds; the mismatch they show."""
-        if not self.noise.learned:
+        if not self._levels.learned:
             self._learn_noise()
-        data = np.array(self._samples)
+        data = np.frombuffer(self._samples).reshape(-1, SAMPLE_WIDTH).copy()
         self.model.fit(data[:, :4], data[:, 4:8], data[:, 9] > 0.5)
-        self._samples.clear()
+        del self._samples[:]
         found = mismatches(self.model, self.settings.mismatch_tolerance,
                            self.settings.torque_threshold_nm, self.gauge_response)
         if not found:
@@ -276,13 +305,13 @@ class DivergenceMonitor:
 
     # --- detectors --------------------------------------------------------------------------
 
-    def _spikes(self, t: float, e: np.ndarray) -> list[Event]:
-        model_error = self.noise.gain * self._excitation.level
+    def _spikes(self, t: float, e: list[float]) -> list[Event]:
+        level, sigma, gain = self._excitation.level, self._levels.sigma, self._levels.gain
         for j, name in enumerate(CHANNELS):
-            if t < self._spike_held[name] or not self._spike.fires(e[j], self.noise.sigma[j],
-                                                                   model_error[j]):
+            if t < self._spike_held[name] or not self._spike.fires(e[j], sigma[j],
+                                                                   gain[j] * level):
                 continue
-            z = e[j] / self.noise.sigma[j]
+            z = e[j] / sigma[j]
             where = "encoder" if name == "alpha" else name
             offset = float(round(e[j])) if name == "alpha" else float(e[j])   # whole sectors
             event = Event(t, name, "spike", float(e[j]), "sensor", where, {"offset": offset},
@@ -293,7 +322,7 @@ class DivergenceMonitor:
             return [event]
         return []
 
-    def _confirm(self, t: float, e: np.ndarray) -> None:
+    def _confirm(self, t: float, e: list[float]) -> None:
         """Gather each spiked channel's residual after its offset was taken in; at the window's
         end the median of its second half is the correction of that offset (whole sectors for
         the encoder) -- if the residual has settled: the twin had corrected its state with the
@@ -321,13 +350,16 @@ class DivergenceMonitor:
                 # -delta, the monitor's own doing, not a jump of the sensor
                 self._spike_held[name] = t + 1.5 * self.tick_s
 
-    def _shifts(self, t: float, e: np.ndarray) -> None:
-        widened = self.noise.widened(self._excitation.level)
+    def _shifts(self, t: float, e: list[float]) -> None:
+        level, sigma, gain = self._excitation.level, self._levels.sigma, self._levels.gain
         for j, name in enumerate(CHANNELS):
-            self._avg[j].append(e[j] / widened[j])
+            # NoiseLevels.widened, on floats
+            self._avg[j].append(e[j] / math.sqrt(sigma[j] * sigma[j]
+                                                 + (gain[j] * level) * (gain[j] * level)))
             if name in self._confirming or len(self._avg[j]) < self._avg[j].maxlen:
                 continue
-            mean = math.fsum(self._avg[j]) / len(self._avg[j]) / self.noise.averaged_sigma[j]
+            mean = (math.fsum(self._avg[j]) / len(self._avg[j])
+                    / self._levels.averaged_sigma[j])
             if self._cusum[j].update(mean):
                 self._raise_alarm(t, name, "shift")
                 self._cusum[j].reset()
@@ -366,7 +398,7 @@ class DivergenceMonitor:
         ``classify_s`` of evidence from now."""
         if self._alarm is None:
             self._alarm = {"t": t if onset is None else onset, "raised": t, "channel": channel,
-                           "kind": kind, "after": []}
+                           "kind": kind, "after": array("d")}
 
     def _repeated(self, cause: str, where: str, t: float) -> bool:
         """Whether the same diagnosis was reported within ``hold_s``."""
@@ -401,7 +433,7 @@ class DivergenceMonitor:
 
     def _classify(self, t: float, x: np.ndarray) -> list[Event]:
         alarm, self._alarm = self._alarm, None
-        after = np.array(alarm["after"])
+        after = np.frombuffer(alarm["after"]).reshape(-1, 5)
         shift = np.median(after[:, :4], axis=0)         # against the expected values
         z = shift / self._shift_noise()
         for c in self._cusum:
