@@ -10,13 +10,16 @@ which carry the rigid dynamics, as their value and slope there, so that every st
 them at its own pose.  The reduced mass is the identity on the elastic block (the basis is M_uu-orthonormal)
 bordered by its q row and column, so the accelerations come from a bordered solve in O(m_s)
 after the right-hand side's O(m_s^2) (eq. (M8)).  Without axial modes and with the stiff static
-shapes left to the fast block, the slow system is integrated by the classical explicit
-Runge-Kutta method of order 4.
+shapes left to the fast block, the slow system is integrated by an explicit Runge-Kutta method
+of order 4: the six-stage :data:`RK64_A`, :data:`RK64_B` (one step per 2 ms tick, the
+default) or the classical four-stage one (two steps of 1 ms, the reference), eq. (M11).
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from model_builder.friction import friction_torque_k
 from model_builder.jit import njit
@@ -25,7 +28,9 @@ from model_builder.jit import njit
 # rates and accelerations, the right-hand side, the mass's q column and q row of eq. (M8), a
 # scratch vector, the fast coordinates, the matrices frozen over a step (flattened).
 W_X, W_V, W_A, W_SV, W_SA, W_RHS, W_COL, W_MQ, W_Y, W_XI, W_FROZEN = range(11)
-N_WORK = 11
+# ... then the stage rates and accelerations of the six-stage scheme (rows W_KV + i, W_KA + i).
+W_KV, W_KA = 11, 17
+N_WORK = 23
 # Slots of the result of a tick: success, steps done, alpha (rad), C1, C2, C3 (1/m), the ERLS
 # angle of the last good state (rad) and why a step failed (FAIL_*).
 M_OK, M_DONE, M_ALPHA, M_C1, M_C2, M_C3, M_Q, M_WHY = range(8)
@@ -34,10 +39,28 @@ FAIL_NONE, FAIL_OFF_GRID, FAIL_NOT_FINITE = 0, 1, 2
 # Slots of the settings array: grid start q0 (rad), grid step (rad), poses, m (all elastic
 # coordinates), m_s (the slow ones), transport terms (1/0), Rayleigh beta (1/s) and gamma (s),
 # largest Runge-Kutta step (s), friction Tc (N m), b (N m s/rad), w_s (rad/s), friction
-# samples per interval.
+# samples per interval, the Runge-Kutta scheme (SCHEME_*).
 (S_Q0, S_DQ, S_POSES, S_M, S_MS, S_TRANSPORT, S_BETA, S_GAMMA, S_MAX_STEP, S_COULOMB,
- S_VISCOUS, S_SMOOTHING, S_DIVISIONS) = range(13)
-N_SETTINGS = 13
+ S_VISCOUS, S_SMOOTHING, S_DIVISIONS, S_SCHEME) = range(14)
+N_SETTINGS = 14
+SCHEME_RK4, SCHEME_RK64 = 0, 1
+# The six-stage explicit Runge-Kutta method of order 4 (eq. (M11) of docs/architecture.md):
+# the eight order conditions of order 4 hold, and its stability polynomial is the order-4
+# Taylor polynomial plus 0.0061 z^5 + 0.000975 z^6, stable on the imaginary axis up to
+# |z| = 4.61 (classical RK4: 2.83) -- the slow block's stiffest static shape at 2 ms is at
+# 3.5 -- with a phase error of -0.11 % and an amplitude 0.99906 per step at w h = 0.92 (the
+# crank mode at 2 ms; RK4 at 2 ms: -0.43 %, 0.99623).  Solved for by
+# benchmarks/erls_modal_scheme.py; tests/test_erls_modal.py checks both properties.
+RK64_A = np.array([
+    [0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.4126475522849498, 0.0, 0.0, 0.0, 0.0],
+    [-0.0456474780083382, 0.35178639451943794, 0.0, 0.0, 0.0],
+    [0.13099554508634464, -0.04698356654356177, 0.3267793020947913, 0.0, 0.0],
+    [0.05642347907632055, 0.28873954320840634, 0.11156379169131338, 0.35419773986360953, 0.0],
+    [0.0862145553036964, 0.2707530287500344, 0.11940443837656094, 0.1681017885499174,
+     0.2396565381486131]])
+RK64_B = np.array([0.1229222343115309, 0.1538924767260545, 0.12061516866644428,
+                   0.26689334162410167, 0.09354226643366202, 0.24213451223820667])
 
 
 @njit
@@ -261,6 +284,44 @@ def rk4_step(rows, settings, work, x, v, tau, h):
 
 
 @njit
+def rk64_step(rows, settings, work, x, v, tau, h):
+    """One step of size h (s) of the six-stage scheme :data:`RK64_A`, :data:`RK64_B` in place
+    on (x, v); returns as :func:`rk4_step`."""
+    r = x.size
+    xs, vs = work[W_X], work[W_V]
+    rhs, col, mqs, yv, Z = work[W_RHS], work[W_COL], work[W_MQ], work[W_Y], work[W_FROZEN]
+    for stage in range(6):
+        for i in range(r):
+            dx, dv = 0.0, 0.0
+            for j in range(stage):
+                dx += RK64_A[stage, j] * work[W_KV + j, i]
+                dv += RK64_A[stage, j] * work[W_KA + j, i]
+            xs[i] = x[i] + h * dx
+            vs[i] = v[i] + h * dv
+            work[W_KV + stage, i] = vs[i]
+        if not accelerations(rows, settings, Z, xs, vs, tau, work[W_KA + stage], rhs, col, mqs,
+                             yv):
+            if stage == 0:
+                return FAIL_OFF_GRID
+            return FAIL_NOT_FINITE if not math.isfinite(xs[r - 1]) else FAIL_OFF_GRID
+    ok = True
+    for i in range(r):
+        dx, dv = 0.0, 0.0
+        for j in range(6):
+            dx += RK64_B[j] * work[W_KV + j, i]
+            dv += RK64_B[j] * work[W_KA + j, i]
+        x_new = x[i] + h * dx
+        v_new = v[i] + h * dv
+        ok = ok and math.isfinite(x_new) and math.isfinite(v_new)
+        xs[i], vs[i] = x_new, v_new
+    if not ok:
+        return FAIL_NOT_FINITE
+    for i in range(r):
+        x[i], v[i] = xs[i], vs[i]
+    return FAIL_NONE
+
+
+@njit
 def fast_coordinates(rows, settings, x, v, qdd, tau, xi):
     """The fast coordinates following their loads statically (eq. (M9)) into ``xi[:m - m_s]``:
     K_ff xi = f_f(x, v, tau) - (mass's q column) q''.  False when q is off the grid."""
@@ -357,7 +418,8 @@ def modal_tick(rows, settings, st, work, out, torque, dt):
     friction, in place on the state rows ``st = [x, v]``; the sensors at its end into ``out``
     (M_* slots).
 
-    The fewest equal Runge-Kutta steps not above ``settings[S_MAX_STEP]`` per friction sample
+    The fewest equal steps of the scheme ``settings[S_SCHEME]`` not above
+    ``settings[S_MAX_STEP]`` per friction sample
     (``settings[S_DIVISIONS]`` samples, each held over its part of the interval at the hub's
     rate at its start).  Returns the mean friction torque over the interval (N m).  On a
     failed step ``out[M_OK]`` is 0, ``out[M_DONE]`` the steps completed, ``out[M_Q]`` the
@@ -384,7 +446,10 @@ def modal_tick(rows, settings, st, work, out, torque, dt):
             return total / n_div
         freeze(rows, settings, j, w, work[W_FROZEN])
         for _ in range(per_div):
-            why = rk4_step(rows, settings, work, x, v, torque + tau, h)
+            if settings[S_SCHEME] == SCHEME_RK64:
+                why = rk64_step(rows, settings, work, x, v, torque + tau, h)
+            else:
+                why = rk4_step(rows, settings, work, x, v, torque + tau, h)
             if why != FAIL_NONE:
                 out[M_OK], out[M_WHY] = 0.0, why
                 out[M_DONE] = done

@@ -19,7 +19,8 @@ from model_builder.erls.mesh import ErlsModel, build_erls
 from model_builder.erls.statics import link_strain_shares
 from model_builder.erls_modal.basis import pose_bases, pose_grid
 from model_builder.erls_modal.kernels import (N_SETTINGS, S_BETA, S_DQ, S_GAMMA, S_M,
-                                              S_MAX_STEP, S_MS, S_POSES, S_Q0, S_TRANSPORT,
+                                              S_MAX_STEP, S_MS, S_POSES, S_Q0, S_SCHEME,
+                                              S_TRANSPORT, SCHEME_RK4, SCHEME_RK64,
                                               load_vector, pose_index)
 from model_builder.erls_modal.reduction import reduce_model
 from model_builder.erls_modal.statics import linearized, sensors_at, static_equilibrium
@@ -27,12 +28,37 @@ from model_builder.errors import ArgumentError
 from model_builder.modal import ModalResult, solve_modes
 from model_builder.spec import LinkageSpec
 
-DEFAULT_STEP_S = 1e-3
 GRID_STEP_DEG = 2.0
 GRID_MARGIN_DEG = 30.0
-# The classical Runge-Kutta method is stable for undamped oscillations up to w h = 2.83; the
-# slow block is kept below w h = 2.5 (its q coupling and damping move the eigenvalues a little).
-RK4_LIMIT = 2.5
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """An explicit Runge-Kutta scheme of the slow block (:mod:`~model_builder.erls_modal.kernels`).
+
+    Attributes
+    ----------
+    name : str
+    code : int
+        Its ``SCHEME_*`` code in the kernels' settings.
+    default_step_s : float
+        Its largest step when none is asked for (s).
+    limit : float
+        The largest w h the slow block is kept below: its stability limit for undamped
+        oscillations less ~12 % (the q coupling and damping move the eigenvalues a little).
+    """
+
+    name: str
+    code: int
+    default_step_s: float
+    limit: float
+
+
+# The six-stage scheme (stable to w h = 4.61) at one step per 2 ms tick, the default; the
+# classical RK4 (stable to w h = 2.83) at 1 ms, the reference.
+SCHEMES = {"rk6-4": Scheme("rk6-4", SCHEME_RK64, 2e-3, 4.0),
+           "rk4": Scheme("rk4", SCHEME_RK4, 1e-3, 2.5)}
+DEFAULT_SCHEME = "rk6-4"
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,6 +76,8 @@ class ModalModel:
     max_step_s : float
         The largest Runge-Kutta step (s): the one asked for, or less when a static shape had to
         stay in the slow block (:func:`~model_builder.erls_modal.basis.slow_count`).
+    scheme : Scheme
+        The Runge-Kutta scheme of the slow block.
     transport : bool
         Whether the terms of the basis' motion with the pose are in the equations.
     grid : ndarray, shape (p,)
@@ -67,6 +95,7 @@ class ModalModel:
     n_modes: int
     n_slow: int
     max_step_s: float
+    scheme: Scheme
     transport: bool
     grid: np.ndarray
     phi: np.ndarray
@@ -99,6 +128,7 @@ class ModalModel:
         s[S_M], s[S_MS], s[S_TRANSPORT] = self.m, self.n_slow, float(self.transport)
         s[S_BETA], s[S_GAMMA] = self.spec.rayleigh_mass_1_per_s, self.spec.rayleigh_stiffness_s
         s[S_MAX_STEP] = self.max_step_s
+        s[S_SCHEME] = self.scheme.code
         return s
 
     def basis_at(self, q_rad: float) -> np.ndarray:
@@ -121,13 +151,17 @@ class ModalModel:
 
 
 def build_modal(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
-                n_modes: int | None = None, *, max_step_s: float = DEFAULT_STEP_S,
-                transport: bool = False, grid_step_deg: float = GRID_STEP_DEG,
+                n_modes: int | None = None, *, max_step_s: float | None = None,
+                scheme: str = DEFAULT_SCHEME, transport: bool = False,
+                grid_step_deg: float = GRID_STEP_DEG,
                 margin_deg: float = GRID_MARGIN_DEG) -> ModalModel:
     """Reduce the ERLS of ``spec`` on ``mesh`` (default: the spec's ERLS mesh) to ``n_modes``
-    modes (default: the spec's ``erls_modal_modes``) plus the static shapes of :data:`~model_builder.erls_modal.basis.STATIC_LOADS`, the
-    shapes above what a Runge-Kutta step of ``max_step_s`` resolves following statically
-    (eq. (M9)).  ``transport`` adds the terms of the basis' motion with the pose (eq. (M10)):
+    modes (default: the spec's ``erls_modal_modes``) plus the static shapes of
+    :data:`~model_builder.erls_modal.basis.STATIC_LOADS`, the shapes above what a step of
+    ``max_step_s`` (default: the scheme's) of the Runge-Kutta ``scheme`` resolves following
+    statically (eq. (M9)): :data:`SCHEMES`, ``rk6-4`` (six stages, one step per 2 ms tick,
+    eq. (M11): the default) or ``rk4`` (the classical, 1 ms: the reference).  ``transport``
+    adds the terms of the basis' motion with the pose (eq. (M10)):
     they change no measured figure by more than 0.04 % and cost a third more per step, so
     they are off unless asked for (``docs/architecture.md``, "The modal ERLS twin").
 
@@ -142,18 +176,23 @@ def build_modal(spec: LinkageSpec, mesh: tuple[int, int, int] | None = None,
     if not (math.isfinite(grid_step_deg) and 0.0 < grid_step_deg <= 10.0):
         raise ArgumentError("grid_step_deg", f"expected a step in (0, 10] deg, got "
                             f"{grid_step_deg!r}")
+    if scheme not in SCHEMES:
+        raise ArgumentError("scheme", f"expected one of {tuple(SCHEMES)}, got {scheme!r}")
+    rk = SCHEMES[scheme]
+    if max_step_s is None:
+        max_step_s = rk.default_step_s
     if not (math.isfinite(max_step_s) and 0.0 < max_step_s <= 0.1):
         raise ArgumentError("max_step_s", f"expected a step in (0, 0.1] s, got {max_step_s!r}")
     if n_modes is None:
         n_modes = spec.erls_modal_modes
     erls = build_erls(spec, mesh)
     grid = pose_grid(erls, math.radians(margin_deg), math.radians(grid_step_deg))
-    slow_limit_hz = RK4_LIMIT / (2.0 * math.pi * max_step_s)
+    slow_limit_hz = rk.limit / (2.0 * math.pi * max_step_s)
     phi, phi_q, phi_qq, n_slow, slow_top_hz = pose_bases(erls, grid, int(n_modes),
                                                          slow_limit_hz)
-    step = min(float(max_step_s), RK4_LIMIT / (2.0 * math.pi * slow_top_hz))
+    step = min(float(max_step_s), rk.limit / (2.0 * math.pi * slow_top_hz))
     rows = reduce_model(erls, grid, phi, phi_q, phi_qq, n_slow, transport)
-    return ModalModel(erls, int(n_modes), n_slow, step, bool(transport), grid, phi, rows,
+    return ModalModel(erls, int(n_modes), n_slow, step, rk, bool(transport), grid, phi, rows,
                       float(margin_deg))
 
 

@@ -17,7 +17,7 @@ from model_builder.erls_modal.kernels import (FAIL_OFF_GRID, M_ALPHA, M_C3, M_DO
                                               M_WHY, N_MODAL_OUT, S_COULOMB, S_DIVISIONS,
                                               S_SMOOTHING, S_VISCOUS, W_FROZEN, W_XI, freeze,
                                               measure, modal_tick, pose_index)
-from model_builder.erls_modal.model import DEFAULT_STEP_S, ModalModel, build_modal
+from model_builder.erls_modal.model import DEFAULT_SCHEME, ModalModel, build_modal
 from model_builder.erls_modal.statics import off_grid, static_equilibrium, work_array
 from model_builder.errors import ArgumentError
 from model_builder.friction import sampling_divisions
@@ -37,13 +37,16 @@ class ModalErlsPlant(CompiledPlant):
     n_modes : int, optional
         Vibration modes of the basis (four static shapes come on top); default
         ``spec.erls_modal_modes``.
-    max_step_s : float
-        Largest Runge-Kutta step (s); each ``advance`` takes the fewest equal steps not above
-        it.  It also decides which static shapes the step integrates and which follow
-        statically.
+    max_step_s : float, optional
+        Largest Runge-Kutta step (s; default: the scheme's); each ``advance`` takes the fewest
+        equal steps not above it.  It also decides which static shapes the step integrates and
+        which follow statically.
+    scheme : str
+        The slow block's Runge-Kutta scheme: ``rk6-4`` (six stages, one 2 ms step per tick,
+        the default) or ``rk4`` (the classical, 1 ms: the reference).
     model : ModalModel, optional
-        An already built reduction of ``spec`` (then ``mesh``, ``n_modes`` and ``max_step_s``
-        are its own).
+        An already built reduction of ``spec`` (then ``mesh``, ``n_modes``, ``max_step_s`` and
+        ``scheme`` are its own).
     link_points : bool
         Whether :meth:`advance` returns the deformed link points (for drawing).
 
@@ -58,11 +61,12 @@ class ModalErlsPlant(CompiledPlant):
     name = "erls-modal"
 
     def __init__(self, spec: LinkageSpec, mesh: tuple[int, int, int] | None = None, *,
-                 n_modes: int | None = None, max_step_s: float = DEFAULT_STEP_S,
-                 model: ModalModel | None = None, link_points: bool = True) -> None:
+                 n_modes: int | None = None, max_step_s: float | None = None,
+                 scheme: str = DEFAULT_SCHEME, model: ModalModel | None = None,
+                 link_points: bool = True) -> None:
         super().__init__()
         self.model = model if model is not None else build_modal(
-            spec, mesh, n_modes, max_step_s=max_step_s)
+            spec, mesh, n_modes, max_step_s=max_step_s, scheme=scheme)
         self.link_points = bool(link_points)
         self._settings = self.model.settings()
         friction = spec.motor_friction
@@ -121,6 +125,12 @@ class ModalErlsPlant(CompiledPlant):
         n_div = int(self._settings[S_DIVISIONS])
         per = max(1, math.ceil(dt_s / (n_div * self.model.max_step_s) - 1e-9))
         return dt_s / (n_div * per)
+
+    @property
+    def integrator(self) -> dict:
+        """The time integration of every tick: the slow block's Runge-Kutta ``scheme`` and
+        its largest step ``step_s`` (s)."""
+        return {"scheme": self.model.scheme.name, "step_s": self.model.max_step_s}
 
     def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(rows, state, work, out)``: what a compiled loop hands

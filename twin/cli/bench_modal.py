@@ -56,7 +56,7 @@ def modal_error(configuration: Configuration) -> dict:
     return {"reference": f"full ERLS on mesh {','.join(map(str, spec.erls_mesh))} at "
                          f"{REFERENCE_STEP_S:g} s",
             "n_modes": twin.n_modes, "coordinates": twin.m, "slow": twin.n_slow,
-            "step_s": twin.max_step_s,
+            "scheme": twin.scheme.name, "step_s": twin.max_step_s,
             "modes_max_rel_diff": worst, "open_loop_nrmse": nrmse(run, reference),
             "table4_rel_diff": {k: features[1][k] / features[0][k] - 1.0 for k in FEATURES}}
 
@@ -102,7 +102,7 @@ def modal_lines(result: dict) -> list[str]:
     err = e["open_loop_nrmse"]
     table4 = max(abs(v) for v in e["table4_rel_diff"].values())
     return [f"modal ERLS twin ({e['n_modes']} modes + static shapes, {e['slow']} of "
-            f"{e['coordinates']} integrated, RK4 at {e['step_s'] * 1e3:g} ms) on {key}: "
+            f"{e['coordinates']} integrated, {e['scheme']} at {e['step_s'] * 1e3:g} ms) on {key}: "
             f"{x:.0f}x real time, {result['erls_modal_over_erls'][key]:.1f}x the full ERLS",
             f"  against the {e['reference']}: modes {100 * e['modes_max_rel_diff']:.3f} %, "
             f"open-loop NRMSE alpha {100 * err['alpha']:.4f} %, C1 {100 * err['C1']:.3f} %, "
