@@ -18,6 +18,7 @@ import threading
 import time
 import zlib
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -547,6 +548,12 @@ def test_the_lockstep_run_goes_on_to_its_duration_past_clock_jumps():
 ANSWER_BOUND_NS = 250_000_000
 N_FUZZ = 10_000
 FUZZ_BATCH = 40
+FUZZ_OUTSTANDING = 400
+"""Datagrams the fuzzer lets the host leave unread before it throws more: well under what the
+link's receive buffer holds (~1000, :data:`hil.link.RECEIVE_BUFFER_BYTES`).  A batch per frame
+with no such bound overran the buffer when a loaded machine held the host's thread up (a
+``make test`` at load 5: 9,065 counted of 10,029 thrown); the kernel drops those before the
+host can count them, and this test is of the host's count, not of the kernel's buffer."""
 
 
 def forge(payload, *, sequence, key, session, clock_ns=1):
@@ -573,14 +580,16 @@ class Fuzzer:
     docs/protocol.md for a host with an established session (computed here with the session's
     keys and the host's rules written from the document; datagrams that would be taken are
     never sent), ``source`` for the foreign socket, and one of duplicate/stale/out_of_order for
-    copies of genuine frames.
+    copies of genuine frames.  ``counted()`` is how many the host has dropped so far: the fuzzer
+    keeps at most :data:`FUZZ_OUTSTANDING` of its datagrams unread.
     """
 
     KINDS = ("random", "truncated", "flipped", "bad_mac", "unauthenticated", "range",
              "replayed", "reordered", "foreign", "old_session", "handshake")
 
-    def __init__(self, rig: FakeRig, target: tuple, key, seed: int) -> None:
-        self.rig, self.target, self.key = rig, target, key
+    def __init__(self, rig: FakeRig, target: tuple, key, seed: int,
+                 counted: Callable[[], int]) -> None:
+        self.rig, self.target, self.key, self.counted = rig, target, key, counted
         self.other_key = session_keys(OTHER_KEY if key is not None else KEY, bytes(16),
                                       bytes(16)).rig_to_host
         self.rng = random.Random(seed)
@@ -607,7 +616,9 @@ class Fuzzer:
     def _run(self) -> None:
         try:
             while self.thrown < N_FUZZ and not self._stop.is_set():
-                if self.rig.ticks.acquire(timeout=0.05) and self.rig.recent:
+                if self.thrown - self.counted() > FUZZ_OUTSTANDING - FUZZ_BATCH:
+                    self._stop.wait(0.002)
+                elif self.rig.ticks.acquire(timeout=0.05) and self.rig.recent:
                     for _ in range(FUZZ_BATCH):
                         self._throw(self.rng.choice(self.KINDS))
         except BaseException as exc:  # reported by the test, not lost in the thread
@@ -677,7 +688,8 @@ def test_fuzz_is_counted_by_reason_and_never_disturbs_the_loop(key):
     scheduling = schedstat(os.getpid())
     with FakeRig(key=key, withhold_every=25, watchdog_ticks=PATIENT_TICKS) as rig:
         link, adapter = start(rig, key=key, silence_s=PATIENT_S)
-        with link, Fuzzer(rig, link.local.sockaddr, key, seed=947) as fuzzer:
+        with link, Fuzzer(rig, link.local.sockaddr, key, seed=947,
+                               counted=lambda: link.counters.n_dropped) as fuzzer:
             extra = iter(range(10))
             drive(adapter, lambda: fuzzer.done.is_set() and next(extra, None) is None)
             rig.close()
