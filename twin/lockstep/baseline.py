@@ -30,8 +30,9 @@ rate, the same at either pose; a gain the applied torque, which changes sign wit
 ``mismatch_tolerance`` (friction: half the torque threshold) make the one ``model-mismatch``
 event of a run.  Afterwards the friction is part of every later frame's expected d: the same
 friction at every move raises nothing, while a gain changed later leaves its share of the
-applied torque in d, at rest as in a move.  After a fault the model is re-baselined on the channel it changed
-(:meth:`ResidualModel.shift`, :meth:`ResidualModel.rescale`), so the detectors stay armed on it.
+applied torque in d, at rest as in a move.  After a fault the model is re-baselined on the
+channel it changed (:meth:`ResidualModel.shift`, :meth:`ResidualModel.rescale`), so the
+detectors stay armed on it.
 """
 
 from __future__ import annotations
@@ -334,8 +335,9 @@ def mismatches(model: ResidualModel, tolerance: float, torque_nm: float,
     curvature is (1 + s / response) times the twin's, its EJ 1 / (1 + s / response) times; its
     standard error is the slope's (:func:`_sandwich`) with the twin's own reading of a rig
     equal to its spec (:data:`MODEL_FORM_EJ`) in quadrature.  The friction's coefficients are
-    minus its errors (their standard errors with :data:`MODEL_FORM_FRICTION` in quadrature) (d is the torque the shaft gets beyond the DAC's: a rig with more
-    friction than ``spec_friction``, (Coulomb N m, viscous N m s/rad), gives less).  The
+    minus its errors, their standard errors with :data:`MODEL_FORM_FRICTION` in quadrature
+    (d is the torque the shaft gets beyond the DAC's: a rig with more friction than
+    ``spec_friction``, (Coulomb N m, viscous N m s/rad), gives less).  The
     torque the twin lacks at rest, beyond the friction, is what a mass or a drive's gain
     changes from one pose to the other: not told apart here (``twin commission`` does), the
     report gives the difference in N m.
