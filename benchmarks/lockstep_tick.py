@@ -34,10 +34,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.scheme import PaperController
 from hil.realtime import frozen_heap
-from twin.lockstep.divergence import DivergenceMonitor
-from twin.lockstep.observer import LockstepTwin
+from twin.cli.bench import fresh_lockstep
 from twin.loop.configuration import load_configuration
 from twin.loop.experiments import PAPER_STEP, run_step
 
@@ -63,19 +61,11 @@ class GcWatch:
 
 def time_frames(configuration, frames, passes: int, watch: GcWatch) -> np.ndarray:
     """Seconds per part (:data:`PARTS`) per frame, shape (passes, frames - 1, 4)."""
-    T = configuration.sampling_time_s
-    first, schedule = frames[0], None
+    schedule = None
     out = np.zeros((passes, len(frames) - 1, len(PARTS)))
     for p in range(passes):
-        twin = LockstepTwin(configuration.linkage, configuration.signals, T,
-                            configuration.observer, schedule)
+        twin, monitor, controller = fresh_lockstep(configuration, frames[0], schedule)
         schedule = twin.schedule
-        monitor = DivergenceMonitor(configuration.monitor, T)
-        controller = PaperController(configuration.controller, configuration.linkage)
-        twin.warm_up(first.sensed, first.torque_nm)
-        twin.reset(first.sensed, first.torque_nm)
-        controller.reset(first.terms.reference_sectors, first.sensed.sectors,
-                         first.sensed.c1_per_m, first.sensed.c3_per_m)
         with frozen_heap():
             watch.on = True
             for i, (prev, rec) in enumerate(zip(frames, frames[1:])):

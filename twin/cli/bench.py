@@ -132,28 +132,41 @@ def best_wall_s(engine, configuration, mesh, repeats, step_s=None) -> float:
     return min(walls)
 
 
-def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
-    """Compute time (us) of controller + lockstep twin + monitor per frame of a step run, over
-    ``passes`` passes through its frames, each with a fresh twin, monitor and controller."""
+def fresh_lockstep(configuration, first, schedule=None):
+    """A lockstep twin, divergence monitor and paper controller for one timing pass, reset on
+    the frame ``first`` (a :class:`~twin.loop.discrete.TickRecord`) as the host resets them;
+    ``schedule`` is a twin's gain schedule to reuse (computed when None).
+
+    Returns
+    -------
+    tuple
+        ``(twin, monitor, controller)``.
+    """
     from controller.scheme import PaperController
     from twin.lockstep.divergence import DivergenceMonitor
     from twin.lockstep.observer import LockstepTwin
+    T = configuration.sampling_time_s
+    twin = LockstepTwin(configuration.linkage, configuration.signals, T, configuration.observer,
+                        schedule)
+    monitor = DivergenceMonitor(configuration.monitor, T)
+    controller = PaperController(configuration.controller, configuration.linkage)
+    twin.warm_up(first.sensed, first.torque_nm)
+    twin.reset(first.sensed, first.torque_nm)
+    controller.reset(first.terms.reference_sectors, first.sensed.sectors, first.sensed.c1_per_m,
+                     first.sensed.c3_per_m)
+    return twin, monitor, controller
+
+
+def lockstep_ticks_us(configuration, n_frames: int, passes: int) -> np.ndarray:
+    """Compute time (us) of controller + lockstep twin + monitor per frame of a step run, over
+    ``passes`` passes through its frames, each with a fresh twin, monitor and controller."""
     from twin.loop.experiments import run_step
     frames = run_step(configuration, engine="erls", compiled=False).records[:n_frames]
-    T = configuration.sampling_time_s
     schedule = None
-    first = frames[0]
     out = []
     for _ in range(passes):
-        twin = LockstepTwin(configuration.linkage, configuration.signals, T,
-                            configuration.observer, schedule)
+        twin, monitor, controller = fresh_lockstep(configuration, frames[0], schedule)
         schedule = twin.schedule
-        monitor = DivergenceMonitor(configuration.monitor, T)
-        controller = PaperController(configuration.controller, configuration.linkage)
-        twin.warm_up(first.sensed, first.torque_nm)
-        twin.reset(first.sensed, first.torque_nm)
-        controller.reset(first.terms.reference_sectors, first.sensed.sectors,
-                         first.sensed.c1_per_m, first.sensed.c3_per_m)
         with frozen_heap():             # as the host's paced loop runs (hil.realtime)
             for prev, rec in zip(frames, frames[1:]):
                 s = rec.sensed
