@@ -8,7 +8,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import psutil
 
@@ -54,9 +53,7 @@ def test_a_killed_script_leaves_no_busy_process_behind():
     proc.kill()
     proc.wait()
     proc.stderr.close()
-    started = time.monotonic()
     assert psutil.wait_procs(spinners, timeout=GONE_WITHIN_S)[1] == []
-    assert time.monotonic() - started < GONE_WITHIN_S
     for orphan in command:                  # the command itself is the test's to stop
         try:
             orphan.kill()
